@@ -1,0 +1,57 @@
+"""The `cnvae-suite` console script: one subcommand per pipeline stage."""
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from cnvae_suite.errors import CnvaeError
+
+# Each module defines register(subparsers) and sets `func` on its parser(s).
+SUBCOMMAND_MODULES = (
+    "cnvae_suite.cli.assets_cmd",
+    "cnvae_suite.cli.collect_cmd",
+    "cnvae_suite.cli.train_cmd",
+    "cnvae_suite.cli.evaluate_cmd",
+    "cnvae_suite.cli.benchmark_cmd",
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The top-level parser with every available subcommand."""
+    parser = argparse.ArgumentParser(
+        prog="cnvae-suite",
+        description="Conditional NewtonianVAE pre-grasp positioning benchmark for robosuite.",
+    )
+    subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for module_name in SUBCOMMAND_MODULES:
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as exc:
+            if exc.name == module_name:
+                continue  # a stage not built yet
+            raise
+        module.register(subparsers)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Parse arguments, run the subcommand, turn CnvaeError into a one-line message."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "func", None):
+        parser.print_help()
+        return 2
+    try:
+        result = args.func(args)
+    except CnvaeError as exc:
+        print(f"cnvae-suite: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("cnvae-suite: interrupted; rerun the same command to resume", file=sys.stderr)
+        return 130
+    return int(result or 0)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

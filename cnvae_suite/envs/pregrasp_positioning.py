@@ -1,0 +1,449 @@
+"""PreGraspPositioning: move the gripper in the table plane until it is above the object."""
+from __future__ import annotations
+
+import json
+from importlib import resources
+from pathlib import Path
+from typing import Any, Sequence
+
+import mujoco
+import numpy as np
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.observables import Observable, sensor
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.kinematics import solve_site_pose, straight_down_rotation
+from cnvae_suite.planar_controller import PlanarXYController
+from cnvae_suite.scene import (
+    HIDDEN_FROM_EYE_IN_HAND_GROUP,
+    GreenTableArena,
+    configure_fast_rendering,
+    hide_from_eye_in_hand,
+    use_low_poly_gripper_visuals,
+)
+
+EYE_IN_HAND_CAMERA = "robot0_eye_in_hand"
+
+# Eye-in-hand camera position in the UR5e hand frame (m): 6 cm beside the flange axis, 10 cm down it.
+CAMERA_POS_IN_HAND_M = (0.06, 0.0, 0.10)
+
+# Home-pose IK solutions, keyed by everything that determines them (a hard reset reuses them).
+_HOME_QPOS_CACHE: dict[tuple, np.ndarray] = {}
+
+
+def default_controller_config() -> dict:
+    """The packaged PLANAR_XY controller config (controllers/planar_xy.json), loaded by robosuite."""
+    from robosuite.controllers import load_composite_controller_config
+
+    path = resources.files("cnvae_suite.controller_configs").joinpath("planar_xy.json")
+    return load_composite_controller_config(controller=str(path))
+
+
+class PreGraspPositioning(ManipulationEnv):
+    """A UR5e with a Robotiq 2F-140 and a downward eye-in-hand camera above one object on a green table.
+
+    The gripper starts at a fixed home pose (straight down, ``working_height_m`` above the table);
+    the object starts at a random place around the point below the gripper's pre-grasp point (the
+    grip site). Each action moves the gripper in xy at fixed height and orientation (PLANAR_XY
+    controller). Success: the planar error between pre-grasp point and object is below
+    ``success_threshold_m`` (70 mm, half the 2F-140's 140 mm opening, as in the paper).
+
+    Args:
+        robots: robot name; only "UR5e" is supported (the camera mount is the UR5e's).
+        object: name of the object (a known or unseen entry of the object specs).
+        objects_file: extra object spec files (TOML) that add or override objects.
+        ycb_root: folder of the YCB_sim assets (else ``CNVAE_YCB_ROOT``, else the user cache).
+        gripper_types: "Robotiq140Gripper" (default, the paper's 2F-140) or "Robotiq85Gripper".
+        controller_configs: a composite controller config; default ``controllers/planar_xy.json``.
+        working_height_m: height of the grip site above the table top during positioning.
+        camera_fovy_deg: vertical field of view of the eye-in-hand camera.
+        start_radius_m: (min, max) distance of the object's start from the target place; the
+            default (0.07, 0.12) keeps it in view and beyond the 70 mm threshold.
+        success_threshold_m: planar error below which positioning succeeds.
+        start_offset_xy_m: fixed start offset for every reset instead of a random one.
+        model_timestep_s: physics time step; 5 ms halves the physics cost of robosuite's 2 ms.
+        use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
+        seed: seeds the start positions (``env.rng``).
+        The remaining arguments are robosuite's (camera_names, camera_heights, horizon, ...).
+    """
+
+    def __init__(
+        self,
+        robots: str | Sequence[str] = "UR5e",
+        object: str = "mustard_bottle",
+        objects_file: str | Path | Sequence[str | Path] | None = None,
+        ycb_root: str | Path | None = None,
+        gripper_types: str = "Robotiq140Gripper",
+        controller_configs: dict | None = None,
+        working_height_m: float = 0.30,
+        camera_fovy_deg: float = 70.0,
+        start_radius_m: tuple[float, float] = (0.07, 0.12),
+        success_threshold_m: float = 0.07,
+        start_offset_xy_m: tuple[float, float] | None = None,
+        model_timestep_s: float = 0.005,
+        table_full_size: tuple[float, float, float] = (0.8, 0.8, 0.05),
+        use_camera_obs: bool = True,
+        use_object_obs: bool = True,
+        has_renderer: bool = False,
+        has_offscreen_renderer: bool = True,
+        render_camera: str | None = "frontview",
+        render_collision_mesh: bool = False,
+        render_visual_mesh: bool = True,
+        render_gpu_device_id: int = -1,
+        control_freq: float = 20,
+        lite_physics: bool = True,
+        horizon: int = 60,
+        ignore_done: bool = False,
+        hard_reset: bool = False,
+        camera_names: str | Sequence[str] = EYE_IN_HAND_CAMERA,
+        camera_heights: int | Sequence[int] = 64,
+        camera_widths: int | Sequence[int] = 64,
+        camera_depths: bool = False,
+        camera_segmentations=None,
+        renderer: str = "mjviewer",
+        renderer_config: dict | None = None,
+        seed: int | None = None,
+        initialization_noise=None,
+    ) -> None:
+        from cnvae_suite.object_specs import load_object_specs
+
+        robot_names = [robots] if isinstance(robots, str) else list(robots)
+        if robot_names != ["UR5e"]:
+            raise CnvaeError(f"robots={robots!r} is not supported; allowed: 'UR5e'")
+        if gripper_types not in ("Robotiq140Gripper", "Robotiq85Gripper"):
+            raise CnvaeError(
+                f"gripper_types={gripper_types!r} is not supported; allowed: 'Robotiq140Gripper', 'Robotiq85Gripper'"
+            )
+        low, high = (float(v) for v in start_radius_m)
+        if not 0.0 <= low < high <= 0.2:
+            raise CnvaeError(f"start_radius_m={tuple(start_radius_m)} is invalid; need 0 <= min < max <= 0.2 m")
+        if not 0.12 <= working_height_m <= 0.45:
+            raise CnvaeError(f"working_height_m={working_height_m} is out of range; allowed: 0.12 to 0.45 m")
+        if not 0.0 < success_threshold_m <= 0.2:
+            raise CnvaeError(f"success_threshold_m={success_threshold_m} is out of range; allowed: (0, 0.2] m")
+        extra = () if objects_file is None else ([objects_file] if isinstance(objects_file, (str, Path)) else objects_file)
+        self.catalog = load_object_specs(extra)
+        self.object_spec = self.catalog.get(object)
+        self.object_name = self.object_spec.name
+        self.ycb_root = ycb_root
+        self.working_height_m = float(working_height_m)
+        self.camera_fovy_deg = float(camera_fovy_deg)
+        self.start_radius_m = (low, high)
+        self.success_threshold_m = float(success_threshold_m)
+        self.fixed_start_offset_xy_m = None if start_offset_xy_m is None else np.asarray(start_offset_xy_m, float)
+        self.model_timestep_s = float(model_timestep_s)
+        self.table_full_size = table_full_size
+        self.table_offset = np.array((0.0, 0.0, 0.8))
+        self.use_object_obs = use_object_obs
+        self._pending_start_offset: np.ndarray | None = None
+        self.start_offset_xy_m = np.zeros(2)
+        self.home_pos_world = np.zeros(3)
+        self.home_rot_world = np.eye(3)
+        if controller_configs is None:
+            controller_configs = default_controller_config()
+        super().__init__(
+            robots=robot_names,
+            env_configuration="default",
+            controller_configs=controller_configs,
+            base_types="default",
+            gripper_types=gripper_types,
+            initialization_noise=initialization_noise,
+            use_camera_obs=use_camera_obs,
+            has_renderer=has_renderer,
+            has_offscreen_renderer=has_offscreen_renderer,
+            render_camera=render_camera,
+            render_collision_mesh=render_collision_mesh,
+            render_visual_mesh=render_visual_mesh,
+            render_gpu_device_id=render_gpu_device_id,
+            control_freq=control_freq,
+            lite_physics=lite_physics,
+            horizon=horizon,
+            ignore_done=ignore_done,
+            hard_reset=hard_reset,
+            camera_names=camera_names,
+            camera_heights=camera_heights,
+            camera_widths=camera_widths,
+            camera_depths=camera_depths,
+            camera_segmentations=camera_segmentations,
+            renderer=renderer,
+            renderer_config=renderer_config,
+            seed=seed,
+        )
+
+    # --- reward and success ------------------------------------------------------------------------
+    def reward(self, action=None) -> float:
+        """Sparse reward: 1 when the pre-grasp error is below the success threshold."""
+        return float(self._check_success())
+
+    def _check_success(self) -> bool:
+        return bool(self.pregrasp_error_m() < self.success_threshold_m)
+
+    # --- model ---------------------------------------------------------------------------------------
+    def _load_model(self) -> None:
+        from cnvae_suite.assets import resolve_ycb_root
+        from cnvae_suite.object_models import build_object_model
+
+        super()._load_model()
+        robot = self.robots[0]
+        robot.robot_model.set_base_xpos(robot.robot_model.base_xpos_offset["table"](self.table_full_size[0]))
+        arena = GreenTableArena(table_full_size=self.table_full_size, table_offset=tuple(self.table_offset))
+        arena.set_origin([0, 0, 0])
+        self._set_camera_fovy(robot.robot_model)
+        use_low_poly_gripper_visuals(robot.gripper["right"])
+        hide_from_eye_in_hand(robot.robot_model, robot.gripper["right"])
+        ycb_root = resolve_ycb_root(self.ycb_root) if self.object_spec.needs_ycb else None
+        self.object_model = build_object_model(self.object_spec, ycb_root, name="object")
+        self.object_geometry = self.object_model.geometry
+        self.model = ManipulationTask(
+            mujoco_arena=arena,
+            mujoco_robots=[robot.robot_model],
+            mujoco_objects=[self.object_model],
+        )
+        configure_fast_rendering(self.model)
+        option = self.model.root.find("option")
+        option.set("timestep", f"{self.model_timestep_s:g}")
+
+    def _set_camera_fovy(self, robot_model) -> None:
+        for camera in robot_model.worldbody.iter("camera"):
+            if camera.get("name") == EYE_IN_HAND_CAMERA:
+                camera.set("fovy", f"{self.camera_fovy_deg:g}")
+                # Beside the gripper and below its base (the hand frame's +z points down the
+                # approach axis), so the base does not fill the bottom of the view.
+                camera.set("pos", " ".join(f"{v:g}" for v in CAMERA_POS_IN_HAND_M))
+                return
+        raise CnvaeError(f"robot model has no camera {EYE_IN_HAND_CAMERA!r}")
+
+    def _create_camera_sensors(self, cam_name, cam_w, cam_h, cam_d, cam_segs, modality="image"):
+        sensors, names = super()._create_camera_sensors(cam_name, cam_w, cam_h, cam_d, cam_segs, modality)
+        if cam_name == EYE_IN_HAND_CAMERA:
+            sensors = [self._render_without_hidden_group(s) for s in sensors]
+        return sensors, names
+
+    def _render_without_hidden_group(self, camera_sensor):
+        """Wrap a camera sensor so the geoms the downward camera never sees are skipped."""
+
+        def wrapped(obs_cache):
+            context = self.sim._render_context_offscreen
+            previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
+            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
+            try:
+                return camera_sensor(obs_cache)
+            finally:
+                context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
+
+        wrapped.__name__ = camera_sensor.__name__
+        wrapped.__modality__ = camera_sensor.__modality__
+        return wrapped
+
+    def _initialize_sim(self, xml_string=None) -> None:
+        super()._initialize_sim(xml_string)
+        # robosuite sets the time step from its macro; ours is a task parameter.
+        self.sim.model.opt.timestep = self.model_timestep_s
+        self.model_timestep = self.model_timestep_s
+
+    def _setup_references(self) -> None:
+        super()._setup_references()
+        self.object_body_id = self.sim.model.body_name2id(self.object_model.root_body)
+        self.object_joint = self.object_model.joints[0]
+        robot = self.robots[0]
+        self.grip_site_id = robot.eef_site_id["right"]
+        self.arm_qpos_indexes = np.array(robot._ref_joint_pos_indexes)
+        self.arm_dof_indexes = np.array(robot._ref_joint_vel_indexes)
+        self.table_top_z = float(self.table_offset[2])
+
+    # --- observables -----------------------------------------------------------------------------
+    def _setup_observables(self) -> dict:
+        observables = super()._setup_observables()
+        if self.use_object_obs:
+
+            @sensor(modality="object")
+            def object_rel_xy(obs_cache):
+                return self.object_rel_xy()
+
+            @sensor(modality="object")
+            def pregrasp_error_m(obs_cache):
+                return np.array([self.pregrasp_error_m()])
+
+            for s in (object_rel_xy, pregrasp_error_m):
+                observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+        return observables
+
+    def _update_observables(self, force: bool = False) -> None:
+        # robosuite samples observables at the first physics substep of each control step, so an
+        # image would show the state before the action took effect and cost a render per step
+        # anyway. We sample once, at the end of the control step (see _post_action).
+        if force:
+            super()._update_observables(force=True)
+
+    def _post_action(self, action):
+        mujoco.mj_kinematics(self.sim.model._model, self.sim.data._data)
+        super()._update_observables(force=True)
+        reward, done, info = super()._post_action(action)
+        info.update(self.task_info())
+        return reward, done, info
+
+    # --- state queries ------------------------------------------------------------------------------
+    def grip_site_pos(self) -> np.ndarray:
+        """World position (m) of the gripper's pre-grasp point (the grip site)."""
+        return np.array(self.sim.data.site_xpos[self.grip_site_id])
+
+    def object_pos(self) -> np.ndarray:
+        """World position (m) of the object's origin (bottom centre)."""
+        return np.array(self.sim.data.body_xpos[self.object_body_id])
+
+    def object_rel_xy(self) -> np.ndarray:
+        """Object xy relative to the pre-grasp point (m); zero at the target place in the view."""
+        return self.object_pos()[:2] - self.grip_site_pos()[:2]
+
+    def pregrasp_error_m(self) -> float:
+        """True planar distance (m) between the pre-grasp point and the object."""
+        return float(np.linalg.norm(self.object_rel_xy()))
+
+    def task_info(self) -> dict[str, Any]:
+        """What ``info`` reports each step."""
+        return {
+            "pregrasp_error_m": self.pregrasp_error_m(),
+            "object_rel_xy": self.object_rel_xy(),
+            "eef_xy": self.grip_site_pos()[:2],
+            "object_name": self.object_name,
+            "success": self._check_success(),
+        }
+
+    @property
+    def controller(self) -> PlanarXYController:
+        """The robot's composite controller."""
+        return self.robots[0].composite_controller
+
+    # --- reset ------------------------------------------------------------------------------------------
+    def reset(self, start_offset_xy_m: Sequence[float] | None = None):
+        """Reset; the object starts at ``start_offset_xy_m`` from the target place (else sampled)."""
+        self._pending_start_offset = None if start_offset_xy_m is None else np.asarray(start_offset_xy_m, float)
+        return super().reset()
+
+    def sample_start_offset(self, rng: np.random.Generator, max_tries: int = 1000) -> np.ndarray:
+        """A start offset (m): uniform over the annulus start_radius_m, kept only if fully in view."""
+        low, high = self.start_radius_m
+        for _ in range(max_tries):
+            radius = np.sqrt(rng.uniform(low**2, high**2))
+            angle = rng.uniform(0.0, 2.0 * np.pi)
+            offset = np.array([radius * np.cos(angle), radius * np.sin(angle)])
+            if self.object_in_view(offset):
+                return offset
+        raise CnvaeError(
+            f"object {self.object_name!r} never fits fully in view at start_radius_m={self.start_radius_m}; "
+            "use a smaller start radius or a wider camera_fovy_deg"
+        )
+
+    def object_in_view(self, offset_xy_m: Sequence[float], margin_px: float = 1.0) -> bool:
+        """Whether the object's bounding box at this offset from the home pose projects fully into the image.
+
+        The camera is rigid on the hand, so a gripper displacement d shows the same image as an
+        object displacement -d: this also tells whether a random-walk step keeps the object in view.
+        """
+        half_x, half_y = self.object_geometry.half_extents_xy_m
+        radius = float(np.hypot(half_x, half_y))  # any yaw
+        corners = np.array([[sx * radius, sy * radius, z] for sx in (-1, 1) for sy in (-1, 1)
+                            for z in (0.0, self.object_geometry.height_m)])
+        corners[:, :2] += self.home_pos_world[:2] + np.asarray(offset_xy_m, float)
+        corners[:, 2] += self.table_top_z
+        cam_pos, cam_rot = self._home_camera_pose
+        local = (corners - cam_pos) @ cam_rot  # camera frame: looks along -z
+        depth = -local[:, 2]
+        if np.any(depth <= 1e-3):
+            return False
+        height, width = int(self.camera_heights[0]), int(self.camera_widths[0])
+        focal_px = 0.5 * height / np.tan(np.deg2rad(self.camera_fovy_deg) / 2)
+        u = focal_px * local[:, 0] / depth
+        v = focal_px * local[:, 1] / depth
+        return bool(np.all(np.abs(u) <= width / 2 - margin_px) and np.all(np.abs(v) <= height / 2 - margin_px))
+
+    def _reset_internal(self) -> None:
+        super()._reset_internal()
+        self._go_home()
+        if self._pending_start_offset is not None:
+            offset = self._pending_start_offset
+        elif self.fixed_start_offset_xy_m is not None:
+            offset = self.fixed_start_offset_xy_m
+        else:
+            offset = self.sample_start_offset(self.rng)
+        self.start_offset_xy_m = np.asarray(offset, float).copy()
+        self.place_object(self.home_pos_world[:2] + self.start_offset_xy_m)
+
+    def _go_home(self) -> None:
+        """Put the arm at the home pose and latch it as the controller's target."""
+        model, data = self.sim.model._model, self.sim.data._data
+        key = (self.working_height_m, self.robots[0].gripper_type["right"], tuple(self.table_offset))
+        if key not in _HOME_QPOS_CACHE:
+            mujoco.mj_kinematics(model, data)
+            rotation = straight_down_rotation(data.site_xmat[self.grip_site_id])
+            target = np.array([self.table_offset[0], self.table_offset[1], self.table_top_z + self.working_height_m])
+            _HOME_QPOS_CACHE[key] = solve_site_pose(
+                model, data, self.grip_site_id, self.arm_qpos_indexes, self.arm_dof_indexes, target, rotation
+            )
+        data.qpos[self.arm_qpos_indexes] = _HOME_QPOS_CACHE[key]
+        data.qvel[self.arm_dof_indexes] = 0.0
+        self.robots[0].init_qpos = _HOME_QPOS_CACHE[key]
+        mujoco.mj_forward(model, data)
+        self.home_pos_world = np.array(data.site_xpos[self.grip_site_id])
+        self.home_rot_world = np.array(data.site_xmat[self.grip_site_id]).reshape(3, 3)
+        camera_id = self.sim.model.camera_name2id(EYE_IN_HAND_CAMERA)
+        self._home_camera_pose = (np.array(data.cam_xpos[camera_id]), np.array(data.cam_xmat[camera_id]).reshape(3, 3))
+        self.controller.reset()
+        self.controller.latch(self.home_pos_world, self.home_rot_world)
+
+    def place_object(self, xy_world: np.ndarray) -> None:
+        """Stand the object upright on the table at ``xy_world`` (m), at rest."""
+        z = self.table_top_z + self.object_geometry.bottom_offset_m + 0.001
+        quat_wxyz = self._object_quat()
+        self.sim.data.set_joint_qpos(self.object_joint, np.concatenate([xy_world, [z], quat_wxyz]))
+        self.sim.data.set_joint_qvel(self.object_joint, np.zeros(6))
+        self.sim.forward()
+
+    def _object_quat(self) -> np.ndarray:
+        """Yaw the object so its narrow side lies across the fingers' closing direction."""
+        closing = self._finger_closing_axis_xy()
+        half = self.object_geometry.half_extents_xy_m
+        narrow_local = np.array([1.0, 0.0]) if half[0] <= half[1] else np.array([0.0, 1.0])
+        yaw = np.arctan2(closing[1], closing[0]) - np.arctan2(narrow_local[1], narrow_local[0])
+        return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
+
+    def _finger_closing_axis_xy(self) -> np.ndarray:
+        gripper = self.robots[0].gripper["right"]
+        left = self.sim.data.get_geom_xpos(gripper.important_geoms["left_fingerpad"][0])
+        right = self.sim.data.get_geom_xpos(gripper.important_geoms["right_fingerpad"][0])
+        axis = np.asarray(left[:2] - right[:2], dtype=float)
+        return axis / max(np.linalg.norm(axis), 1e-9)
+
+    # --- physics without an env step ----------------------------------------------------------------
+    def advance(self, n_control_steps: int) -> None:
+        """Run the controller towards its current targets for n control steps (no horizon, no obs)."""
+        zero = np.zeros(self.action_dim)
+        for _ in range(int(n_control_steps)):
+            policy_step = True
+            for _ in range(int(round(self.control_timestep / self.model_timestep))):
+                self.sim.step1() if self.lite_physics else self.sim.forward()
+                self.robots[0].control(zero, policy_step=policy_step)
+                self.sim.step2() if self.lite_physics else self.sim.step()
+                policy_step = False
+            self.cur_time += self.control_timestep
+        self.sim.forward()
+
+    def episode_meta(self) -> dict[str, Any]:
+        """The env arguments a data set or results file records."""
+        return {
+            "env_name": type(self).__name__,
+            "object": self.object_name,
+            "working_height_m": self.working_height_m,
+            "camera_fovy_deg": self.camera_fovy_deg,
+            "control_freq": self.control_freq,
+            "model_timestep_s": self.model_timestep_s,
+            "max_step_m": self.controller.max_step_m,
+            "gripper": self.robots[0].gripper_type["right"],
+            "camera_size": [int(self.camera_heights[0]), int(self.camera_widths[0])],
+        }
+
+
+def env_args_json(env: PreGraspPositioning) -> str:
+    """The env's recorded arguments as JSON (robomimic's env_args attribute)."""
+    return json.dumps({"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()})

@@ -1,0 +1,109 @@
+"""The pre-grasp scene: a matte green table in a bare room, set up for cheap 64x64 renders.
+
+Rendering dominates every stage of the benchmark (shared/docs/robosuite_notes.md): the floor's
+planar reflection triples a render and MSAA costs about 16 ms in ``mjr_readPixels``. This module
+builds the table arena without either, and without the walls, legs and skybox that a downward
+eye-in-hand camera never sees.
+"""
+from __future__ import annotations
+
+import numpy as np
+from robosuite.models.arenas import TableArena
+from robosuite.models.base import MujocoXML
+
+TABLE_GREEN_RGBA = (0.18, 0.55, 0.22, 1.0)
+FLOOR_GREY_RGBA = (0.45, 0.45, 0.45, 1.0)
+
+
+class GreenTableArena(TableArena):
+    """robosuite's TableArena with a matte plain green top, a matte floor and nothing else."""
+
+    def __init__(
+        self,
+        table_full_size: tuple[float, float, float] = (0.8, 0.8, 0.05),
+        table_friction: tuple[float, float, float] = (1.0, 5e-3, 1e-4),
+        table_offset: tuple[float, float, float] = (0.0, 0.0, 0.8),
+    ) -> None:
+        super().__init__(
+            table_full_size=table_full_size,
+            table_friction=table_friction,
+            table_offset=np.array(table_offset),
+            has_legs=False,
+        )
+        self._strip_for_fast_rendering()
+
+    def _strip_for_fast_rendering(self) -> None:
+        asset = self.root.find("asset")
+        for element in list(asset):
+            if element.tag in ("texture", "material"):
+                asset.remove(element)
+        asset.append(_element("material", name="table_green", rgba=_fmt(TABLE_GREEN_RGBA),
+                              reflectance="0", specular="0", shininess="0"))
+        asset.append(_element("material", name="floor_matte", rgba=_fmt(FLOOR_GREY_RGBA),
+                              reflectance="0", specular="0", shininess="0"))
+        for geom in list(self.worldbody.iter("geom")):
+            name = geom.get("name", "")
+            if name.startswith("wall_"):
+                self.worldbody.remove(geom)
+            elif name == "floor":
+                geom.set("material", "floor_matte")
+            elif name == "table_visual":
+                geom.set("material", "table_green")
+        for leg in list(self.table_legs_visual):
+            parent = self.table_body
+            if leg in list(parent):
+                parent.remove(leg)
+        self.table_legs_visual = []
+
+
+# Visual geoms of the arm and its mount (about 150k mesh faces) sit behind or above the downward
+# eye-in-hand camera. They move to this geom group, which the eye-in-hand render switches off;
+# other cameras (front view, videos) still show them.
+HIDDEN_FROM_EYE_IN_HAND_GROUP = 2
+
+
+def hide_from_eye_in_hand(robot_model: MujocoXML, gripper_model: MujocoXML) -> None:
+    """Move the arm's and mount's visual geoms (group 1, not the gripper's) to the hidden group."""
+    gripper_geoms = set(gripper_model.worldbody.iter("geom"))
+    for geom in robot_model.worldbody.iter("geom"):
+        if geom.get("group") == "1" and geom not in gripper_geoms:
+            geom.set("group", str(HIDDEN_FROM_EYE_IN_HAND_GROUP))
+
+
+def use_low_poly_gripper_visuals(gripper_model: MujocoXML) -> None:
+    """Draw the gripper with its collision meshes: a tenth of the faces, the same silhouette at 64x64."""
+    mesh_names = {mesh.get("name") for mesh in gripper_model.asset.iter("mesh")}
+    for geom in gripper_model.worldbody.iter("geom"):
+        mesh = geom.get("mesh")
+        if mesh and mesh.endswith("_vis") and mesh[: -len("_vis")] in mesh_names:
+            geom.set("mesh", mesh[: -len("_vis")])
+
+
+def configure_fast_rendering(model: MujocoXML) -> None:
+    """Turn off MSAA and keep the offscreen buffer small in a merged task model."""
+    visual = model.root.find("visual")
+    if visual is None:
+        visual = _element("visual")
+        model.root.append(visual)
+    quality = visual.find("quality")
+    if quality is None:
+        quality = _element("quality")
+        visual.append(quality)
+    quality.set("offsamples", "0")
+    quality.set("shadowsize", "0")
+    global_ = visual.find("global")
+    if global_ is None:
+        global_ = _element("global")
+        visual.append(global_)
+    global_.set("offwidth", "640")
+    global_.set("offheight", "480")
+
+
+def _element(tag: str, **attrib: str):
+    import xml.etree.ElementTree as ET
+
+    return ET.Element(tag, attrib=attrib)
+
+
+def _fmt(values) -> str:
+    return " ".join(f"{v:g}" for v in values)
