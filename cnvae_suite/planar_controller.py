@@ -37,6 +37,9 @@ class PlanarXYController(CompositeController):
         self.target_pos_world: np.ndarray | None = None
         self.target_ori_world: np.ndarray | None = None
         self.gripper_command = GRIPPER_OPEN
+        # While holding, a policy step keeps the current targets: scripted phases (the grasp)
+        # move the targets themselves, whatever controller runs underneath.
+        self.holding = False
 
     # --- configuration -------------------------------------------------------------------------
     def _validate_composite_controller_specific_config(self) -> None:
@@ -88,6 +91,8 @@ class PlanarXYController(CompositeController):
 
     def set_goal(self, all_action: np.ndarray) -> None:
         """Move the xy target by the clipped action times max_step_m; z and orientation stay latched."""
+        if self.holding:
+            all_action = np.zeros(2)
         if self.target_pos_world is None:
             self._latch_current_pose()
         step_xy = np.clip(np.asarray(all_action, dtype=float)[:2], -1.0, 1.0) * self.max_step_m

@@ -179,6 +179,12 @@ class PreGraspPositioning(ManipulationEnv):
     def _check_success(self) -> bool:
         return bool(self.pregrasp_error_m() < self.success_threshold_m)
 
+    def _eye_in_hand_size(self) -> tuple[int, int]:
+        if EYE_IN_HAND_CAMERA in self.camera_names:
+            index = self.camera_names.index(EYE_IN_HAND_CAMERA)
+            return int(self.camera_heights[index]), int(self.camera_widths[index])
+        return tuple(self.controller.world_model.image_size) if hasattr(self.controller, "world_model") else (64, 64)
+
     # --- model ---------------------------------------------------------------------------------------
     def _load_model(self) -> None:
         from cnvae_suite.assets import resolve_ycb_root
@@ -192,7 +198,8 @@ class PreGraspPositioning(ManipulationEnv):
         self._set_camera_fovy(robot.robot_model)
         use_low_poly_gripper_visuals(robot.gripper["right"])
         hide_from_eye_in_hand(robot.robot_model, robot.gripper["right"])
-        ycb_root = resolve_ycb_root(self.ycb_root) if self.object_spec.needs_ycb else None
+        needs_ycb = any(str(getattr(self.object_spec, f) or "").startswith("ycb:") for f in ("mesh", "texture"))
+        ycb_root = resolve_ycb_root(self.ycb_root) if needs_ycb else None
         self.object_model = build_object_model(self.object_spec, ycb_root, name="object")
         self.object_geometry = self.object_model.geometry
         self.model = ManipulationTask(
@@ -308,6 +315,7 @@ class PreGraspPositioning(ManipulationEnv):
             "eef_xy": self.grip_site_pos()[:2],
             "object_name": self.object_name,
             "success": self._check_success(),
+            **({"cnvae": dict(self.controller.last_info)} if hasattr(self.controller, "last_info") else {}),
         }
 
     @property
@@ -341,8 +349,7 @@ class PreGraspPositioning(ManipulationEnv):
         The camera is rigid on the hand, so a gripper displacement d shows the same image as an
         object displacement -d: this also tells whether a random-walk step keeps the object in view.
         """
-        half_x, half_y = self.object_geometry.half_extents_xy_m
-        radius = float(np.hypot(half_x, half_y))  # any yaw
+        radius = float(self.object_geometry.horizontal_radius_m)  # whatever the yaw
         corners = np.array([[sx * radius, sy * radius, z] for sx in (-1, 1) for sy in (-1, 1)
                             for z in (0.0, self.object_geometry.height_m)])
         corners[:, :2] += self.home_pos_world[:2] + np.asarray(offset_xy_m, float)
@@ -391,6 +398,8 @@ class PreGraspPositioning(ManipulationEnv):
         self._home_camera_pose = (np.array(data.cam_xpos[camera_id]), np.array(data.cam_xmat[camera_id]).reshape(3, 3))
         self.controller.reset()
         self.controller.latch(self.home_pos_world, self.home_rot_world)
+        if hasattr(self.controller, "set_task_object"):  # a learned controller (CNVAE): condition it
+            self.controller.set_task_object(self.object_name, self.object_spec.similar_to, self._eye_in_hand_size())
 
     def place_object(self, xy_world: np.ndarray) -> None:
         """Stand the object upright on the table at ``xy_world`` (m), at rest."""
@@ -401,11 +410,9 @@ class PreGraspPositioning(ManipulationEnv):
         self.sim.forward()
 
     def _object_quat(self) -> np.ndarray:
-        """Yaw the object so its narrow side lies across the fingers' closing direction."""
+        """Yaw the object so its x axis (its grasp axis, see ObjectGeometry) lies along the fingers' closing direction."""
         closing = self._finger_closing_axis_xy()
-        half = self.object_geometry.half_extents_xy_m
-        narrow_local = np.array([1.0, 0.0]) if half[0] <= half[1] else np.array([0.0, 1.0])
-        yaw = np.arctan2(closing[1], closing[0]) - np.arctan2(narrow_local[1], narrow_local[0])
+        yaw = np.arctan2(closing[1], closing[0])
         return np.array([np.cos(yaw / 2), 0.0, 0.0, np.sin(yaw / 2)])
 
     def _finger_closing_axis_xy(self) -> np.ndarray:
@@ -419,6 +426,13 @@ class PreGraspPositioning(ManipulationEnv):
     def advance(self, n_control_steps: int) -> None:
         """Run the controller towards its current targets for n control steps (no horizon, no obs)."""
         zero = np.zeros(self.action_dim)
+        self.controller.holding = True
+        try:
+            self._advance(zero, n_control_steps)
+        finally:
+            self.controller.holding = False
+
+    def _advance(self, zero: np.ndarray, n_control_steps: int) -> None:
         for _ in range(int(n_control_steps)):
             policy_step = True
             for _ in range(int(round(self.control_timestep / self.model_timestep))):
@@ -442,6 +456,14 @@ class PreGraspPositioning(ManipulationEnv):
             "gripper": self.robots[0].gripper_type["right"],
             "camera_size": [int(self.camera_heights[0]), int(self.camera_widths[0])],
         }
+
+
+def eye_in_hand_image(obs: dict) -> np.ndarray:
+    """The eye-in-hand image of an observation, top row first, whatever robosuite's image convention."""
+    import robosuite.macros as macros
+
+    image = obs[f"{EYE_IN_HAND_CAMERA}_image"]
+    return image[::-1].copy() if macros.IMAGE_CONVENTION == "opengl" else image
 
 
 def env_args_json(env: PreGraspPositioning) -> str:

@@ -1,0 +1,181 @@
+"""The CNVAE controller: image -> latent -> u = Kp W (x_goal - x), the paper's Eq. (5)-(6).
+
+Three ways in, one core (:class:`LatentPController`):
+- the robosuite composite controller ``CNVAE`` (select it with ``controllers/cnvae.json``): it
+  renders the eye-in-hand camera once per policy step itself, so the env then expects an
+  EMPTY action (``np.zeros(0)``) and reports ``info["cnvae"]`` (latent, goal_latent, u);
+- :class:`CNVAEPolicy`, a plain ``obs -> action`` policy for the default PLANAR_XY controller;
+- the core itself, ``LatentPController.act(image)``, for users with their own loop.
+
+W (action x latent) is the least-squares map from latent displacement to action stored in the
+checkpoint: the ELBO fixes neither the latent axes' order nor their signs, so no hand-set flips.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from robosuite.controllers.composite.composite_controller import register_composite_controller
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.planar_controller import PlanarXYController
+
+
+@dataclass
+class ControllerSettings:
+    """The CNVAE controller's parameters (the JSON's composite_controller_specific_configs)."""
+
+    checkpoint: str
+    kp: float = 0.8  # proportional gain on W (x_goal - x), in action units
+    stop_tolerance: float = 0.02  # stop when |u| (action units) falls below this
+    condition: str | None = None  # None: the task's object (an unseen object's similar_to)
+    camera: str = "robot0_eye_in_hand"
+
+    @classmethod
+    def from_dict(cls, raw: dict[str, Any]) -> "ControllerSettings":
+        allowed = set(cls.__dataclass_fields__)
+        unknown = sorted(set(raw) - allowed - {"max_step_m"})
+        if unknown:
+            raise CnvaeError(f"CNVAE config has unknown keys {unknown}; allowed: {sorted(allowed | {'max_step_m'})}")
+        if "checkpoint" not in raw:
+            raise CnvaeError("CNVAE config needs 'checkpoint' (path to a trained model) in composite_controller_specific_configs")
+        settings = cls(**{k: v for k, v in raw.items() if k in allowed})
+        if not settings.kp > 0:
+            raise CnvaeError(f"CNVAE kp={settings.kp} must be > 0")
+        if not settings.stop_tolerance >= 0:
+            raise CnvaeError(f"CNVAE stop_tolerance={settings.stop_tolerance} must be >= 0")
+        return settings
+
+
+class LatentPController:
+    """Proportional control in the learned latent space for one condition."""
+
+    def __init__(self, world_model, condition: str, kp: float, stop_tolerance: float) -> None:
+        self.world_model = world_model
+        self.kp = float(kp)
+        self.stop_tolerance = float(stop_tolerance)
+        self.condition = condition
+        self.set_condition(condition)
+
+    def set_condition(self, condition: str) -> None:
+        """Use this known object's condition (and its goal latent)."""
+        self.goal_latent = np.asarray(self.world_model.goal_latent(condition), dtype=float)
+        self.condition = condition
+
+    def act(self, image_uint8: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+        """One control step: action in [-1, 1]^2 and what it was computed from."""
+        latent = self.world_model.encode_mean(image_uint8[None], [self.condition])[0]
+        u = self.kp * (np.asarray(self.world_model.latent_to_action) @ (self.goal_latent - latent))
+        stopped = bool(np.linalg.norm(u) < self.stop_tolerance)
+        action = np.zeros_like(u) if stopped else np.clip(u, -1.0, 1.0)
+        return action, {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped}
+
+
+def load_latent_controller(settings: ControllerSettings, condition: str) -> LatentPController:
+    """Load the checkpoint named by the settings, or fail with one line."""
+    from cnvae_suite.training import load_world_model
+
+    path = Path(settings.checkpoint).expanduser()
+    if not path.is_file():
+        raise CnvaeError(f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` or run `cnvae-suite benchmark`")
+    return LatentPController(load_world_model(path), condition, settings.kp, settings.stop_tolerance)
+
+
+class CNVAEPolicy:
+    """``obs -> action`` for a PreGrasp env with the PLANAR_XY controller."""
+
+    def __init__(self, core: LatentPController, name: str = "cnvae") -> None:
+        self.core = core
+        self.name = name
+        self.last_info: dict[str, Any] = {}
+
+    def reset(self) -> None:
+        self.last_info = {}
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
+
+        action, self.last_info = self.core.act(eye_in_hand_image(obs))
+        return action
+
+    def done(self, obs: dict) -> bool:
+        return bool(self.last_info.get("stopped", False))
+
+
+@register_composite_controller
+class CNVAEController(PlanarXYController):
+    """Composite controller: renders, encodes, and moves the PLANAR_XY target by u each policy step."""
+
+    name = "CNVAE"
+
+    def __init__(self, sim, robot_model, grippers):
+        super().__init__(sim, robot_model, grippers)
+        self.settings: ControllerSettings | None = None
+        self.core: LatentPController | None = None
+        self.last_info: dict[str, Any] = {}
+        self._condition_override: str | None = None
+
+    def _validate_composite_controller_specific_config(self) -> None:
+        super()._validate_composite_controller_specific_config()
+        self.settings = ControllerSettings.from_dict(dict(self.composite_controller_specific_config or {}))
+        self._condition_override = self.settings.condition
+        from cnvae_suite.training import load_world_model
+
+        path = Path(self.settings.checkpoint).expanduser()
+        if not path.is_file():
+            raise CnvaeError(
+                f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` "
+                "or run `cnvae-suite benchmark`"
+            )
+        self.world_model = load_world_model(path)
+        self.core = None
+
+    @property
+    def action_limits(self) -> tuple[np.ndarray, np.ndarray]:
+        return np.zeros(0), np.zeros(0)
+
+    def setup_action_split_idx(self) -> None:
+        super().setup_action_split_idx()
+        self._action_split_indexes[self.arm] = (0, 0)
+
+    def set_task_object(self, object_name: str, similar_to: str | None, image_size: tuple[int, int]) -> None:
+        """Called by the task: condition on its object (or the override), and check the camera size."""
+        if tuple(image_size) != tuple(self.world_model.image_size):
+            raise CnvaeError(
+                f"camera image size {tuple(image_size)} does not match the checkpoint's "
+                f"{tuple(self.world_model.image_size)}; set camera_heights/camera_widths to match"
+            )
+        condition = self._condition_override or similar_to or object_name
+        self.core = LatentPController(self.world_model, condition, self.settings.kp, self.settings.stop_tolerance)
+
+    def set_condition(self, condition: str) -> None:
+        """Condition on another known object (e.g. for an unseen object)."""
+        self._condition_override = condition
+        if self.core is not None:
+            self.core.set_condition(condition)
+
+    def set_goal(self, all_action: np.ndarray) -> None:
+        if self.holding:
+            super().set_goal(np.zeros(2))
+            return
+        if self.core is None:
+            raise CnvaeError("CNVAE controller has no condition; use it inside a PreGrasp task")
+        action, self.last_info = self.core.act(self._render_eye_in_hand())
+        super().set_goal(action)
+
+    def _render_eye_in_hand(self) -> np.ndarray:
+        from cnvae_suite.scene import HIDDEN_FROM_EYE_IN_HAND_GROUP
+
+        context = getattr(self.sim, "_render_context_offscreen", None)
+        if context is None:
+            raise CnvaeError("the CNVAE controller needs an offscreen renderer: make the env with has_offscreen_renderer=True")
+        height, width = self.world_model.image_size
+        previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
+        context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
+        try:
+            image = self.sim.render(camera_name=self.settings.camera, width=width, height=height)
+        finally:
+            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
+        return np.ascontiguousarray(image[::-1])  # MuJoCo reads pixels bottom row first

@@ -1,0 +1,165 @@
+"""Random-walk data collection: per object, episodes that start at the target view and wander.
+
+Each episode starts with the object at the target place in the view (the pre-grasp pose), then
+takes bounded random xy actions that keep the object fully in view and within ``walk_radius_m``
+of the target, so the data covers the positioning task's start distribution. Every episode is
+determined by its own seed (derived from the run seed, the object and the episode index), so an
+interrupted run resumes without redoing, duplicating or changing any episode: finished episodes
+are kept as atomic per-episode shards beside the output, and the HDF5 file is assembled from
+them at the end.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from cnvae_suite.dataset import Episode, write_dataset
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import atomic_path
+
+
+@dataclass(frozen=True)
+class CollectionConfig:
+    """Sizes and random-walk parameters of one collection run."""
+
+    objects: tuple[str, ...]  # names; their order is the condition (one-hot) order
+    episodes_per_object: int = 30  # the paper's real-robot data: 30 episodes x 15 images
+    steps_per_episode: int = 15  # images per episode
+    seed: int = 0
+    image_size: int = 64
+    walk_radius_m: float = 0.13  # stay within this of the target: covers the test starts (<= 0.12 m)
+    action_persistence: float = 0.5  # AR(1) coefficient of successive actions: smoother, wider walks
+    action_scale: float = 0.7  # std of the normalised action noise
+    objects_file: tuple[str, ...] = ()
+    ycb_root: str | None = None
+
+    def validate(self) -> None:
+        if not self.objects:
+            raise CnvaeError("no objects to collect; pass at least one object name")
+        if self.episodes_per_object < 1:
+            raise CnvaeError(f"episodes_per_object={self.episodes_per_object} must be >= 1")
+        if self.steps_per_episode < 2:
+            raise CnvaeError(f"steps_per_episode={self.steps_per_episode} must be >= 2 (one transition)")
+        if self.image_size not in (32, 48, 64, 96, 128):
+            raise CnvaeError(f"image_size={self.image_size} is not supported; allowed: 32, 48, 64, 96, 128")
+
+
+def episode_seed(run_seed: int, object_name: str, episode_index: int) -> int:
+    """A stable per-episode seed (independent of which other episodes or objects are collected)."""
+    digest = hashlib.sha256(f"{run_seed}/{object_name}/{episode_index}".encode()).digest()
+    return int.from_bytes(digest[:4], "little")
+
+
+def make_collection_env(object_name: str, config: CollectionConfig):
+    """The positioning env that the collector (and the trials) use for one object."""
+    from cnvae_suite.envs import PreGraspPositioning
+
+    return PreGraspPositioning(
+        object=object_name,
+        objects_file=list(config.objects_file) or None,
+        ycb_root=config.ycb_root,
+        camera_heights=config.image_size,
+        camera_widths=config.image_size,
+        start_offset_xy_m=(0.0, 0.0),
+        ignore_done=True,
+    )
+
+
+def random_walk_episode(env, rng: np.random.Generator, config: CollectionConfig) -> dict[str, np.ndarray]:
+    """Run one random walk from the target view; arrays for one Episode (without ids)."""
+    from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
+
+    steps = config.steps_per_episode
+    obs = env.reset(start_offset_xy_m=(0.0, 0.0))
+    max_step_m = env.controller.max_step_m
+    images, actions, eef_xy, object_rel_xy = [], [], [], []
+    previous = np.zeros(2)
+    for t in range(steps):
+        images.append(eye_in_hand_image(obs))
+        eef_xy.append(env.grip_site_pos()[:2])
+        object_rel_xy.append(env.object_rel_xy())
+        if t == steps - 1:
+            actions.append(np.zeros(2))
+            break
+        target_rel = env.object_pos()[:2] - env.controller.target_pos_world[:2]
+        action = _next_action(env, rng, previous, target_rel, max_step_m, config)
+        actions.append(action)
+        previous = action
+        obs, _, _, _ = env.step(action)
+    return {
+        "images": np.stack(images).astype(np.uint8),
+        "actions": np.stack(actions).astype(np.float32),
+        "eef_xy": np.stack(eef_xy).astype(np.float32),
+        "object_rel_xy": np.stack(object_rel_xy).astype(np.float32),
+    }
+
+
+def _next_action(env, rng, previous, target_rel, max_step_m, config, tries: int = 30) -> np.ndarray:
+    """An AR(1) random action whose commanded target keeps the object in view and near the target."""
+    rho = config.action_persistence
+    for _ in range(tries):
+        noise = rng.normal(0.0, config.action_scale, size=2)
+        action = np.clip(rho * previous + np.sqrt(1 - rho**2) * noise, -1.0, 1.0)
+        rel_after = target_rel - action * max_step_m  # the object moves opposite to the gripper
+        if np.linalg.norm(rel_after) <= config.walk_radius_m and env.object_in_view(rel_after):
+            return action
+        previous = -previous  # bounce off the boundary
+    # Fall back to heading home: always allowed.
+    return np.clip(target_rel / max_step_m * 0.5, -1.0, 1.0)
+
+
+def shard_dir_for(out_path: Path) -> Path:
+    """Where finished episodes of an unfinished run are kept (beside the output, never in git)."""
+    return out_path.with_name(out_path.name + ".parts")
+
+
+def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: bool = True) -> Path:
+    """Collect all episodes (resuming from shards) and write the HDF5 data set atomically."""
+    config.validate()
+    out = Path(out_path)
+    shards = shard_dir_for(out)
+    shards.mkdir(parents=True, exist_ok=True)
+    total = len(config.objects) * config.episodes_per_object
+    bar = tqdm(total=total, desc="collect", unit="episode", disable=not progress)
+    episodes: list[Episode] = []
+    env_args: dict = {}
+    for object_id, object_name in enumerate(config.objects):
+        env = None
+        for index in range(config.episodes_per_object):
+            seed = episode_seed(config.seed, object_name, index)
+            shard = shards / f"{object_name}__{index:04d}__{seed}.npz"
+            if not shard.exists():
+                if env is None:
+                    env = make_collection_env(object_name, config)
+                arrays = random_walk_episode(env, np.random.default_rng(seed), config)
+                with atomic_path(shard) as tmp:
+                    with open(tmp, "wb") as handle:
+                        np.savez(handle, **arrays)
+            with np.load(shard) as data:
+                arrays = {key: data[key] for key in data.files}
+            episodes.append(Episode(object_id=object_id, episode_seed=seed, **arrays))
+            bar.update(1)
+        if env is not None:
+            env_args = {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
+            env.close()
+    bar.close()
+    if not env_args:
+        env_args = {"env_name": "PreGraspPositioning", "type": 1, "env_kwargs": {"resumed_from_shards": True}}
+    env_args["collection"] = {
+        "episodes_per_object": config.episodes_per_object,
+        "steps_per_episode": config.steps_per_episode,
+        "walk_radius_m": config.walk_radius_m,
+        "action_persistence": config.action_persistence,
+        "action_scale": config.action_scale,
+    }
+    write_dataset(out, episodes, list(config.objects), env_args, config.seed)
+    for shard in shards.glob("*.npz"):
+        shard.unlink()
+    shards.rmdir()
+    return out

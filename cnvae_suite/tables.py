@@ -1,0 +1,320 @@
+"""The paper's result tables (II: positioning, III: grasping) built from trial rows, and their files.
+
+Input rows are those of `trials.run_trials` / `TrialStore.rows()`: each has at least method,
+trial_id, task, object_name, object_set, condition, success (bool) and final_error_m (metres).
+Cells are strings laid out as in the paper ("50/50", "1.30 ± 0.00"); Wilson 95% intervals of the
+success rates follow the paper's columns.
+"""
+from __future__ import annotations
+
+import datetime as dt
+import importlib.metadata
+import math
+import numbers
+import os
+import platform
+import shlex
+import subprocess
+from collections import defaultdict
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import pandas as pd
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
+from cnvae_suite.trials import wilson_interval
+
+DEFAULT_METHOD_TITLES = {
+    "nvae": "NewtonianVAE",
+    "cnvae": "Conditional NewtonianVAE (Proposed)",
+    "oracle": "Oracle (true state)",
+}
+REQUIRED_ROW_FIELDS = ("method", "trial_id", "task", "object_name", "object_set", "condition", "success", "final_error_m")
+SUCCESSES = "Successes"
+ERROR_MM = "Error (x10^-3 m)"
+CI95 = "Success 95% CI"
+VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
+
+Rows = Iterable[Mapping[str, Any]]
+Cell = list[Mapping[str, Any]]
+
+
+def positioning_table(
+    rows: Rows,
+    methods: Sequence[str],
+    display_names: Mapping[str, str],
+    object_order: Sequence[str],
+    method_titles: Mapping[str, str] | None = None,
+) -> pd.DataFrame:
+    """Table II: one row per object, then "Total".
+
+    Per method, "<title>: Successes" ("#/50") and "<title>: Error (x10^-3 m)" (mean ± std in mm over
+    successful trials, population std, "-" without successes); then "<title>: Success 95% CI".
+    """
+    rows = _valid(rows)
+    titles = _titles(methods, method_titles)
+    cells = _cells(rows, "positioning", methods, None, object_order, "object_order")
+    table: list[dict[str, str]] = []
+    for name in object_order:
+        line = {"Object": _display(name, display_names)}
+        for method in methods:
+            line[f"{titles[method]}: {SUCCESSES}"] = _count(cells[method, name])
+            line[f"{titles[method]}: {ERROR_MM}"] = _error_mm(cells[method, name])
+        table.append(line)
+    total = {"Object": "Total"}
+    for method in methods:
+        pooled = [row for name in object_order for row in cells[method, name]]
+        total[f"{titles[method]}: {SUCCESSES}"] = _count(pooled)
+        total[f"{titles[method]}: {ERROR_MM}"] = _error_mm(pooled)
+    table.append(total)
+    for line, names in zip(table, [[n] for n in object_order] + [list(object_order)]):
+        for method in methods:
+            line[f"{titles[method]}: {CI95}"] = _ci([r for n in names for r in cells[method, n]])
+    return pd.DataFrame(table)
+
+
+def grasping_table(
+    rows: Rows,
+    display_names: Mapping[str, str],
+    object_order_known: Sequence[str],
+    object_order_unseen: Sequence[str],
+    methods: Sequence[str] = ("nvae", "cnvae", "oracle"),
+    methods_on_unseen: Sequence[str] | None = None,
+    method_titles: Mapping[str, str] | None = None,
+) -> pd.DataFrame:
+    """Table III: known objects, "Known total", unseen objects, "Unseen total", "Total".
+
+    Columns: Object, "<title>: Successes" per method ("#/20"; totals "166/200 (83.0%)"), with
+    "Condition" (display name of the object given as condition) just before the cnvae column (after
+    Object if cnvae is not shown), then "<title>: Success 95% CI" per method.
+    methods_on_unseen: the methods run on unseen objects (default: all). The paper ran NewtonianVAE
+    on known objects only; its unseen cells are then "-" and its Total counts the known trials.
+    """
+    rows = _valid(rows)
+    titles = _titles(methods, method_titles)
+    on_unseen = tuple(methods) if methods_on_unseen is None else tuple(methods_on_unseen)
+    stray = [m for m in on_unseen if m not in methods]
+    if stray:
+        raise CnvaeError(f"methods_on_unseen names {stray}, which are not among the table's methods {list(methods)}")
+    cells = _cells(rows, "grasping", methods, "known", object_order_known, "object_order_known")
+    cells.update(_cells(rows, "grasping", on_unseen, "unseen", object_order_unseen, "object_order_unseen"))
+    unexpected = sorted({(r["method"], r["object_name"]) for r in rows if r["task"] == "grasping"
+                         and r["object_set"] == "unseen" and r["method"] in methods and r["method"] not in on_unseen})
+    if unexpected:
+        raise CnvaeError(f"grasping rows of unseen objects for {_names(unexpected)} exist, but those methods are "
+                         f"not in methods_on_unseen {list(on_unseen)}; add them or drop the rows")
+
+    def line(label: str, names: Sequence[str], total: bool) -> dict[str, str]:
+        out = {"Object": label}
+        for method in methods:
+            group = [r for n in names for r in cells.get((method, n), [])]
+            out[f"{titles[method]}: {SUCCESSES}"] = _count(group, with_percent=total) if group else "-"
+        return out
+
+    table = []
+    for name in object_order_known:
+        table.append(line(_display(name, display_names), [name], total=False) | {"Condition": _condition(cells, methods, name, display_names)})
+    table.append(line("Known total", object_order_known, total=True) | {"Condition": ""})
+    for name in object_order_unseen:
+        table.append(line(_display(name, display_names), [name], total=False) | {"Condition": _condition(cells, on_unseen, name, display_names)})
+    if object_order_unseen:
+        table.append(line("Unseen total", object_order_unseen, total=True) | {"Condition": ""})
+    table.append(line("Total", [*object_order_known, *object_order_unseen], total=True) | {"Condition": ""})
+    for out, names in zip(table, _row_objects(object_order_known, object_order_unseen)):
+        for method in methods:
+            group = [r for n in names for r in cells.get((method, n), [])]
+            out[f"{titles[method]}: {CI95}"] = _ci(group) if group else "-"
+
+    columns = ["Object", *[f"{titles[m]}: {SUCCESSES}" for m in methods], *[f"{titles[m]}: {CI95}" for m in methods]]
+    columns.insert(1 + (list(methods).index("cnvae") if "cnvae" in methods else 0), "Condition")
+    return pd.DataFrame(table, columns=columns)
+
+
+def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar: Mapping[str, Any]) -> dict[str, Path]:
+    """Write `stem`.csv, `stem`.md and the `stem`.json sidecar (caller's dict + generation time), each atomically.
+
+    Returns {"csv": path, "md": path, "json": path}. The sidecar is written last, so its presence
+    means the table files beside it are complete.
+    """
+    if not isinstance(stem, str) or not stem or "/" in stem or os.sep in stem or stem.startswith("."):
+        raise CnvaeError(f"table stem is {stem!r}; expected a plain file name without folders, e.g. 'table2_positioning'")
+    out_dir = Path(out_dir)
+    paths = {kind: out_dir / f"{stem}.{kind}" for kind in ("csv", "md", "json")}
+    with atomic_path(paths["csv"]) as tmp:
+        df.to_csv(tmp, index=False)
+    write_text_atomic(paths["md"], df.to_markdown(index=False) + "\n")
+    write_json_atomic(paths["json"], {**dict(sidecar), "table": stem, "table_generated_utc": _utc_now()})
+    return paths
+
+
+def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """What produced a result: command line, git commit (+ dirty flag), package versions, UTC time.
+
+    The commit is "unknown" (and dirty None) when the package is not inside its git checkout.
+    Versions are None for packages that are not installed. `extra` entries are added last.
+    """
+    commit, dirty = _git_state(Path(__file__).resolve().parent.parent)
+    versions = {"python": platform.python_version()}
+    for package in VERSIONED_PACKAGES:
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "command": [str(part) for part in command],
+        "command_line": shlex.join(str(part) for part in command),
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "versions": versions,
+        "platform": platform.platform(),
+        "utc_time": _utc_now(),
+        **dict(extra or {}),
+    }
+
+
+# ----------------------------------------------------------------------------------------------
+# Grouping and checking rows
+
+
+def _valid(rows: Rows) -> list[Mapping[str, Any]]:
+    """The rows, each checked for the fields the tables need; no (method, trial_id) twice."""
+    checked = []
+    seen: set[tuple[Any, Any]] = set()
+    for row in rows:
+        missing = [f for f in REQUIRED_ROW_FIELDS if f not in row]
+        if missing:
+            raise CnvaeError(f"trial row {row.get('trial_id', '?')!r} lacks the fields {missing}; tables need {list(REQUIRED_ROW_FIELDS)}")
+        key = (row["method"], row["trial_id"])
+        if key in seen:
+            raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} appears twice in the rows; each trial counts once")
+        seen.add(key)
+        if not isinstance(row["success"], (bool, np.bool_)):
+            raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} has success={row['success']!r}; expected true or false")
+        error_m = row["final_error_m"]
+        if row["success"] and (not isinstance(error_m, numbers.Real) or isinstance(error_m, bool) or not math.isfinite(error_m)):
+            raise CnvaeError(f"successful trial {key[1]!r} of method {key[0]!r} has final_error_m={error_m!r}; expected a finite number of metres")
+        checked.append(row)
+    return checked
+
+
+def _cells(
+    rows: list[Mapping[str, Any]], task: str, methods: Sequence[str], object_set: str | None,
+    order: Sequence[str], order_arg: str,
+) -> dict[tuple[str, str], Cell]:
+    """Checked rows of `task` grouped by (method, object), for one object set (None: any).
+
+    CnvaeError if a method lacks an object, if rows exist for objects not in the order, or if the
+    methods ran different trials of an object (every method runs the identical manifest).
+    """
+    if not order and not any(r["task"] == task and r["object_set"] == object_set and r["method"] in methods for r in rows):
+        return {}  # e.g. a profile without unseen objects
+    if not methods:
+        raise CnvaeError("no methods requested; name at least one, e.g. ('nvae', 'cnvae')")
+    if len(set(order)) != len(order):
+        raise CnvaeError(f"{order_arg} lists an object twice: {list(order)}")
+    cells: dict[tuple[str, str], Cell] = defaultdict(list)
+    for row in rows:
+        if row["task"] == task and object_set in (None, row["object_set"]) and row["method"] in methods:
+            cells[row["method"], row["object_name"]].append(row)
+    missing = [(m, n) for m in methods for n in order if not cells.get((m, n))]
+    if missing:
+        raise CnvaeError(f"no {task} rows for {_names(missing)}; run those trials first (a table never shows made-up zeros)")
+    extra = sorted({n for (_, n) in cells if n not in order})
+    if extra:
+        raise CnvaeError(f"{task} rows of {object_set or 'any'} objects {extra} are not in {order_arg} {list(order)}; add them or drop the rows")
+    for name in order:
+        trial_sets = {m: {r["trial_id"] for r in cells[m, name]} for m in methods}
+        reference = trial_sets[methods[0]]
+        for method, ids in trial_sets.items():
+            if ids != reference:
+                raise CnvaeError(
+                    f"methods ran different {task} trials of {name!r}: {methods[0]!r} has {len(reference)}, "
+                    f"{method!r} has {len(ids)} ({len(ids ^ reference)} differ); finish or rerun the unfinished method"
+                )
+    return dict(cells)
+
+
+def _condition(cells: Mapping[tuple[str, str], Cell], methods: Sequence[str], name: str, display_names: Mapping[str, str]) -> str:
+    conditions = {r["condition"] for m in methods for r in cells.get((m, name), [])}
+    if len(conditions) != 1:
+        raise CnvaeError(f"grasping trials of {name!r} were run under several conditions {sorted(conditions)}; expected one")
+    return _display(conditions.pop(), display_names)
+
+
+def _row_objects(known: Sequence[str], unseen: Sequence[str]) -> list[list[str]]:
+    """The objects behind each row of Table III, in row order."""
+    groups = [[n] for n in known] + [list(known)] + [[n] for n in unseen]
+    if unseen:
+        groups.append(list(unseen))
+    return groups + [[*known, *unseen]]
+
+
+# ----------------------------------------------------------------------------------------------
+# Cell formatting
+
+
+def _count(rows: Cell, with_percent: bool = False) -> str:
+    successes, n = sum(bool(r["success"]) for r in rows), len(rows)
+    return f"{successes}/{n} ({100 * successes / n:.1f}%)" if with_percent else f"{successes}/{n}"
+
+
+def _error_mm(rows: Cell) -> str:
+    errors_mm = np.array([1000.0 * float(r["final_error_m"]) for r in rows if r["success"]])
+    if errors_mm.size == 0:
+        return "-"
+    return f"{errors_mm.mean():.2f} ± {errors_mm.std():.2f}"  # population std, as for a whole set of trials
+
+
+def _ci(rows: Cell) -> str:
+    low, high = wilson_interval(sum(bool(r["success"]) for r in rows), len(rows))
+    return f"[{100 * low:.1f}%, {100 * high:.1f}%]"
+
+
+def _titles(methods: Sequence[str], method_titles: Mapping[str, str] | None) -> dict[str, str]:
+    if isinstance(methods, str):
+        raise CnvaeError(f"methods is the string {methods!r}; expected a list of method keys such as ['nvae', 'cnvae']")
+    if len(set(methods)) != len(methods):
+        raise CnvaeError(f"methods lists a method twice: {list(methods)}")
+    titles = {**DEFAULT_METHOD_TITLES, **dict(method_titles or {})}
+    return {m: titles.get(m, m) for m in methods}
+
+
+def _display(name: str, display_names: Mapping[str, str]) -> str:
+    """The paper's name of an object; unnamed ones read "tomato_soup_can" -> "Tomato soup can"."""
+    return display_names.get(name) or name.replace("_", " ").capitalize()
+
+
+def _names(pairs: Sequence[tuple[str, str]]) -> str:
+    shown = ", ".join(f"{m}/{n}" for m, n in pairs[:8])
+    return shown + (f" and {len(pairs) - 8} more" if len(pairs) > 8 else "")
+
+
+# ----------------------------------------------------------------------------------------------
+# Provenance
+
+
+def _utc_now() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _git_state(repo: Path) -> tuple[str, bool | None]:
+    """(HEAD commit, whether tracked files differ from it) of `repo`, or ("unknown", None)."""
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=20)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    # An installed copy may sit inside some other repository; its commit would say nothing about us.
+    if top is None or Path(top).resolve() != repo:
+        return "unknown", None
+    commit = git("rev-parse", "HEAD")
+    if commit is None:  # a checkout with no commit yet
+        return "unknown", None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return commit, None if status is None else bool(status)
