@@ -458,12 +458,17 @@ class PreGraspPositioning(ManipulationEnv):
         }
 
 
-def eye_in_hand_image(obs: dict) -> np.ndarray:
-    """The eye-in-hand image of an observation, top row first, whatever robosuite's image convention."""
+def camera_image(obs: dict, camera: str = EYE_IN_HAND_CAMERA) -> np.ndarray:
+    """A camera image of an observation, top row first, whatever robosuite's image convention."""
     import robosuite.macros as macros
 
-    image = obs[f"{EYE_IN_HAND_CAMERA}_image"]
+    image = obs[f"{camera}_image"]
     return image[::-1].copy() if macros.IMAGE_CONVENTION == "opengl" else image
+
+
+def eye_in_hand_image(obs: dict) -> np.ndarray:
+    """The eye-in-hand image of an observation, top row first."""
+    return camera_image(obs, EYE_IN_HAND_CAMERA)
 
 
 def env_args_json(env: PreGraspPositioning) -> str:

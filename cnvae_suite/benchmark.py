@@ -1,0 +1,247 @@
+"""The whole pipeline with one call: collect -> train -> Table I -> trials -> Tables II and III.
+
+Every stage skips what is already done (data set, finished checkpoints, finished trials), so a
+killed run resumes by rerunning the same command.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Sequence
+
+from cnvae_suite.errors import CnvaeError
+
+
+@dataclass(frozen=True)
+class Profile:
+    """Sizes of one benchmark run."""
+
+    name: str
+    known: tuple[str, ...] | None  # None: every known object of the specs
+    episodes_per_object: int
+    steps_per_episode: int
+    epochs: int
+    positioning_trials: int  # per known object (Table II)
+    grasping_trials: int  # per known and per unseen object (Table III)
+    max_steps: int = 60
+    table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
+
+
+PROFILES = {
+    "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 8, 15, 8, 3, 2, max_steps=40),
+    "paper": Profile("paper", None, 30, 15, 60, 50, 20),
+}
+
+
+@dataclass
+class BenchmarkOptions:
+    """Where and how to run."""
+
+    profile: str = "quick"
+    seed: int = 0
+    workers: int | None = None
+    runs_dir: str = "runs"
+    results_dir: str | None = None  # default: results/ for the paper profile, runs/<profile>/results otherwise
+    objects_file: tuple[str, ...] = ()
+    ycb_root: str | None = None
+    epochs: int | None = None
+    progress: bool = True
+    command: Sequence[str] = field(default_factory=list)
+
+
+def get_profile(name: str) -> Profile:
+    if name not in PROFILES:
+        raise CnvaeError(f"profile {name!r} is unknown; allowed: {', '.join(PROFILES)}")
+    return PROFILES[name]
+
+
+def run_benchmark(options: BenchmarkOptions) -> dict:
+    """Run every stage; returns the sidecar metadata (also written beside each table)."""
+    from cnvae_suite.object_specs import load_object_specs
+
+    profile = get_profile(options.profile)
+    if options.epochs is not None:
+        profile = replace(profile, epochs=options.epochs)
+    catalog = load_object_specs(options.objects_file)
+    known = tuple(profile.known or catalog.known)
+    for name in known:
+        catalog.get(name)
+    unseen = tuple(n for n in catalog.unseen if catalog[n].similar_to in known)
+    table1 = tuple(profile.table1_objects or catalog.table1)
+    run_dir = Path(options.runs_dir) / profile.name
+    results_dir = Path(options.results_dir or ("results" if profile.name == "paper" else run_dir / "results"))
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
+
+    data_path = run_dir / "data.hdf5"
+    timings["collect_s"] = _timed(lambda: _collect(data_path, known, profile, options))
+    models: dict[str, Path] = {}
+    t0 = time.perf_counter()
+    for model_name in ("nvae", "cnvae"):
+        models[model_name] = _train(run_dir / "models" / model_name, data_path, model_name, (), profile, options)
+        models[f"{model_name}_table1"] = _train(
+            run_dir / "models" / f"{model_name}_table1", data_path, model_name, table1, profile, options
+        )
+    timings["train_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    table1_df = _table1(models, data_path, table1, results_dir, options)
+    timings["table1_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    rows = _trials(run_dir, models, known, unseen, catalog, profile, options)
+    timings["trials_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - started
+    sidecar = _sidecar(options, profile, models, timings, known, unseen)
+    _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
+    t0 = time.perf_counter()
+    _media(rows, models, results_dir, known, options)
+    timings["media_s"] = time.perf_counter() - t0
+    return sidecar
+
+
+def _timed(fn) -> float:
+    t0 = time.perf_counter()
+    fn()
+    return time.perf_counter() - t0
+
+
+def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions) -> None:
+    from cnvae_suite.collection import CollectionConfig, collect
+    from cnvae_suite.dataset import load_dataset
+
+    if data_path.exists():
+        dataset = load_dataset(data_path)
+        if list(dataset.object_names) != list(known):
+            raise CnvaeError(f"{data_path} holds objects {list(dataset.object_names)}, expected {list(known)}; move it away")
+        print(f"[collect] {data_path} exists: skipped")
+        return
+    print(f"[collect] {len(known)} objects x {profile.episodes_per_object} episodes -> {data_path}")
+    config = CollectionConfig(
+        objects=known,
+        episodes_per_object=profile.episodes_per_object,
+        steps_per_episode=profile.steps_per_episode,
+        seed=options.seed,
+        objects_file=tuple(options.objects_file),
+        ycb_root=options.ycb_root,
+    )
+    collect(data_path, config, progress=options.progress)
+
+
+def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options) -> Path:
+    from cnvae_suite.training import CHECKPOINT_NAME, TrainConfig, load_world_model, train
+
+    checkpoint = out_dir / CHECKPOINT_NAME
+    if checkpoint.exists():
+        try:
+            world_model = load_world_model(checkpoint)
+            if world_model.epoch >= profile.epochs:
+                print(f"[train] {checkpoint} is finished: skipped")
+                return checkpoint
+        except CnvaeError:
+            pass  # unfinished: resume below
+    print(f"[train] {model} on {list(objects) or 'all objects'} -> {checkpoint}")
+    config = TrainConfig(model=model, seed=options.seed, epochs=profile.epochs, objects=list(objects))
+    return train(config, data_path, out_dir, resume=checkpoint.exists(), progress=options.progress,
+                 overrides={"epochs"})
+
+
+def _table1(models, data_path, table1, results_dir, options):
+    from cnvae_suite.dataset import load_dataset
+    from cnvae_suite.evaluation import correlation_table, traversal_figures, write_correlation_table
+    from cnvae_suite.training import load_world_model
+
+    dataset = load_dataset(data_path)
+    loaded = {name: load_world_model(path) for name, path in models.items()}
+    table = correlation_table(loaded, dataset, seed=options.seed)
+    write_correlation_table(table, results_dir)
+    traversal_figures({k: v for k, v in loaded.items() if k.endswith("_table1")}, results_dir)
+    print(table.to_string(index=False))
+    return table
+
+
+def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options) -> list[dict]:
+    from cnvae_suite.collection import make_collection_env
+    from cnvae_suite.trial_runner import TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.trials import TrialStore, load_manifest, make_manifest, run_trials, save_manifest
+    import numpy as np
+
+    manifest_path = run_dir / "manifest.json"
+    if manifest_path.exists():
+        manifest = load_manifest(manifest_path)
+    else:
+        samplers = {}
+
+        def sampler_for(name):
+            if name not in samplers:
+                from cnvae_suite.collection import CollectionConfig
+
+                env = make_collection_env(name, CollectionConfig(objects=(name,), objects_file=tuple(options.objects_file), ycb_root=options.ycb_root))
+                samplers[name] = env
+            return samplers[name]
+
+        groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
+        groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
+        groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
+        manifest = []
+        # The start distribution depends on the object (it must be fully in view), so draw per object.
+        for group in groups:
+            env = sampler_for(group[2])
+            manifest += make_manifest([group], options.seed, lambda rng, env=env: tuple(env.sample_start_offset(rng)))
+        for env in samplers.values():
+            env.close()
+        save_manifest(manifest_path, manifest, {"seed": options.seed, "profile": profile.name})
+    store = TrialStore(run_dir / "trials.jsonl")
+    rows: list[dict] = []
+    for method in ("oracle", "nvae", "cnvae"):
+        settings = TrialSettings(
+            method=method,
+            checkpoint=None if method == "oracle" else str(models[method]),
+            max_steps=profile.max_steps,
+            objects_file=tuple(options.objects_file),
+            ycb_root=options.ycb_root,
+        )
+        print(f"[trials] {method}: {len(manifest)} trials")
+        rows += run_trials(method, manifest, run_trial, store, workers=options.workers,
+                           worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress)
+    return rows
+
+
+def _sidecar(options, profile, models, timings, known, unseen) -> dict:
+    from dataclasses import asdict
+
+    from cnvae_suite.tables import run_metadata
+
+    return run_metadata(list(options.command), {
+        "profile": asdict(profile),
+        "seed": options.seed,
+        "workers": options.workers,
+        "checkpoints": {k: str(v) for k, v in models.items()},
+        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        "objects_known": list(known),
+        "objects_unseen": list(unseen),
+    })
+
+
+def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df) -> None:
+    from cnvae_suite.io_utils import write_json_atomic
+    from cnvae_suite.tables import grasping_table, positioning_table, write_table
+
+    display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
+    positioning = [r for r in rows if r["task"] == "positioning"]
+    grasping = [r for r in rows if r["task"] == "grasping"]
+    table2 = positioning_table(positioning, ("nvae", "cnvae", "oracle"), display, list(known))
+    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=("nvae", "cnvae", "oracle"))
+    write_table(table2, results_dir, "table2_positioning", sidecar)
+    write_table(table3, results_dir, "table3_grasping", sidecar)
+    write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)
+    print(table2.to_markdown(index=False))
+    print(table3.to_markdown(index=False))
+
+
+def _media(rows, models, results_dir, known, options) -> None:
+    from cnvae_suite.media import error_plot, trial_video
+
+    error_plot(rows, Path(results_dir) / "positioning_error_over_steps.png")
+    for method in ("nvae", "cnvae"):
+        trial_video(method, models[method], known[0], Path(results_dir) / f"trial_{method}.gif",
+                    seed=options.seed, objects_file=options.objects_file, ycb_root=options.ycb_root)

@@ -1,0 +1,58 @@
+"""`cnvae-suite benchmark`: the whole pipeline (collect, train, Tables I-III) with one command."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "benchmark",
+        help="run the whole pipeline: collect, train NVAE and CNVAE, Tables I, II and III",
+        description="Collect (if the data set is missing), train (if checkpoints are missing), then Table I "
+        "(latent correlation), Table II (positioning) and Table III (grasping). Rerun to resume.",
+    )
+    parser.add_argument("--profile", default="quick", help="quick (a smoke run of a few minutes) or paper (the paper's sizes)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of collection, training and trial manifest (default 0)")
+    parser.add_argument("--workers", type=int, default=None, help="trial processes (default: the number of cores)")
+    parser.add_argument("--runs-dir", default="runs", help="data sets, checkpoints and trial files (default runs/)")
+    parser.add_argument("--results-dir", default=None,
+                        help="tables and pictures (default results/ for paper, runs/<profile>/results otherwise)")
+    parser.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
+    parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
+    parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cnvae_suite.assets import resolve_ycb_root
+    from cnvae_suite.benchmark import BenchmarkOptions, get_profile, run_benchmark
+
+    get_profile(args.profile)
+    if args.workers is not None and args.workers < 1:
+        from cnvae_suite.errors import CnvaeError
+
+        raise CnvaeError(f"--workers {args.workers} must be >= 1")
+    _ensure_assets(args.ycb_root)
+    sidecar = run_benchmark(BenchmarkOptions(
+        profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,
+        results_dir=args.results_dir, objects_file=tuple(args.objects_file), ycb_root=args.ycb_root,
+        epochs=args.epochs, progress=not args.no_progress, command=["cnvae-suite", *sys.argv[2:]] if sys.argv[1:2] == ["benchmark"] else ["cnvae-suite", "benchmark"],
+    ))
+    print(f"wall time: {sidecar['wall_time_s']}")
+    return 0
+
+
+def _ensure_assets(ycb_root: str | None) -> None:
+    """Fetch the YCB assets into the cache when none are found (the main job's first run)."""
+    from cnvae_suite.assets import fetch_assets, resolve_ycb_root
+    from cnvae_suite.errors import CnvaeError
+
+    try:
+        resolve_ycb_root(ycb_root)
+    except CnvaeError:
+        if ycb_root is not None:
+            raise
+        print("YCB assets not found: fetching them into the cache (set CNVAE_YCB_ROOT to use a local copy)")
+        fetch_assets()
