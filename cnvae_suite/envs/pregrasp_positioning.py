@@ -136,6 +136,7 @@ class PreGraspPositioning(ManipulationEnv):
         self.table_full_size = table_full_size
         self.table_offset = np.array((0.0, 0.0, 0.8))
         self.use_object_obs = use_object_obs
+        self.reward_scale = 1.0  # sparse success reward in [0, 1] (GymWrapper reads this)
         self._pending_start_offset: np.ndarray | None = None
         self.start_offset_xy_m = np.zeros(2)
         self.home_pos_world = np.zeros(3)

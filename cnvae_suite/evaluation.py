@@ -1,0 +1,286 @@
+"""Table I (latent-position correlation) and Fig. 3 (latent traversal) of the paper.
+
+Table I: per-axis Pearson correlation between the encoder-mean latent and the true object position
+(`object_rel_xy`) on held-out episodes. The ELBO fixes neither the order nor the sign of latent
+axes, so each true axis is matched to the latent axis with the largest |r| (the assignment that
+maximises the summed |r|); the signed r of that match and its absolute value are reported, with a
+bootstrap confidence interval that resamples whole episodes (frames of one walk are correlated).
+
+Fig. 3: decode a grid over the latent range under each condition (and with none for the
+NewtonianVAE), and colour each cell by which object the reconstruction shows: the mean colour of
+its pixels that differ from the static background, nearest to a per-object reference colour, or
+"none" if too few pixels differ.
+"""
+from __future__ import annotations
+
+import itertools
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+import pandas as pd
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import atomic_path, write_text_atomic
+
+if TYPE_CHECKING:  # evaluation only reads a trained model; it never imports the training loop
+    from cnvae_suite.dataset import SequenceDataset
+    from cnvae_suite.training import WorldModel
+
+TRUE_AXES = ("x", "y")
+# Fig. 3's colours: object (1) red, object (2) yellow, no object black; more objects follow tab10.
+OBJECT_COLOURS = ["#d62728", "#ffd700", "#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#ff7f0e", "#bcbd22"]
+NONE_COLOUR = "#000000"
+
+
+# -- Table I ------------------------------------------------------------------------------------
+def pearson(a: np.ndarray, b: np.ndarray) -> float:
+    """Pearson r of two 1-D arrays (0 when either is constant)."""
+    a, b = a - a.mean(), b - b.mean()
+    denominator = np.sqrt((a * a).sum() * (b * b).sum())
+    return float((a * b).sum() / denominator) if denominator > 0 else 0.0
+
+
+def matched_correlation(latents: np.ndarray, truth: np.ndarray) -> tuple[tuple[int, ...], np.ndarray]:
+    """(latent axis per true axis, signed r per true axis) under the assignment maximising sum |r|.
+
+    latents (n, L), truth (n, D) with L >= D.
+    """
+    n_latent, n_true = latents.shape[1], truth.shape[1]
+    if n_latent < n_true:
+        raise CnvaeError(f"a {n_latent}-D latent cannot be matched to {n_true} true axes")
+    r = np.array([[pearson(latents[:, i], truth[:, j]) for j in range(n_true)] for i in range(n_latent)])
+    best = max(itertools.permutations(range(n_latent), n_true), key=lambda axes: sum(abs(r[a, j]) for j, a in enumerate(axes)))
+    return tuple(best), np.array([r[a, j] for j, a in enumerate(best)])
+
+
+def bootstrap_correlation(
+    latents: np.ndarray, truth: np.ndarray, n_bootstrap: int, rng: np.random.Generator
+) -> np.ndarray:
+    """Pearson r of paired series (n_episodes, T) for `n_bootstrap` resamples of whole episodes.
+
+    Uses per-episode sums, so each resample costs a matrix product instead of a pass over frames.
+    """
+    n_episodes = latents.shape[0]
+    sums = np.stack([
+        np.full(n_episodes, latents.shape[1], dtype=np.float64),
+        latents.sum(1), truth.sum(1), (latents * latents).sum(1), (truth * truth).sum(1), (latents * truth).sum(1),
+    ], axis=1)
+    counts = np.stack([np.bincount(rng.integers(0, n_episodes, n_episodes), minlength=n_episodes) for _ in range(n_bootstrap)])
+    n, sa, sb, saa, sbb, sab = (counts @ sums).T
+    covariance = sab - sa * sb / n
+    variance = (saa - sa * sa / n) * (sbb - sb * sb / n)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        r = np.where(variance > 0, covariance / np.sqrt(np.maximum(variance, 1e-300)), 0.0)
+    return r
+
+
+def evaluation_episodes(model: "WorldModel", dataset: "SequenceDataset") -> tuple[np.ndarray, str]:
+    """Episode indices to evaluate `model` on, and how they were chosen.
+
+    The model's held-out episodes if `dataset` is its training data; otherwise (a separately
+    collected data set) every episode of the model's objects, none of which it has seen.
+    """
+    model.check_dataset(dataset)
+    if dataset.fingerprint == model.dataset_fingerprint:
+        if not model.heldout_keys:
+            raise CnvaeError(f"checkpoint {model.path} holds out no episodes (holdout_fraction 0); evaluate on another data set")
+        return dataset.episode_indices(model.heldout_keys), "held-out"
+    own = np.isin(dataset.object_ids, [dataset.object_id(name) for name in model.object_names])
+    return np.flatnonzero(own), "unseen data set"
+
+
+def encode_episodes_mean(model: "WorldModel", dataset: "SequenceDataset", index: np.ndarray) -> np.ndarray:
+    """Encoder means (n, T, latent) of episodes `index`, each under its own object's condition."""
+    steps = dataset.steps
+    images = dataset.images[index].reshape(-1, *dataset.images.shape[2:])
+    names = [dataset.object_names[dataset.object_ids[i]] for i in index for _ in range(steps)]
+    return model.encode_mean(images, names).reshape(len(index), steps, -1)
+
+
+def correlation_table(
+    models: dict[str, "WorldModel"],
+    dataset: "SequenceDataset",
+    n_bootstrap: int = 1000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> pd.DataFrame:
+    """Table I: one row per model with matched signed and absolute r per axis and bootstrap CIs."""
+    if not models:
+        raise CnvaeError("correlation_table needs at least one model")
+    if not 0 < confidence < 1:
+        raise CnvaeError(f"confidence must be in (0, 1), got {confidence}")
+    low_q, high_q = 50 * (1 - confidence), 50 * (1 + confidence)
+    rows = []
+    for name, model in models.items():
+        index, split = evaluation_episodes(model, dataset)
+        latents = encode_episodes_mean(model, dataset, index)
+        truth = dataset.object_rel_xy[index].astype(np.float64)
+        axes, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), truth.reshape(-1, truth.shape[-1]))
+        # one bootstrap stream per model, so adding a model does not change another's interval
+        rng = np.random.default_rng([seed, len(rows)])
+        row = {
+            "model": name,
+            "condition_size": model.condition_size,
+            "objects": len(model.object_names),
+            "episodes": len(index),
+            "frames": int(latents.shape[0] * latents.shape[1]),
+            "split": split,
+        }
+        for j, axis in enumerate(TRUE_AXES[: truth.shape[-1]]):
+            samples = bootstrap_correlation(latents[:, :, axes[j]].astype(np.float64), truth[:, :, j], n_bootstrap, rng)
+            row[f"latent_axis_{axis}"] = axes[j]
+            row[f"corr_{axis}"] = corr[j]
+            row[f"corr_{axis}_low"], row[f"corr_{axis}_high"] = np.percentile(samples, [low_q, high_q])
+            row[f"abs_corr_{axis}"] = abs(corr[j])
+            row[f"abs_corr_{axis}_low"], row[f"abs_corr_{axis}_high"] = np.percentile(np.abs(samples), [low_q, high_q])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    table.attrs["confidence"] = confidence
+    table.attrs["n_bootstrap"] = n_bootstrap
+    return table
+
+
+def correlation_markdown(table: pd.DataFrame) -> str:
+    """Table I in the paper's layout (X, Y), signed and absolute, with the CI in brackets."""
+    confidence = int(round(100 * table.attrs.get("confidence", 0.95)))
+    view = pd.DataFrame({"Model": table["model"]})
+    for axis in TRUE_AXES:
+        if f"corr_{axis}" not in table:
+            continue
+        for prefix, label in (("corr", axis.upper()), ("abs_corr", f"|{axis.upper()}|")):
+            view[label] = [
+                f"{r[f'{prefix}_{axis}']:.3f} [{r[f'{prefix}_{axis}_low']:.3f}, {r[f'{prefix}_{axis}_high']:.3f}]"
+                for _, r in table.iterrows()
+            ]
+    view["Episodes"] = [f"{r['episodes']} ({r['split']})" for _, r in table.iterrows()]
+    note = (
+        f"\n\nPearson r between the encoder-mean latent and the true object position per axis, latent axes "
+        f"matched to true axes by maximum |r|; [{confidence}% bootstrap CI over episodes].\n"
+    )
+    return view.to_markdown(index=False) + note
+
+
+def write_correlation_table(table: pd.DataFrame, out_dir: str | os.PathLike, stem: str = "table1_correlation") -> tuple[Path, Path]:
+    """Write Table I as `stem`.csv and `stem`.md in `out_dir`, atomically."""
+    out_dir = Path(out_dir)
+    csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
+    write_text_atomic(csv_path, table.to_csv(index=False))
+    write_text_atomic(md_path, correlation_markdown(table))
+    return csv_path, md_path
+
+
+# -- Fig. 3 -------------------------------------------------------------------------------------
+def classify_objects(
+    images: np.ndarray,
+    background: np.ndarray,
+    colours: dict[str, np.ndarray],
+    pixel_threshold: float = 60.0,
+    min_fraction: float = 0.0025,
+) -> np.ndarray:
+    """Index into `colours` of the object each (N, H, W, 3) uint8 image shows, -1 for none."""
+    diff = images.astype(np.float32) - background.astype(np.float32)[None]
+    mask = np.linalg.norm(diff, axis=-1) > pixel_threshold
+    counts = mask.sum((1, 2))
+    reference = np.array([colours[name] for name in colours], dtype=np.float32)
+    labels = np.full(len(images), -1, dtype=np.int64)
+    for i in np.flatnonzero(counts >= max(1, min_fraction * mask[0].size)):
+        mean = images[i][mask[i]].astype(np.float32).mean(0)
+        distance = np.linalg.norm(np.nan_to_num(reference, nan=1e6) - mean, axis=1)
+        labels[i] = int(np.argmin(distance))
+    return labels
+
+
+def traversal_grid(model: "WorldModel", object_name: str | None, grid_size: int, margin: float = 0.15) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(latent axis-0 values (G,), axis-1 values (G,), decoded images (G, G, H, W, 3)) under one condition.
+
+    The grid spans the 1-99 % range of the training encodings widened by `margin` per side; latent
+    axes beyond the first two stay at the middle of their range.
+    """
+    low, high = model.latent_range[:, 0], model.latent_range[:, 1]
+    span = np.maximum(high - low, 1e-6)
+    low, high = low - margin * span, high + margin * span
+    axis0, axis1 = np.linspace(low[0], high[0], grid_size), np.linspace(low[1], high[1], grid_size)
+    latents = np.tile((low + high) / 2, (grid_size * grid_size, 1)).astype(np.float32)
+    grid1, grid0 = np.meshgrid(axis1, axis0, indexing="ij")  # rows: axis 1, columns: axis 0
+    latents[:, 0], latents[:, 1] = grid0.ravel(), grid1.ravel()
+    images = model.decode(latents, None if object_name is None else object_name)
+    return axis0, axis1, images.reshape(grid_size, grid_size, *images.shape[1:])
+
+
+def traversal_figure(model: "WorldModel", path: str | os.PathLike, title: str, grid_size: int = 25, thumbnails: int = 6) -> dict[str, np.ndarray]:
+    """Save Fig. 3 for one model as a PNG: a class map per condition (side by side), decoded thumbnails below.
+
+    Returns the label grid (G, G; -1 = none) per panel name.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib import pyplot as plt
+    from matplotlib.colors import ListedColormap
+    from matplotlib.patches import Patch
+
+    if model.latent_size < 2:
+        raise CnvaeError(f"a traversal needs a latent of size >= 2, checkpoint {model.path} has {model.latent_size}")
+    if not model.fitted:
+        model._require_fit()
+    panels = [(f"condition {name}", name) for name in model.object_names] if model.is_conditional else [("no condition", None)]
+    palette = ListedColormap([NONE_COLOUR] + [OBJECT_COLOURS[i % len(OBJECT_COLOURS)] for i in range(len(model.object_names))])
+    figure, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 6.6), squeeze=False)
+    labels_by_panel = {}
+    for column, (panel, object_name) in enumerate(panels):
+        axis0, axis1, images = traversal_grid(model, object_name, grid_size)
+        flat = images.reshape(-1, *images.shape[2:])
+        labels = classify_objects(flat, model.background, model.reference_colours).reshape(grid_size, grid_size)
+        labels_by_panel[panel] = labels
+        extent = (axis0[0], axis0[-1], axis1[0], axis1[-1])
+        ax = axes[0, column]
+        ax.imshow(labels + 1, cmap=palette, vmin=0, vmax=len(model.object_names), origin="lower", extent=extent, aspect="auto", interpolation="nearest")
+        for name in ([object_name] if object_name else model.object_names):
+            goal = model.goal_latents[name]
+            ax.plot(goal[0], goal[1], marker="x", color="white", markersize=7)
+        ax.set_title(panel, fontsize=9)
+        ax.set_xlabel("latent x[0]")
+        ax.set_ylabel("latent x[1]")
+        # thumbnails: a coarse sub-grid of the decoded images, same orientation as the class map
+        pick = np.linspace(0, grid_size - 1, thumbnails).round().astype(int)
+        mosaic = np.concatenate([np.concatenate(list(images[r, pick]), axis=1) for r in pick[::-1]], axis=0)
+        axes[1, column].imshow(mosaic)
+        axes[1, column].set_axis_off()
+    handles = [Patch(color=OBJECT_COLOURS[i % len(OBJECT_COLOURS)], label=name) for i, name in enumerate(model.object_names)]
+    handles.append(Patch(color=NONE_COLOUR, label="none"))
+    figure.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    figure.suptitle(title)
+    figure.tight_layout(rect=(0, 0.06, 1, 0.97))
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=110)
+    plt.close(figure)
+    return labels_by_panel
+
+
+def traversal_figures(models: dict[str, "WorldModel"], out_dir: str | os.PathLike, grid_size: int = 25) -> list[Path]:
+    """Fig. 3 for each model: `out_dir`/fig3_traversal_<name>.png."""
+    paths = []
+    for name, model in models.items():
+        path = Path(out_dir) / f"fig3_traversal_{_safe(name)}.png"
+        traversal_figure(model, path, title=f"{name}: objects decoded across the latent space", grid_size=grid_size)
+        paths.append(path)
+    return paths
+
+
+def _safe(name: str) -> str:
+    return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
+
+
+def parse_named_checkpoints(values: Sequence[str]) -> dict[str, str]:
+    """`name=path` strings to {name: path}; CnvaeError on a malformed or repeated one."""
+    named = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or not name or not path:
+            raise CnvaeError(f"--checkpoint wants NAME=PATH (e.g. cnvae=runs/cnvae/checkpoint.pt), got {value!r}")
+        if name in named:
+            raise CnvaeError(f"--checkpoint name {name!r} is given twice")
+        named[name] = path
+    return named

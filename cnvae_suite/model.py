@@ -1,0 +1,269 @@
+"""NewtonianVAE and Conditional NewtonianVAE (Eq. 1-4 of the paper) in PyTorch.
+
+One class serves both models: `condition_size = 0` is the plain NewtonianVAE, `condition_size = K`
+the Conditional NewtonianVAE with a one-hot object condition C of size K.
+
+- Encoder q(x_t | I_t, C): the reference conv stack (32, 64, 128, 256 channels, k4 s2, ReLU), the
+  flattened features concatenated with C, linear heads for the mean and the softplus scale.
+- Decoder p(I_t | x_t, C): a spatial-broadcast decoder. [x_t, C] is tiled over an (H/s, W/s) grid
+  with two coordinate channels, passed through two 3x3 convs, then upsampled by log2(s)
+  transposed convs (s = `decoder_downsample`; s = 1 is the reference decoder at full resolution).
+  Gaussian likelihood with sigma_I = 1 on images scaled to [-0.5, 0.5].
+- Transition p(x_{t+1} | x_t, u_t; v_t) = N(x_t + dt v_{t+1}, sigma_tr^2), with
+  v_{t+1} = v_t + dt (A x_t + B v_t + C_u u_t), sigma_tr learned. It never sees the condition.
+  "learned": [A, log(-B), log C_u] = diag f(x_t, v_t, u_t), f a small MLP (original NewtonianVAE).
+  "fixed": A = 0, B = -1/dt, C_u = 1/dt, so v_{t+1} = u_t and x_{t+1} = x_t + dt u_t. Our action is
+  an end-effector displacement per control step, i.e. a velocity, not a force: this form states
+  exactly that and pins the latent's scale and axes to the action's.
+- Velocity v_t = (x_t - x_{t-1}) / dt from consecutive posterior samples, v_0 = 0 (walks start at rest).
+
+The ELBO per transition t -> t+1 (u_t = actions[t], the action applied after I_t):
+    E_{x~_{t+1} ~ p(x_{t+1} | x_t, u_t; v_t)}[log p(I_{t+1} | x~_{t+1}, C)]
+        - KL(q(x_{t+1} | I_{t+1}, C) || p(x_{t+1} | x_t, u_t; v_t)).
+The transition only reads posterior samples, never its own predictions, so all time steps are
+computed in one batched pass: no Python loop over t.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+from torch.nn import functional as F
+
+from cnvae_suite.errors import CnvaeError
+
+TRANSITIONS = ("fixed", "learned")
+ENCODER_CHANNELS = (32, 64, 128, 256)
+
+
+def preprocess_images(images_uint8: torch.Tensor, dequantise: bool, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(..., H, W, 3) uint8 -> (..., 3, H, W) float in [-0.5, 0.5], plus U(0, 1/256) noise if `dequantise`.
+
+    Without noise the pixel value sits at the centre of its bin so both variants share a mean.
+    """
+    images = images_uint8.movedim(-1, -3).float()
+    if dequantise:
+        noise = torch.rand(images.shape, generator=generator, dtype=images.dtype)
+    else:
+        noise = torch.full_like(images, 0.5)
+    return (images + noise) / 256.0 - 0.5
+
+
+def images_to_uint8(images: torch.Tensor) -> torch.Tensor:
+    """(..., 3, H, W) float in [-0.5, 0.5] -> (..., H, W, 3) uint8."""
+    return ((images.float() + 0.5) * 256.0).floor().clamp(0, 255).to(torch.uint8).movedim(-3, -1)
+
+
+def gaussian_kl(mean_q: torch.Tensor, std_q: torch.Tensor, mean_p: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean_q, std_q^2) || N(mean_p, std_p^2)) summed over the last axis (nats, >= 0)."""
+    var_ratio = (std_q / std_p) ** 2
+    mahalanobis = ((mean_q - mean_p) / std_p) ** 2
+    return 0.5 * (var_ratio + mahalanobis - 1.0 - torch.log(var_ratio)).sum(-1)
+
+
+class Encoder(nn.Module):
+    """q(x_t | I_t, C): conv features, concatenated with C, to a diagonal Gaussian."""
+
+    def __init__(self, image_size: tuple[int, int], latent_size: int, condition_size: int, min_std: float):
+        super().__init__()
+        layers: list[nn.Module] = []
+        in_channels = 3
+        for channels in ENCODER_CHANNELS:
+            layers += [nn.Conv2d(in_channels, channels, kernel_size=4, stride=2), nn.ReLU()]
+            in_channels = channels
+        self.features = nn.Sequential(*layers, nn.Flatten())
+        height, width = image_size
+        for _ in ENCODER_CHANNELS:
+            height, width = (height - 4) // 2 + 1, (width - 4) // 2 + 1
+        if height < 1 or width < 1:
+            raise CnvaeError(f"image size {image_size[0]}x{image_size[1]} is too small for the encoder: it needs at least 46 pixels per side")
+        features = ENCODER_CHANNELS[-1] * height * width
+        self.mean = nn.Linear(features + condition_size, latent_size)
+        self.raw_std = nn.Linear(features + condition_size, latent_size)
+        self.min_std = min_std
+
+    def forward(self, images: torch.Tensor, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        h = torch.cat([self.features(images), condition.to(images.dtype)], dim=-1)
+        return self.mean(h), F.softplus(self.raw_std(h)) + self.min_std
+
+
+class BroadcastDecoder(nn.Module):
+    """p(I | x, C): spatial broadcast at (H/s, W/s), two 3x3 convs, log2(s) transposed convs up to (H, W)."""
+
+    def __init__(self, image_size: tuple[int, int], latent_size: int, condition_size: int, channels: int, downsample: int):
+        super().__init__()
+        if downsample < 1 or downsample & (downsample - 1):
+            raise CnvaeError(f"decoder_downsample must be a power of two (1, 2, 4, 8, 16), got {downsample}")
+        height, width = image_size
+        if height % downsample or width % downsample:
+            raise CnvaeError(f"image size {height}x{width} is not divisible by decoder_downsample {downsample}")
+        self.grid_size = (height // downsample, width // downsample)
+        rows = torch.linspace(-1.0, 1.0, self.grid_size[0])
+        cols = torch.linspace(-1.0, 1.0, self.grid_size[1])
+        self.register_buffer("coords", torch.stack(torch.meshgrid(rows, cols, indexing="ij"))[None], persistent=False)
+        self.conv1 = nn.Conv2d(latent_size + condition_size + 2, channels, 3, padding=1)
+        self.conv2 = nn.Conv2d(channels, channels, 3, padding=1)
+        ups: list[nn.Module] = []
+        in_channels = channels
+        n_up = int(math.log2(downsample))
+        for i in range(n_up):
+            out_channels = 3 if i == n_up - 1 else max(in_channels // 2, 16)
+            ups.append(nn.ConvTranspose2d(in_channels, out_channels, kernel_size=4, stride=2, padding=1))
+            in_channels = out_channels
+        self.ups = nn.ModuleList(ups)
+        self.out = nn.Conv2d(channels, 3, 3, padding=1) if n_up == 0 else None
+
+    def forward(self, latents: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        z = torch.cat([latents, condition.to(latents.dtype)], dim=-1)
+        n = z.shape[0]
+        h = torch.cat([
+            z[:, :, None, None].expand(n, z.shape[1], *self.grid_size),
+            self.coords.to(z.dtype).expand(n, 2, *self.grid_size),
+        ], dim=1)
+        h = F.leaky_relu(self.conv1(h))
+        h = F.leaky_relu(self.conv2(h))
+        if self.out is not None:
+            h = self.out(h)
+        for i, up in enumerate(self.ups):
+            h = up(h)
+            if i < len(self.ups) - 1:
+                h = F.leaky_relu(h)
+        return torch.tanh(h) / 2.0
+
+
+class NewtonianTransition(nn.Module):
+    """p(x_{t+1} | x_t, u_t; v_t) = N(x_t + dt v_{t+1}, sigma_tr^2); see the module docstring."""
+
+    def __init__(self, form: str, latent_size: int, action_size: int, dt: float, hidden: int, std_init: float):
+        super().__init__()
+        if form not in TRANSITIONS:
+            raise CnvaeError(f"transition must be one of {', '.join(TRANSITIONS)}, got {form!r}")
+        if form == "fixed" and action_size != latent_size:
+            raise CnvaeError(
+                f"the fixed transition maps each action axis to a latent axis: latent_size must equal the "
+                f"action size {action_size}, got {latent_size}; use transition='learned' for other sizes"
+            )
+        if dt <= 0:
+            raise CnvaeError(f"dt must be positive, got {dt}")
+        self.form, self.dt = form, float(dt)
+        self.log_std = nn.Parameter(torch.full((latent_size,), math.log(std_init)))
+        if form == "learned":
+            self.f = nn.Sequential(
+                nn.Linear(2 * latent_size + action_size, hidden), nn.ReLU(),
+                nn.Linear(hidden, hidden), nn.ReLU(),
+                nn.Linear(hidden, 3 * latent_size),
+            )
+            # Start at A = 0, B = -1, C_u = 1: a well-posed damped system rather than a random one.
+            nn.init.zeros_(self.f[-1].weight)
+            nn.init.zeros_(self.f[-1].bias)
+
+    def forward(self, x_t: torch.Tensor, v_t: torch.Tensor, u_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Mean and std of x_{t+1}, any leading batch shape."""
+        if self.form == "fixed":
+            v_next = u_t  # v_t + dt (-v_t / dt + u_t / dt)
+        else:
+            a, log_neg_b, log_c = self.f(torch.cat([x_t, v_t, u_t], dim=-1)).chunk(3, dim=-1)
+            v_next = v_t + self.dt * (a * x_t - torch.exp(log_neg_b) * v_t + torch.exp(log_c) * u_t)
+        mean = x_t + self.dt * v_next
+        return mean, self.log_std.exp().expand_as(mean)
+
+
+@dataclass
+class ElboTerms:
+    """Per-transition terms of the negative ELBO, each (B, T-1), in nats."""
+
+    recon_nll: torch.Tensor  # -log p(I_{t+1} | x~_{t+1}, C), >= the constant D/2 log(2 pi)
+    kl: torch.Tensor  # KL(q(x_{t+1} | I_{t+1}, C) || p(x_{t+1} | x_t, u_t; v_t)), >= 0
+    posterior_mean: torch.Tensor  # (B, T, latent) encoder means, for logging
+
+    def loss(self, kl_weight: float = 1.0) -> torch.Tensor:
+        """Mean negative (KL-weighted) ELBO per transition."""
+        return (self.recon_nll + kl_weight * self.kl).mean()
+
+
+class NewtonianVAE(nn.Module):
+    """(Conditional) NewtonianVAE; `condition_size = 0` is the plain NewtonianVAE."""
+
+    def __init__(
+        self,
+        image_size: tuple[int, int] = (64, 64),
+        latent_size: int = 2,
+        condition_size: int = 0,
+        action_size: int = 2,
+        transition: str = "fixed",
+        dt: float = 0.5,
+        decoder_channels: int = 64,
+        decoder_downsample: int = 8,
+        transition_hidden: int = 32,
+        transition_std_init: float = 0.1,
+        min_std: float = 1e-3,
+    ):
+        super().__init__()
+        if latent_size < 1:
+            raise CnvaeError(f"latent_size must be at least 1, got {latent_size}")
+        if condition_size < 0:
+            raise CnvaeError(f"condition_size must be 0 (NewtonianVAE) or more, got {condition_size}")
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.latent_size, self.condition_size, self.action_size = latent_size, condition_size, action_size
+        self.encoder = Encoder(self.image_size, latent_size, condition_size, min_std)
+        self.decoder = BroadcastDecoder(self.image_size, latent_size, condition_size, decoder_channels, decoder_downsample)
+        self.transition = NewtonianTransition(transition, latent_size, action_size, dt, transition_hidden, transition_std_init)
+
+    # -- inputs --------------------------------------------------------------------------------
+    def check_condition(self, condition: torch.Tensor, batch: int) -> torch.Tensor:
+        """`condition` as a (batch, condition_size) tensor; CnvaeError if its size is wrong."""
+        if condition.ndim != 2 or condition.shape[1] != self.condition_size:
+            raise CnvaeError(
+                f"condition has shape {tuple(condition.shape)} but this model takes ({batch}, {self.condition_size}) "
+                f"(condition size {self.condition_size}{', i.e. no condition' if self.condition_size == 0 else ''})"
+            )
+        if condition.shape[0] != batch:
+            raise CnvaeError(f"condition has {condition.shape[0]} rows for {batch} inputs")
+        return condition
+
+    def _check_images(self, images: torch.Tensor) -> None:
+        if tuple(images.shape[-3:]) != (3, *self.image_size):
+            raise CnvaeError(
+                f"images have shape {tuple(images.shape)}; this model takes (..., 3, {self.image_size[0]}, {self.image_size[1]})"
+            )
+
+    # -- the three distributions ---------------------------------------------------------------
+    def encode(self, images: torch.Tensor, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """q(x | I, C): mean and std (N, latent) of float images (N, 3, H, W) in [-0.5, 0.5]."""
+        self._check_images(images)
+        return self.encoder(images, self.check_condition(condition, images.shape[0]))
+
+    def decode(self, latents: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+        """Mean of p(I | x, C): (N, 3, H, W) in [-0.5, 0.5]."""
+        if latents.ndim != 2 or latents.shape[1] != self.latent_size:
+            raise CnvaeError(f"latents have shape {tuple(latents.shape)}; this model takes (N, {self.latent_size})")
+        return self.decoder(latents, self.check_condition(condition, latents.shape[0]))
+
+    def elbo_terms(self, images: torch.Tensor, actions: torch.Tensor, condition: torch.Tensor) -> ElboTerms:
+        """Negative-ELBO terms of sequences: images (B, T, 3, H, W) float, actions (B, T, A), condition (B, C).
+
+        Transition t -> t+1 uses actions[:, t] (applied after I_t, leading to I_{t+1}).
+        """
+        batch, steps = images.shape[:2]
+        self._check_images(images)
+        if steps < 2 or actions.shape != (batch, steps, self.action_size):
+            raise CnvaeError(f"need actions of shape ({batch}, {steps}, {self.action_size}) and T >= 2, got {tuple(actions.shape)}")
+        condition = self.check_condition(condition, batch)
+        frame_condition = condition[:, None].expand(batch, steps, self.condition_size).reshape(batch * steps, -1)
+        mean_q, std_q = self.encoder(images.reshape(batch * steps, *images.shape[2:]), frame_condition)
+        mean_q = mean_q.float().reshape(batch, steps, -1)
+        std_q = std_q.float().reshape(batch, steps, -1)
+        x = mean_q + std_q * torch.randn_like(mean_q)  # reparameterised posterior samples
+        dt = self.transition.dt
+        v = torch.cat([torch.zeros_like(x[:, :1]), (x[:, 1:] - x[:, :-1]) / dt], dim=1)
+        mean_p, std_p = self.transition(x[:, :-1], v[:, :-1], actions[:, :-1].float())
+        x_transition = mean_p + std_p * torch.randn_like(mean_p)  # the decoder sees the transition sample
+        next_condition = condition[:, None].expand(batch, steps - 1, self.condition_size).reshape(batch * (steps - 1), -1)
+        recon = self.decoder(x_transition.reshape(batch * (steps - 1), -1), next_condition).float()
+        target = images[:, 1:].reshape(recon.shape).float()
+        pixels = recon[0].numel()
+        recon_nll = 0.5 * (recon - target).pow(2).flatten(1).sum(1) + 0.5 * pixels * math.log(2 * math.pi)
+        kl = gaussian_kl(mean_q[:, 1:], std_q[:, 1:], mean_p, std_p)
+        return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, posterior_mean=mean_q)
