@@ -7,7 +7,7 @@ from cnvae_suite.runtime import configure_headless_rendering
 
 configure_headless_rendering()
 
-from cnvae_suite import planar_controller  # noqa: E402  (registers PLANAR_XY)
+from cnvae_suite import cnvae_controller, planar_controller  # noqa: E402,F401  (registers PLANAR_XY and CNVAE)
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402
 
 __version__ = "0.1.0"

@@ -150,6 +150,8 @@ def fetch_assets(
         (staging / "SOURCE.txt").write_text(f"downloaded from {url}\n")
         _install_folder(staging, dest_path, Path(work))
     print(f"YCB assets ({len(expected)} files) installed in {dest_path}")
+    if os.environ.get(ENV_YCB_ROOT) and Path(os.environ[ENV_YCB_ROOT]).expanduser().resolve() != dest_path.resolve():
+        print(f"note: {ENV_YCB_ROOT}={os.environ[ENV_YCB_ROOT]} is set and is used instead of this folder")
     return dest_path.resolve()
 
 

@@ -31,14 +31,21 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Sequence
 
+from typing import TYPE_CHECKING
+
 import numpy as np
-import torch
 
 from cnvae_suite.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.evaluation import matched_correlation
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
-from cnvae_suite.model import TRANSITIONS, NewtonianVAE, images_to_uint8, preprocess_images
+
+if TYPE_CHECKING:
+    import torch
+
+    from cnvae_suite.model import NewtonianVAE
+
+# torch and the model are imported inside functions: the CLI reads TrainConfig for `--help`
+# without paying for torch's import.
 
 CHECKPOINT_NAME = "checkpoint.pt"
 LOG_NAME = "log.csv"
@@ -46,6 +53,7 @@ CHECKPOINT_FORMAT = "cnvae-suite-checkpoint"
 CHECKPOINT_VERSION = 1
 MODELS = ("cnvae", "nvae")
 PRECISIONS = ("auto", "fp32", "bf16")
+TRANSITIONS = ("fixed", "learned")  # the forms cnvae_suite.model implements
 # Pixels further than this (RGB Euclidean, 0-255) from the static background count as object.
 OBJECT_PIXEL_THRESHOLD = 60.0
 
@@ -109,6 +117,8 @@ class TrainConfig:
 
     def use_bf16(self) -> bool:
         """Whether to run convs under bf16 autocast (about 2x faster on CPUs with AMX/AVX512-BF16)."""
+        import torch
+
         if self.precision != "auto":
             return self.precision == "bf16"
         try:
@@ -132,8 +142,10 @@ class TrainConfig:
         return cls(**values)
 
 
-def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size: int, action_size: int = 2) -> NewtonianVAE:
+def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size: int, action_size: int = 2) -> "NewtonianVAE":
     """The model a config describes."""
+    from cnvae_suite.model import NewtonianVAE
+
     return NewtonianVAE(
         image_size=image_size,
         latent_size=config.latent_size,
@@ -181,8 +193,10 @@ def split_episodes(dataset: SequenceDataset, object_names: Sequence[str], holdou
     return train, heldout
 
 
-def one_hot_conditions(object_ids: np.ndarray, dataset_names: Sequence[str], model_names: Sequence[str], condition_size: int) -> torch.Tensor:
+def one_hot_conditions(object_ids: np.ndarray, dataset_names: Sequence[str], model_names: Sequence[str], condition_size: int) -> "torch.Tensor":
     """(N, condition_size) one-hot conditions of data-set object ids; (N, 0) for the NewtonianVAE."""
+    import torch
+
     conditions = torch.zeros(len(object_ids), condition_size)
     if condition_size:
         index = [model_names.index(dataset_names[i]) for i in object_ids]
@@ -192,6 +206,8 @@ def one_hot_conditions(object_ids: np.ndarray, dataset_names: Sequence[str], mod
 
 # -- RNG state ----------------------------------------------------------------------------------
 def _rng_state(shuffle_rng: np.random.Generator) -> dict:
+    import torch
+
     name, keys, pos, has_gauss, cached = np.random.get_state()
     return {
         "torch": torch.get_rng_state(),
@@ -202,6 +218,8 @@ def _rng_state(shuffle_rng: np.random.Generator) -> dict:
 
 
 def _set_rng_state(state: dict, shuffle_rng: np.random.Generator) -> None:
+    import torch
+
     torch.set_rng_state(state["torch"])
     name, keys, pos, has_gauss, cached = state["numpy_global"]
     np.random.set_state((name, np.array(keys, dtype=np.uint32), pos, has_gauss, cached))
@@ -212,6 +230,8 @@ def _set_rng_state(state: dict, shuffle_rng: np.random.Generator) -> None:
 # -- checkpoints --------------------------------------------------------------------------------
 def read_checkpoint(path: str | os.PathLike) -> dict:
     """The checkpoint dict at `path`; CnvaeError if missing, truncated or not a cnvae-suite checkpoint."""
+    import torch
+
     path = Path(path)
     if not path.is_file():
         raise CnvaeError(f"checkpoint {path} does not exist")
@@ -229,11 +249,13 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
 
 
 def _write_checkpoint(path: Path, checkpoint: dict) -> None:
+    import torch
+
     with atomic_path(path) as tmp:
         torch.save(checkpoint, tmp)
 
 
-def model_from_checkpoint(checkpoint: dict, path: str | os.PathLike) -> NewtonianVAE:
+def model_from_checkpoint(checkpoint: dict, path: str | os.PathLike) -> "NewtonianVAE":
     """Rebuild the model and load its weights; one-line CnvaeError on any shape mismatch."""
     config = TrainConfig.from_dict(checkpoint["config"])
     model = build_model(config, tuple(checkpoint["image_size"]), int(checkpoint["condition_size"]), int(checkpoint["action_size"]))
@@ -253,7 +275,7 @@ def model_from_checkpoint(checkpoint: dict, path: str | os.PathLike) -> Newtonia
 class WorldModel:
     """A trained (C)NVAE for inference: encoder means, decoding, goal latents, latent-to-action map."""
 
-    def __init__(self, model: NewtonianVAE, checkpoint: dict, path: Path):
+    def __init__(self, model: "NewtonianVAE", checkpoint: dict, path: Path):
         self.path = path
         self.model = model.eval()
         self.config = TrainConfig.from_dict(checkpoint["config"])
@@ -300,8 +322,10 @@ class WorldModel:
             raise CnvaeError(f"got {len(names)} object names for {count} inputs")
         return [self._check_object(name) for name in names]
 
-    def condition(self, object_names: Sequence[str] | None, count: int) -> torch.Tensor:
+    def condition(self, object_names: Sequence[str] | None, count: int) -> "torch.Tensor":
         """(count, condition_size) one-hot conditions; zero-width for the NewtonianVAE."""
+        import torch
+
         if not self.is_conditional or object_names is None:
             if self.is_conditional:
                 raise CnvaeError(f"the CNVAE in {self.path} needs object names")
@@ -320,9 +344,12 @@ class WorldModel:
                 "were fitted; finish it with `cnvae-suite train ... --resume`"
             )
 
-    @torch.no_grad()
     def encode_mean(self, images_uint8: np.ndarray, object_names: Sequence[str] | str | None, batch_size: int = 256) -> np.ndarray:
         """Encoder means (B, latent) of (B, H, W, 3) uint8 images under each image's condition."""
+        import torch
+
+        from cnvae_suite.model import preprocess_images
+
         images = np.asarray(images_uint8)
         if images.dtype != np.uint8 or images.ndim != 4 or images.shape[1:] != (*self.image_size, 3):
             raise CnvaeError(
@@ -332,25 +359,30 @@ class WorldModel:
         names = self._names(object_names, len(images), needed=True)
         condition = self.condition(names, len(images))
         means = []
-        for start in range(0, len(images), batch_size):
-            batch = preprocess_images(torch.from_numpy(images[start:start + batch_size]), dequantise=False)
-            means.append(self.model.encode(batch, condition[start:start + batch_size])[0])
+        with torch.no_grad():
+            for start in range(0, len(images), batch_size):
+                batch = preprocess_images(torch.from_numpy(images[start:start + batch_size]), dequantise=False)
+                means.append(self.model.encode(batch, condition[start:start + batch_size])[0])
         if not means:
             return np.zeros((0, self.latent_size), dtype=np.float32)
         return torch.cat(means).numpy().astype(np.float32)
 
-    @torch.no_grad()
     def decode(self, latents: np.ndarray, object_names: Sequence[str] | str | None = None, batch_size: int = 256) -> np.ndarray:
         """Decoded images (B, H, W, 3) uint8 of latents (B, latent) under each condition (None for NVAE)."""
+        import torch
+
+        from cnvae_suite.model import images_to_uint8
+
         latents = np.asarray(latents, dtype=np.float32)
         if latents.ndim != 2 or latents.shape[1] != self.latent_size:
             raise CnvaeError(f"latents must have shape (B, {self.latent_size}), got {latents.shape}")
         names = self._names(object_names, len(latents), needed=True)
         condition = self.condition(names, len(latents))
         out = []
-        for start in range(0, len(latents), batch_size):
-            z = torch.from_numpy(latents[start:start + batch_size])
-            out.append(images_to_uint8(self.model.decode(z, condition[start:start + batch_size])))
+        with torch.no_grad():
+            for start in range(0, len(latents), batch_size):
+                z = torch.from_numpy(latents[start:start + batch_size])
+                out.append(images_to_uint8(self.model.decode(z, condition[start:start + batch_size])))
         if not out:
             return np.zeros((0, *self.image_size, 3), dtype=np.uint8)
         return torch.cat(out).numpy()
@@ -378,18 +410,22 @@ def load_world_model(path: str | os.PathLike, require_fit: bool = True) -> World
 
 
 # -- post-training fit --------------------------------------------------------------------------
-@torch.no_grad()
-def encode_episodes(model: NewtonianVAE, images: np.ndarray, conditions: torch.Tensor, batch_size: int = 512) -> np.ndarray:
+def encode_episodes(model: "NewtonianVAE", images: np.ndarray, conditions: "torch.Tensor", batch_size: int = 512) -> np.ndarray:
     """Encoder means (N, T, latent) of episodes' images (N, T, H, W, 3) with one condition per episode."""
+    import torch
+
+    from cnvae_suite.model import preprocess_images
+
     n, steps = images.shape[:2]
     flat = images.reshape(n * steps, *images.shape[2:])
     frame_conditions = conditions.repeat_interleave(steps, dim=0)
     was_training = model.training
     model.eval()
     means = []
-    for start in range(0, len(flat), batch_size):
-        batch = preprocess_images(torch.from_numpy(flat[start:start + batch_size]), dequantise=False)
-        means.append(model.encode(batch, frame_conditions[start:start + batch_size])[0].float())
+    with torch.no_grad():
+        for start in range(0, len(flat), batch_size):
+            batch = preprocess_images(torch.from_numpy(flat[start:start + batch_size]), dequantise=False)
+            means.append(model.encode(batch, frame_conditions[start:start + batch_size])[0].float())
     model.train(was_training)
     return torch.cat(means).numpy().reshape(n, steps, -1)
 
@@ -421,8 +457,10 @@ def reference_colours(images: np.ndarray, object_ids: np.ndarray, object_names: 
     return background, colours
 
 
-def fit_world_model(model: NewtonianVAE, dataset: SequenceDataset, object_names: list[str], train_keys: list[str], condition_size: int) -> dict:
+def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_names: list[str], train_keys: list[str], condition_size: int) -> dict:
     """Goal latents, latent-to-action map and traversal helpers from the training episodes."""
+    import torch
+
     index = dataset.episode_indices(train_keys)
     conditions = one_hot_conditions(dataset.object_ids[index], dataset.object_names, object_names, condition_size)
     latents = encode_episodes(model, dataset.images[index], conditions)
@@ -445,8 +483,10 @@ def fit_world_model(model: NewtonianVAE, dataset: SequenceDataset, object_names:
 
 
 # -- the training loop --------------------------------------------------------------------------
-def _heldout_correlation(model: NewtonianVAE, dataset: SequenceDataset, object_names: list[str], heldout_keys: list[str], condition_size: int) -> float:
+def _heldout_correlation(model: "NewtonianVAE", dataset: SequenceDataset, object_names: list[str], heldout_keys: list[str], condition_size: int) -> float:
     """Smallest per-axis |Pearson r| between encoder means and object_rel_xy on held-out episodes."""
+    from cnvae_suite.evaluation import matched_correlation
+
     index = dataset.episode_indices(heldout_keys)
     conditions = one_hot_conditions(dataset.object_ids[index], dataset.object_names, object_names, condition_size)
     latents = encode_episodes(model, dataset.images[index], conditions)
@@ -496,6 +536,10 @@ def train(
     `overrides` names the config fields the user set explicitly; on resume those must agree with
     the stored run (except `epochs`, which may extend it). `dataset` skips re-reading `data_path`.
     """
+    import torch
+
+    from cnvae_suite.model import preprocess_images
+
     config.validate()
     out_dir = Path(out_dir)
     checkpoint_path = out_dir / CHECKPOINT_NAME

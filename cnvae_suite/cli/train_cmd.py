@@ -1,0 +1,64 @@
+"""`cnvae-suite train`: train a NewtonianVAE or Conditional NewtonianVAE on a random-walk data set."""
+from __future__ import annotations
+
+import argparse
+import dataclasses
+from pathlib import Path
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.training import MODELS, PRECISIONS, TrainConfig  # torch-free: --help stays fast
+
+_TYPES = {"int": int, "float": float, "str": str}
+
+
+def _object_list(value: str) -> list[str]:
+    names = [name.strip() for name in value.split(",") if name.strip()]
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated object names, got {value!r}")
+    return names
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    """Add the `train` parser: fixed options plus one option per TrainConfig field."""
+    parser = subparsers.add_parser(
+        "train",
+        help="train a (Conditional) NewtonianVAE world model",
+        description=(
+            "Train a world model on a random-walk data set. Writes OUT/checkpoint.pt (replaced after every "
+            "epoch), OUT/log.csv and OUT/config.json. Every config field is an option; unset ones keep "
+            "their default, or with --resume the stored run's value."
+        ),
+    )
+    parser.add_argument("--data", required=True, type=Path, help="HDF5 data set written by `cnvae-suite collect`")
+    parser.add_argument("--out", required=True, type=Path, help="run folder for the checkpoint and logs")
+    parser.add_argument("--resume", action="store_true", help="continue the checkpoint in --out exactly where it stopped")
+    parser.add_argument("--quiet", action="store_true", help="no config print-out or progress bar")
+    defaults = TrainConfig()
+    for f in dataclasses.fields(TrainConfig):
+        flag = "--" + f.name.replace("_", "-")
+        help_text = f"{f.metadata['help']} (default: {getattr(defaults, f.name)!r})"
+        kwargs: dict = {"dest": f.name, "default": argparse.SUPPRESS, "help": help_text}
+        if f.name == "model":
+            kwargs["choices"] = MODELS
+        elif f.name == "precision":
+            kwargs["choices"] = PRECISIONS
+        elif f.name == "objects":
+            kwargs.update(type=_object_list, metavar="A,B")
+        else:
+            kwargs["type"] = _TYPES[f.type]
+        parser.add_argument(flag, **kwargs)
+    parser.set_defaults(func=handler)
+
+
+def handler(args: argparse.Namespace) -> int:
+    """Build the config from the given options and train."""
+    from cnvae_suite.training import train  # imports torch
+
+    names = {f.name for f in dataclasses.fields(TrainConfig)}
+    given = {name: getattr(args, name) for name in names if hasattr(args, name)}
+    config = TrainConfig(**given)
+    if not args.data.exists():
+        raise CnvaeError(f"data set {args.data} does not exist; create it with `cnvae-suite collect`")
+    path = train(config, args.data, args.out, resume=args.resume, progress=not args.quiet, overrides=set(given))
+    print(path)
+    return 0

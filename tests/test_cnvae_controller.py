@@ -1,0 +1,82 @@
+"""The CNVAE composite controller: robosuite's loader, construction-time errors, and real positioning."""
+from __future__ import annotations
+
+import json
+from importlib import resources
+
+import numpy as np
+import pytest
+
+import cnvae_suite  # noqa: F401  (registers the tasks and controllers)
+import robosuite
+from cnvae_suite.collection import CollectionConfig, collect
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.training import TrainConfig, train
+from conftest import needs_ycb
+
+pytestmark = needs_ycb
+
+
+def packaged_config(name: str) -> str:
+    return str(resources.files("cnvae_suite.controller_configs").joinpath(name))
+
+
+def load_config(checkpoint, **overrides) -> dict:
+    from robosuite.controllers import load_composite_controller_config
+
+    config = load_composite_controller_config(controller=packaged_config("cnvae.json"))
+    config["composite_controller_specific_configs"].update(checkpoint=str(checkpoint), **overrides)
+    return config
+
+
+@pytest.fixture(scope="module")
+def checkpoint(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("cnvae")
+    data = collect(folder / "data.hdf5", CollectionConfig(objects=("tomato_soup_can", "cracker_box"),
+                                                          episodes_per_object=8, seed=0), progress=False)
+    return train(TrainConfig(model="cnvae", epochs=25, seed=0), data, folder / "model", progress=False)
+
+
+def test_cnvae_is_registered_and_loads_through_robosuite():
+    from robosuite.controllers import load_composite_controller_config
+    from robosuite.controllers.composite.composite_controller import REGISTERED_COMPOSITE_CONTROLLERS_DICT
+
+    for name in ("cnvae.json", "nvae.json"):
+        config = load_composite_controller_config(controller=packaged_config(name))
+        assert config["type"] == "CNVAE" and "right" in config["body_parts"]
+    assert "CNVAE" in REGISTERED_COMPOSITE_CONTROLLERS_DICT and "PLANAR_XY" in REGISTERED_COMPOSITE_CONTROLLERS_DICT
+
+
+def test_cnvae_controller_moves_the_error_down(checkpoint):
+    env = robosuite.make("PreGraspPositioning", robots="UR5e", object="tomato_soup_can",
+                         controller_configs=load_config(checkpoint), use_camera_obs=False, seed=5, ignore_done=True)
+    assert env.action_dim == 0
+    start, final = [], []
+    for _ in range(3):
+        env.reset()
+        start.append(env.pregrasp_error_m())
+        for _ in range(30):
+            _, _, _, info = env.step(np.zeros(0))
+        assert set(info["cnvae"]) >= {"latent", "goal_latent", "u"}
+        final.append(info["pregrasp_error_m"])
+    env.close()
+    assert np.mean(final) < 0.6 * np.mean(start)
+
+
+@pytest.mark.parametrize("overrides, message", [
+    (dict(condition="power_drill"), "power_drill"),
+    (dict(kp=-1.0), "kp"),
+])
+def test_bad_controller_settings_fail_at_construction(checkpoint, overrides, message):
+    with pytest.raises(CnvaeError, match=message):
+        robosuite.make("PreGraspPositioning", object="tomato_soup_can", controller_configs=load_config(checkpoint, **overrides),
+                       use_camera_obs=False)
+
+
+def test_missing_checkpoint_and_wrong_image_size_fail_at_construction(tmp_path, checkpoint):
+    with pytest.raises(CnvaeError, match="does not exist"):
+        robosuite.make("PreGraspPositioning", object="tomato_soup_can",
+                       controller_configs=load_config(tmp_path / "none.pt"), use_camera_obs=False)
+    with pytest.raises(CnvaeError, match="image size"):
+        robosuite.make("PreGraspPositioning", object="tomato_soup_can", controller_configs=load_config(checkpoint),
+                       camera_heights=48, camera_widths=48)

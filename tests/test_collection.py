@@ -1,0 +1,60 @@
+"""Random-walk collection: the HDF5 round trip, seeding, resume after an interruption, bad input."""
+from __future__ import annotations
+
+import h5py
+import numpy as np
+import pytest
+
+import cnvae_suite.collection as collection
+from cnvae_suite.collection import CollectionConfig, collect, shard_dir_for
+from cnvae_suite.dataset import load_dataset
+from cnvae_suite.errors import CnvaeError
+from conftest import needs_ycb
+
+pytestmark = needs_ycb
+
+SMALL = dict(objects=("tomato_soup_can", "cracker_box"), episodes_per_object=2, steps_per_episode=5, seed=3)
+
+
+def test_hdf5_round_trip_has_the_expected_shapes_and_dtypes(tmp_path):
+    path = collect(tmp_path / "data.hdf5", CollectionConfig(**SMALL), progress=False)
+    data = load_dataset(path)
+    assert data.images.shape == (4, 5, 64, 64, 3) and data.images.dtype == np.uint8
+    assert data.actions.shape == (4, 5, 2) and np.all(np.abs(data.actions) <= 1)
+    assert np.all(data.actions[:, -1] == 0)
+    assert list(data.object_names) == list(SMALL["objects"])
+    # Every episode starts at the target view and the walk stays near it.
+    assert np.all(np.linalg.norm(data.object_rel_xy[:, 0], axis=-1) < 1e-3)
+    assert np.all(np.linalg.norm(data.object_rel_xy, axis=-1) < 0.14)
+    with h5py.File(path) as h5:
+        assert h5["data"].attrs["seed"] == 3
+        assert h5["data/demo_0/obs/eye_in_hand_image"].dtype == np.uint8
+    assert not shard_dir_for(path).exists()
+
+
+def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
+    first = load_dataset(collect(tmp_path / "a.hdf5", CollectionConfig(**SMALL), progress=False))
+    calls = {"n": 0}
+    original = collection.random_walk_episode
+
+    def dies_after_two(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] > 2:
+            raise KeyboardInterrupt
+        return original(*args, **kwargs)
+
+    monkeypatch.setattr(collection, "random_walk_episode", dies_after_two)
+    with pytest.raises(KeyboardInterrupt):
+        collect(tmp_path / "b.hdf5", CollectionConfig(**SMALL), progress=False)
+    assert not (tmp_path / "b.hdf5").exists() and len(list(shard_dir_for(tmp_path / "b.hdf5").glob("*.npz"))) == 2
+    monkeypatch.setattr(collection, "random_walk_episode", original)
+    resumed = load_dataset(collect(tmp_path / "b.hdf5", CollectionConfig(**SMALL), progress=False))
+    assert resumed.fingerprint == first.fingerprint
+    other = load_dataset(collect(tmp_path / "c.hdf5", CollectionConfig(**{**SMALL, "seed": 4}), progress=False))
+    assert other.fingerprint != first.fingerprint
+
+
+@pytest.mark.parametrize("field, value", [("episodes_per_object", 0), ("steps_per_episode", 1), ("image_size", 50)])
+def test_bad_collection_sizes_fail_clearly(tmp_path, field, value):
+    with pytest.raises(CnvaeError, match=field):
+        collect(tmp_path / "x.hdf5", CollectionConfig(**{**SMALL, field: value}), progress=False)
