@@ -2,8 +2,9 @@
 
     python benchmarks/train_throughput.py                      # throughput at the default config
     python benchmarks/train_throughput.py --sweep              # decoder / batch / precision alternatives
-    python benchmarks/train_throughput.py --convergence        # paper-scale synthetic run to |corr| >= 0.99
+    python benchmarks/train_throughput.py --convergence        # paper-scale synthetic run, time to |corr| thresholds
     python benchmarks/train_throughput.py --convergence --data data/random_walks.hdf5 --model nvae
+    python benchmarks/train_throughput.py --pipeline runs/bench   # the 4 benchmark models + Table I + Fig. 3
 
 Throughput = transitions per second of full training steps (uint8 batch -> dequantised floats ->
 ELBO -> backward -> Adam) on random images; peak memory is the process's max RSS. The convergence
@@ -11,6 +12,42 @@ run trains on a synthetic data set of the paper's size (10 objects x 30 episodes
 tests/synthetic_data.py) unless --data is given, evaluates the held-out |corr| after every epoch
 and reports the training time until the smaller of the two axes reaches each threshold.
 Config fields can be overridden with --set name=value (repeatable).
+
+Measured on the 2-core Xeon (AMX/AVX512-BF16) shared with other jobs, so +-30 % run to run.
+Decoder alternatives, bf16 autocast, batch 8, 10-object synthetic set, fixed transition, dt 0.5,
+no x_0 prior (epochs to held-out min-axis |corr| >= 0.99; training seconds in brackets):
+
+    decoder (s = decoder_downsample)   MMAC/img  transitions/s   to 0.99          after 20-30 ep
+    s=1  reference 64x64 broadcast, 64ch   191        156        not run (24 s/epoch)
+    s=2  32x32 broadcast, 64ch              49        499        not run
+    s=2  32x32 broadcast, 32ch              15      1,430        8 ep (21 s)      0.995
+    s=4  16x16 broadcast, 64ch (default)    21.5    1,140-1,260  4-5 ep (14-22 s) 0.995-0.996
+    s=4  16x16 broadcast, 32ch               6.3    1,490        11-16 ep (33-39 s) 0.992
+    s=8  8x8 broadcast, 64ch                 7.9    1,370        25 ep (77 s)     0.990
+    s=16 4x4 (= linear + deconv), 64ch       3.6    1,400        30 ep (101 s)    0.991
+
+Other choices on synthetic data (s = 8 unless stated): transition "learned" never passed 0.72 in
+30 epochs (s = 4: 0.99 after 18 epochs vs 5 for "fixed"); lr 3e-4 reached 0.95 after 12 epochs vs
+5 at 1e-3; fp32 runs at ~0.6x the bf16 speed with the same curve; batch 16 no better than 8 per
+second; dt 0.25 / 0.5 / 1 / 2 (s = 4): 0.99 after 7 / 5 / 6 / 6 epochs, and dt >= 1 starts much
+faster on small data (two objects: 0.95 after 15 / 8 / 6 epochs at dt 0.5 / 1 / 2);
+channels-last weights +15-20 %. One thread vs two while another process loads the CPU: 770 vs
+51 transitions/s.
+
+Simulated UR5e data (`cnvae-suite collect`, paper profile: 10 YCB objects x 30 x 15), CNVAE,
+s = 4, 30 epochs, held-out min-axis |corr|: fixed 0.905, damped 0.927, learned 0.861 without a
+prior on x_0; with N(0, 1) fixed 0.917, damped 0.943; with N(0, 0.3^2) fixed 0.961, damped 0.983
+(the default; 0.1: 0.980, slower start). The robot's displacement keeps ~0.76 of the previous
+step's velocity (OSC lag, correlated actions), which only the damped form models.
+
+Defaults (s = 4, 64 ch, damped, dt 1, x_0 prior 0.3, lr 1e-3, batch 8, bf16, 40 epochs):
+synthetic 10 objects: 0.99 after 5 epochs (22 s), 0.9965 after 20; 40 epochs take ~131 s of
+training (137 s wall) on a quiet machine. `--pipeline` on the simulated data (two objects: mustard bottle, tomato soup can):
+Table I |corr| x / y: NVAE 10 objects 0.838 / 0.985, CNVAE 10 objects 0.985 / 0.982; NVAE two
+objects 0.982 / 0.986, CNVAE two objects 0.979 / 0.990; the four trainings took 528 s while
+other jobs shared the CPU (CNVAE 10 objects 215 s; 137 s on a quiet machine). On synthetic data
+the NVAE (fixed transition, no x_0 prior) peaks at 0.99 (epoch 4) and then entangles object
+identity: 0.47 after 40 epochs.
 """
 from __future__ import annotations
 
@@ -118,7 +155,7 @@ def convergence(config: TrainConfig, data: str | None, thresholds: tuple[float, 
             data = str(Path(tmp) / "synthetic_paper_scale.hdf5")
             make_synthetic_dataset(data, n_objects=10, episodes_per_object=30, steps=15, seed=123)
         started = time.perf_counter()
-        path = train(config, data, Path(tmp) / "run", progress=False)
+        path = train(config, data, Path(tmp) / "run", progress=True)
         wall = time.perf_counter() - started
         history = torch.load(path, weights_only=True)["history"]
     train_seconds, reached = 0.0, {}
@@ -139,11 +176,57 @@ def convergence(config: TrainConfig, data: str | None, thresholds: tuple[float, 
     }
 
 
+def pipeline(config: TrainConfig, data: str | None, out: Path, two_objects: tuple[str, str] | None, small_epochs: int) -> dict:
+    """The four models the benchmark needs: NVAE + CNVAE on all objects and on two objects (Table I).
+
+    Writes Table I for both settings and Fig. 3 for every model into `out`; returns wall times.
+    """
+    from cnvae_suite.dataset import load_dataset
+    from cnvae_suite.evaluation import correlation_table, traversal_figures, write_correlation_table
+    from cnvae_suite.training import load_world_model
+
+    out.mkdir(parents=True, exist_ok=True)
+    if data is None:
+        from synthetic_data import make_synthetic_dataset
+
+        data = str(out / "synthetic_paper_scale.hdf5")
+        if not Path(data).exists():
+            make_synthetic_dataset(data, n_objects=10, episodes_per_object=30, steps=15, seed=123)
+    dataset = load_dataset(data)
+    pair = list(two_objects or dataset.object_names[:2])
+    runs = {
+        "nvae_all": dataclasses.replace(config, model="nvae"),
+        "cnvae_all": dataclasses.replace(config, model="cnvae"),
+        "nvae_two": dataclasses.replace(config, model="nvae", objects=pair, epochs=small_epochs),
+        "cnvae_two": dataclasses.replace(config, model="cnvae", objects=pair, epochs=small_epochs),
+    }
+    seconds, models = {}, {}
+    for name, run_config in runs.items():
+        started = time.perf_counter()
+        path = out / name / "checkpoint.pt"
+        if not path.exists():
+            path = train(run_config, data, out / name, progress=False, dataset=dataset)
+        seconds[name] = round(time.perf_counter() - started, 1)
+        models[name] = load_world_model(path)
+        print(json.dumps({"trained": name, "seconds": seconds[name]}), flush=True)
+    tables = {}
+    for setting in ("all", "two"):
+        table = correlation_table({f"NewtonianVAE ({setting})": models[f"nvae_{setting}"],
+                                   f"Conditional NewtonianVAE ({setting})": models[f"cnvae_{setting}"]}, dataset)
+        write_correlation_table(table, out, f"table1_correlation_{setting}")
+        tables[setting] = table[["model", "corr_x", "corr_y", "abs_corr_x", "abs_corr_y"]].round(4).to_dict("records")
+    traversal_figures(models, out, grid_size=25)
+    return {"train_seconds": seconds, "total_train_seconds": round(sum(seconds.values()), 1), "table1": tables}
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sweep", action="store_true", help="measure decoder/batch/precision alternatives")
     parser.add_argument("--convergence", action="store_true", help="train a paper-scale run and time |corr| thresholds")
-    parser.add_argument("--data", help="data set for --convergence (default: synthetic, paper scale)")
+    parser.add_argument("--pipeline", metavar="OUT", type=Path, help="train the four benchmark models into OUT, with Table I and Fig. 3")
+    parser.add_argument("--two-objects", default=None, help="the Table I pair for --pipeline, A,B (default: the first two)")
+    parser.add_argument("--two-object-epochs", type=int, default=60, help="epochs of the two-object models (5x less data per epoch)")
+    parser.add_argument("--data", help="data set for --convergence/--pipeline (default: synthetic, paper scale)")
     parser.add_argument("--model", default="cnvae", choices=("cnvae", "nvae"))
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
     args = parser.parse_args()
@@ -154,6 +237,9 @@ def main() -> None:
         variants += [dict(decoder_channels=32), dict(batch_size=4), dict(batch_size=16), dict(batch_size=32), dict(precision="fp32")]
         for variant in variants:
             print(json.dumps({"variant": variant, **throughput(dataclasses.replace(config, **variant), steps=4 if variant.get("decoder_downsample") == 1 else 16)}), flush=True)
+    elif args.pipeline:
+        pair = tuple(args.two_objects.split(",")) if args.two_objects else None
+        print(json.dumps(pipeline(config, args.data, args.pipeline, pair, args.two_object_epochs)), flush=True)
     elif args.convergence:
         print(json.dumps({"config": dataclasses.asdict(config), **convergence(config, args.data)}), flush=True)
     else:

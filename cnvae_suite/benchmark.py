@@ -25,12 +25,14 @@ class Profile:
     positioning_trials: int  # per known object (Table II)
     grasping_trials: int  # per known and per unseen object (Table III)
     max_steps: int = 60
+    table1_epochs: int | None = None  # the two-object models see 5x fewer updates per epoch
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
 
 
 PROFILES = {
-    "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 8, 15, 8, 3, 2, max_steps=40),
-    "paper": Profile("paper", None, 30, 15, 60, 50, 20),
+    "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 8, 15, 8, 3, 2, max_steps=40,
+                     table1_epochs=12),
+    "paper": Profile("paper", None, 30, 15, 40, 50, 20, table1_epochs=60),
 }
 
 
@@ -130,17 +132,18 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
 def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options) -> Path:
     from cnvae_suite.training import CHECKPOINT_NAME, TrainConfig, load_world_model, train
 
+    epochs = (profile.table1_epochs or profile.epochs) if objects else profile.epochs
     checkpoint = out_dir / CHECKPOINT_NAME
     if checkpoint.exists():
         try:
             world_model = load_world_model(checkpoint)
-            if world_model.epoch >= profile.epochs:
+            if world_model.epoch >= epochs:
                 print(f"[train] {checkpoint} is finished: skipped")
                 return checkpoint
         except CnvaeError:
             pass  # unfinished: resume below
     print(f"[train] {model} on {list(objects) or 'all objects'} -> {checkpoint}")
-    config = TrainConfig(model=model, seed=options.seed, epochs=profile.epochs, objects=list(objects))
+    config = TrainConfig(model=model, seed=options.seed, epochs=epochs, objects=list(objects))
     return train(config, data_path, out_dir, resume=checkpoint.exists(), progress=options.progress,
                  overrides={"epochs"})
 

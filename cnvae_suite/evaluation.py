@@ -7,9 +7,10 @@ maximises the summed |r|); the signed r of that match and its absolute value are
 bootstrap confidence interval that resamples whole episodes (frames of one walk are correlated).
 
 Fig. 3: decode a grid over the latent range under each condition (and with none for the
-NewtonianVAE), and colour each cell by which object the reconstruction shows: the mean colour of
-its pixels that differ from the static background, nearest to a per-object reference colour, or
-"none" if too few pixels differ.
+NewtonianVAE), and colour each cell by which object the reconstruction shows: its pixels that
+differ from the static background each vote for the object owning the nearest colour prototype
+(prototypes fitted at training time from the model's reconstructions of each object's frames),
+or "none" if too few pixels vote.
 """
 from __future__ import annotations
 
@@ -149,7 +150,8 @@ def correlation_markdown(table: pd.DataFrame) -> str:
     for axis in TRUE_AXES:
         if f"corr_{axis}" not in table:
             continue
-        for prefix, label in (("corr", axis.upper()), ("abs_corr", f"|{axis.upper()}|")):
+        # "|X|" would break the Markdown table's columns
+        for prefix, label in (("corr", axis.upper()), ("abs_corr", f"abs {axis.upper()}")):
             view[label] = [
                 f"{r[f'{prefix}_{axis}']:.3f} [{r[f'{prefix}_{axis}_low']:.3f}, {r[f'{prefix}_{axis}_high']:.3f}]"
                 for _, r in table.iterrows()
@@ -176,27 +178,48 @@ def classify_objects(
     images: np.ndarray,
     background: np.ndarray,
     colours: dict[str, np.ndarray],
-    pixel_threshold: float = 60.0,
-    min_fraction: float = 0.0025,
+    object_areas: dict[str, float] | None = None,
+    pixel_threshold: float = 30.0,
+    min_area_fraction: float = 0.2,
 ) -> np.ndarray:
-    """Index into `colours` of the object each (N, H, W, 3) uint8 image shows, -1 for none."""
-    diff = images.astype(np.float32) - background.astype(np.float32)[None]
-    mask = np.linalg.norm(diff, axis=-1) > pixel_threshold
-    counts = mask.sum((1, 2))
-    reference = np.array([colours[name] for name in colours], dtype=np.float32)
-    labels = np.full(len(images), -1, dtype=np.int64)
-    for i in np.flatnonzero(counts >= max(1, min_fraction * mask[0].size)):
-        mean = images[i][mask[i]].astype(np.float32).mean(0)
-        distance = np.linalg.norm(np.nan_to_num(reference, nan=1e6) - mean, axis=1)
-        labels[i] = int(np.argmin(distance))
-    return labels
+    """Index into `colours` of the object each (N, H, W, 3) uint8 image shows, -1 for none.
+
+    `colours[name]` is one RGB colour (3,) or several prototypes (P, 3) of that object. A pixel
+    votes for the object owning its nearest prototype if it differs from the background by more
+    than `pixel_threshold` and is nearer to that prototype than to the background there (so
+    blurred fingers or table shading vote for nothing). The object with most votes wins if it has
+    at least `min_area_fraction` of its typical area (`object_areas`, pixels; default 0.25 % of
+    the image).
+    """
+    prototypes, owners = [], []
+    for k, name in enumerate(colours):
+        values = np.atleast_2d(np.asarray(colours[name], dtype=np.float32))
+        prototypes.append(values)
+        owners += [k] * len(values)
+    reference = np.nan_to_num(np.concatenate(prototypes), nan=1e6)
+    owners = np.array(owners)
+    pixels = images.astype(np.float32)
+    to_background = np.linalg.norm(pixels - background.astype(np.float32)[None], axis=-1)
+    flat = pixels.reshape(-1, 3)
+    # squared distances as one matrix product: (N*H*W, P) without an (N, H, W, P, 3) temporary
+    squared = (flat * flat).sum(1, keepdims=True) - 2.0 * flat @ reference.T + (reference * reference).sum(1)
+    nearest_prototype = squared.argmin(1)
+    to_nearest = np.sqrt(np.maximum(squared[np.arange(len(flat)), nearest_prototype], 0.0)).reshape(to_background.shape)
+    nearest = owners[nearest_prototype].reshape(to_background.shape)
+    votes = (to_background > pixel_threshold) & (to_nearest < to_background)
+    counts = np.stack([(votes & (nearest == k)).sum((1, 2)) for k in range(len(colours))], axis=1)
+    default_area = 0.0025 * images.shape[1] * images.shape[2]
+    needed = np.array([min_area_fraction * (object_areas or {}).get(name, default_area / min_area_fraction) for name in colours])
+    winner = counts.argmax(1)
+    return np.where(counts[np.arange(len(images)), winner] >= np.maximum(needed[winner], 1.0), winner, -1)
 
 
-def traversal_grid(model: "WorldModel", object_name: str | None, grid_size: int, margin: float = 0.15) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def traversal_grid(model: "WorldModel", object_name: str | None, grid_size: int, margin: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(latent axis-0 values (G,), axis-1 values (G,), decoded images (G, G, H, W, 3)) under one condition.
 
-    The grid spans the 1-99 % range of the training encodings widened by `margin` per side; latent
-    axes beyond the first two stay at the middle of their range.
+    The grid spans the 1-99 % range of the training encodings widened by `margin` per side (far
+    outside it the decoder only extrapolates); latent axes beyond the first two stay at the middle
+    of their range.
     """
     low, high = model.latent_range[:, 0], model.latent_range[:, 1]
     span = np.maximum(high - low, 1e-6)
@@ -209,8 +232,11 @@ def traversal_grid(model: "WorldModel", object_name: str | None, grid_size: int,
     return axis0, axis1, images.reshape(grid_size, grid_size, *images.shape[1:])
 
 
-def traversal_figure(model: "WorldModel", path: str | os.PathLike, title: str, grid_size: int = 25, thumbnails: int = 6) -> dict[str, np.ndarray]:
-    """Save Fig. 3 for one model as a PNG: a class map per condition (side by side), decoded thumbnails below.
+def traversal_figure(
+    model: "WorldModel", path: str | os.PathLike, title: str, grid_size: int = 25, thumbnails: int = 6, columns: int = 5
+) -> dict[str, np.ndarray]:
+    """Save Fig. 3 for one model as a PNG: a class map per condition side by side (at most
+    `columns` per row), each above a mosaic of decoded images from a coarse sub-grid.
 
     Returns the label grid (G, G; -1 = none) per panel name.
     """
@@ -223,36 +249,47 @@ def traversal_figure(model: "WorldModel", path: str | os.PathLike, title: str, g
 
     if model.latent_size < 2:
         raise CnvaeError(f"a traversal needs a latent of size >= 2, checkpoint {model.path} has {model.latent_size}")
-    if not model.fitted:
-        model._require_fit()
+    model._require_fit()
     panels = [(f"condition {name}", name) for name in model.object_names] if model.is_conditional else [("no condition", None)]
-    palette = ListedColormap([NONE_COLOUR] + [OBJECT_COLOURS[i % len(OBJECT_COLOURS)] for i in range(len(model.object_names))])
-    figure, axes = plt.subplots(2, len(panels), figsize=(3.2 * len(panels), 6.6), squeeze=False)
+    colours = [OBJECT_COLOURS[i % len(OBJECT_COLOURS)] for i in range(len(model.object_names))]
+    palette = ListedColormap([NONE_COLOUR] + colours)
+    n_columns = min(len(panels), columns)
+    n_rows = -(-len(panels) // n_columns)
+    # at least two panels wide so that the title and legend fit a single-panel (NVAE) figure
+    figure, axes = plt.subplots(2 * n_rows, n_columns, figsize=(3.2 * max(n_columns, 2), 6.4 * n_rows + 0.6), squeeze=False)
+    for ax in axes.ravel():
+        ax.set_axis_off()
     labels_by_panel = {}
-    for column, (panel, object_name) in enumerate(panels):
+    for number, (panel, object_name) in enumerate(panels):
+        row, column = 2 * (number // n_columns), number % n_columns
         axis0, axis1, images = traversal_grid(model, object_name, grid_size)
         flat = images.reshape(-1, *images.shape[2:])
-        labels = classify_objects(flat, model.background, model.reference_colours).reshape(grid_size, grid_size)
+        labels = np.concatenate([
+            classify_objects(flat[start:start + 256], model.background, model.reference_colours, model.object_areas)
+            for start in range(0, len(flat), 256)
+        ]).reshape(grid_size, grid_size)
         labels_by_panel[panel] = labels
-        extent = (axis0[0], axis0[-1], axis1[0], axis1[-1])
-        ax = axes[0, column]
-        ax.imshow(labels + 1, cmap=palette, vmin=0, vmax=len(model.object_names), origin="lower", extent=extent, aspect="auto", interpolation="nearest")
+        ax = axes[row, column]
+        ax.set_axis_on()
+        ax.imshow(labels + 1, cmap=palette, vmin=0, vmax=len(model.object_names), origin="lower",
+                  extent=(axis0[0], axis0[-1], axis1[0], axis1[-1]), aspect="auto", interpolation="nearest")
         for name in ([object_name] if object_name else model.object_names):
             goal = model.goal_latents[name]
             ax.plot(goal[0], goal[1], marker="x", color="white", markersize=7)
         ax.set_title(panel, fontsize=9)
         ax.set_xlabel("latent x[0]")
         ax.set_ylabel("latent x[1]")
-        # thumbnails: a coarse sub-grid of the decoded images, same orientation as the class map
+        # decoded images of a coarse sub-grid, oriented like the class map (top row = largest x[1])
         pick = np.linspace(0, grid_size - 1, thumbnails).round().astype(int)
         mosaic = np.concatenate([np.concatenate(list(images[r, pick]), axis=1) for r in pick[::-1]], axis=0)
-        axes[1, column].imshow(mosaic)
-        axes[1, column].set_axis_off()
-    handles = [Patch(color=OBJECT_COLOURS[i % len(OBJECT_COLOURS)], label=name) for i, name in enumerate(model.object_names)]
+        axes[row + 1, column].imshow(mosaic)
+    handles = [Patch(color=colour, label=name) for colour, name in zip(colours, model.object_names)]
     handles.append(Patch(color=NONE_COLOUR, label="none"))
-    figure.legend(handles=handles, loc="lower center", ncol=min(len(handles), 6), fontsize=8, frameon=False)
+    legend_columns = max(1, min(len(handles), int(figure.get_figwidth() / 1.5)))
+    figure.legend(handles=handles, loc="lower center", ncol=legend_columns, fontsize=8, frameon=False)
     figure.suptitle(title)
-    figure.tight_layout(rect=(0, 0.06, 1, 0.97))
+    legend_rows = -(-len(handles) // legend_columns)
+    figure.tight_layout(rect=(0, (0.2 + 0.2 * legend_rows) / figure.get_figheight(), 1, 0.97))
     with atomic_path(path) as tmp:
         figure.savefig(tmp, format="png", dpi=110)
     plt.close(figure)

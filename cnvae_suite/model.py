@@ -9,17 +9,43 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   with two coordinate channels, passed through two 3x3 convs, then upsampled by log2(s)
   transposed convs (s = `decoder_downsample`; s = 1 is the reference decoder at full resolution).
   Gaussian likelihood with sigma_I = 1 on images scaled to [-0.5, 0.5].
+  Default s = 4, 64 channels, chosen by measurement on the 2-core CPU (bf16 autocast, batch 8,
+  10-object synthetic data set of the paper's size; full table in benchmarks/train_throughput.py):
+  the reference s = 1 costs 191 MMAC per image and trains at 156 transitions/s; s = 4 costs
+  21.5 MMAC, trains at ~1,150 transitions/s and reaches held-out |corr| >= 0.99 in 5 epochs
+  (~20 s). Cheaper grids train faster per step but learn position more slowly (s = 8: 1,370/s,
+  0.99 after 25 epochs; s = 16: 1,400/s, after 30), so s = 4 is the fastest to a good latent.
 - Transition p(x_{t+1} | x_t, u_t; v_t) = N(x_t + dt v_{t+1}, sigma_tr^2), with
   v_{t+1} = v_t + dt (A x_t + B v_t + C_u u_t), sigma_tr learned. It never sees the condition.
-  "learned": [A, log(-B), log C_u] = diag f(x_t, v_t, u_t), f a small MLP (original NewtonianVAE).
-  "fixed": A = 0, B = -1/dt, C_u = 1/dt, so v_{t+1} = u_t and x_{t+1} = x_t + dt u_t. Our action is
-  an end-effector displacement per control step, i.e. a velocity, not a force: this form states
-  exactly that and pins the latent's scale and axes to the action's.
+  Our action is an end-effector displacement per control step (a velocity command, not a force),
+  so A = 0 and C_u = 1/dt fix the latent's scale and axes to the action's (with dt = 1 one latent
+  unit is one full-scale action step). The forms differ in B:
+  "fixed": B = -1/dt, so v_{t+1} = u_t and x_{t+1} = x_t + dt u_t (the displacement is the action).
+  "damped" (default): B learned per axis, v_{t+1} = p v_t + u_t with persistence p = 1 + dt B in
+  (0, 1). The simulated UR5e does not move by exactly the commanded step: its OSC lags and the
+  collector's actions are correlated, so on the 10-object simulated data set the displacement is
+  0.006 u_t + 0.76 v_t (R^2 0.99) while u_t alone explains R^2 0.44 of it.
+  "learned": [A, log(-B), log C_u] = diag f(x_t, v_t, u_t), f a small MLP (original NewtonianVAE);
+  a latent larger than the action first maps u_t through a learned linear layer.
+  Measured (held-out min-axis |corr|, 30 epochs, with the x_0 prior below): simulated data damped
+  0.983, fixed 0.961; without the prior damped 0.927, fixed 0.905, learned 0.861. Synthetic data
+  (persistence 0 by construction): damped and fixed both reach 0.99 in 5 epochs and 0.996; learned
+  needs 18 epochs (and never passed 0.72 with a coarser decoder: its C_u can shrink, which makes
+  the KL cheap without tracking position).
 - Velocity v_t = (x_t - x_{t-1}) / dt from consecutive posterior samples, v_0 = 0 (walks start at rest).
 
 The ELBO per transition t -> t+1 (u_t = actions[t], the action applied after I_t):
     E_{x~_{t+1} ~ p(x_{t+1} | x_t, u_t; v_t)}[log p(I_{t+1} | x~_{t+1}, C)]
         - KL(q(x_{t+1} | I_{t+1}, C) || p(x_{t+1} | x_t, u_t; v_t)).
+Optionally (`initial_prior_std` > 0) the sequence ELBO also has the initial-state term
+-KL(q(x_0 | I_0, C) || N(0, initial_prior_std^2)). Eq. (4) alone is unchanged by shifting one
+condition's latents by a constant (the transition has A = 0), so each object's latent origin
+drifts freely and a pooled correlation over objects suffers. Every walk starts in the same
+target view, so a shared prior on x_0 is true to the data and fixes that origin for all objects.
+On the simulated 10-object data the damped CNVAE's held-out min-axis |corr| went from 0.927
+without it to 0.943 (std 1) and 0.983 (std 0.3, the default; 0.1 gave 0.980 but started slower).
+The per-object correlations were already 0.94-0.998 and centring each object on its goal latent
+gave 0.98: the gap was the origins.
 The transition only reads posterior samples, never its own predictions, so all time steps are
 computed in one batched pass: no Python loop over t.
 """
@@ -34,7 +60,7 @@ from torch.nn import functional as F
 
 from cnvae_suite.errors import CnvaeError
 
-TRANSITIONS = ("fixed", "learned")
+TRANSITIONS = ("fixed", "damped", "learned")
 ENCODER_CHANNELS = (32, 64, 128, 256)
 
 
@@ -140,9 +166,9 @@ class NewtonianTransition(nn.Module):
         super().__init__()
         if form not in TRANSITIONS:
             raise CnvaeError(f"transition must be one of {', '.join(TRANSITIONS)}, got {form!r}")
-        if form == "fixed" and action_size != latent_size:
+        if form != "learned" and action_size != latent_size:
             raise CnvaeError(
-                f"the fixed transition maps each action axis to a latent axis: latent_size must equal the "
+                f"the {form} transition maps each action axis to a latent axis: latent_size must equal the "
                 f"action size {action_size}, got {latent_size}; use transition='learned' for other sizes"
             )
         if dt <= 0:
@@ -158,14 +184,26 @@ class NewtonianTransition(nn.Module):
             # Start at A = 0, B = -1, C_u = 1: a well-posed damped system rather than a random one.
             nn.init.zeros_(self.f[-1].weight)
             nn.init.zeros_(self.f[-1].bias)
+            self.action_in = nn.Linear(action_size, latent_size, bias=False) if action_size != latent_size else None
+        elif form == "damped":
+            # persistence 1 + dt B = sigmoid(logit) in (0, 1), one per axis; starts at 0.5
+            self.persistence_logit = nn.Parameter(torch.zeros(latent_size))
+
+    @property
+    def persistence(self) -> torch.Tensor:
+        """Velocity kept from one step to the next, 1 + dt B, of the damped form (per axis)."""
+        return torch.sigmoid(self.persistence_logit)
 
     def forward(self, x_t: torch.Tensor, v_t: torch.Tensor, u_t: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Mean and std of x_{t+1}, any leading batch shape."""
         if self.form == "fixed":
             v_next = u_t  # v_t + dt (-v_t / dt + u_t / dt)
+        elif self.form == "damped":
+            v_next = self.persistence * v_t + u_t  # v_t + dt (B v_t + u_t / dt)
         else:
             a, log_neg_b, log_c = self.f(torch.cat([x_t, v_t, u_t], dim=-1)).chunk(3, dim=-1)
-            v_next = v_t + self.dt * (a * x_t - torch.exp(log_neg_b) * v_t + torch.exp(log_c) * u_t)
+            force = u_t if self.action_in is None else self.action_in(u_t)
+            v_next = v_t + self.dt * (a * x_t - torch.exp(log_neg_b) * v_t + torch.exp(log_c) * force)
         mean = x_t + self.dt * v_next
         return mean, self.log_std.exp().expand_as(mean)
 
@@ -176,11 +214,13 @@ class ElboTerms:
 
     recon_nll: torch.Tensor  # -log p(I_{t+1} | x~_{t+1}, C), >= the constant D/2 log(2 pi)
     kl: torch.Tensor  # KL(q(x_{t+1} | I_{t+1}, C) || p(x_{t+1} | x_t, u_t; v_t)), >= 0
+    initial_kl: torch.Tensor  # (B,) KL(q(x_0 | I_0, C) || N(0, initial_prior_std^2)); zeros when off
     posterior_mean: torch.Tensor  # (B, T, latent) encoder means, for logging
 
     def loss(self, kl_weight: float = 1.0) -> torch.Tensor:
-        """Mean negative (KL-weighted) ELBO per transition."""
-        return (self.recon_nll + kl_weight * self.kl).mean()
+        """Mean negative (KL-weighted) sequence ELBO per transition."""
+        transitions = self.kl.shape[1]
+        return (self.recon_nll + kl_weight * self.kl).mean() + kl_weight * self.initial_kl.mean() / transitions
 
 
 class NewtonianVAE(nn.Module):
@@ -192,19 +232,23 @@ class NewtonianVAE(nn.Module):
         latent_size: int = 2,
         condition_size: int = 0,
         action_size: int = 2,
-        transition: str = "fixed",
-        dt: float = 0.5,
+        transition: str = "damped",
+        dt: float = 1.0,
         decoder_channels: int = 64,
-        decoder_downsample: int = 8,
+        decoder_downsample: int = 4,
         transition_hidden: int = 32,
         transition_std_init: float = 0.1,
         min_std: float = 1e-3,
+        initial_prior_std: float = 0.3,
     ):
         super().__init__()
         if latent_size < 1:
             raise CnvaeError(f"latent_size must be at least 1, got {latent_size}")
         if condition_size < 0:
             raise CnvaeError(f"condition_size must be 0 (NewtonianVAE) or more, got {condition_size}")
+        if initial_prior_std < 0:
+            raise CnvaeError(f"initial_prior_std must be >= 0 (0 = no prior on x_0), got {initial_prior_std}")
+        self.initial_prior_std = float(initial_prior_std)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.latent_size, self.condition_size, self.action_size = latent_size, condition_size, action_size
         self.encoder = Encoder(self.image_size, latent_size, condition_size, min_std)
@@ -266,4 +310,9 @@ class NewtonianVAE(nn.Module):
         pixels = recon[0].numel()
         recon_nll = 0.5 * (recon - target).pow(2).flatten(1).sum(1) + 0.5 * pixels * math.log(2 * math.pi)
         kl = gaussian_kl(mean_q[:, 1:], std_q[:, 1:], mean_p, std_p)
-        return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, posterior_mean=mean_q)
+        if self.initial_prior_std > 0:
+            prior_mean = torch.zeros_like(mean_q[:, 0])
+            initial_kl = gaussian_kl(mean_q[:, 0], std_q[:, 0], prior_mean, torch.full_like(prior_mean, self.initial_prior_std))
+        else:
+            initial_kl = torch.zeros(batch)
+        return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q)

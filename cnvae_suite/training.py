@@ -10,10 +10,21 @@ epoch it fits what the controller needs and stores it in the same checkpoint:
   (all walks start from the target view); for the NewtonianVAE encoded without a condition;
 - `latent_to_action` W (action x latent): u ~ W dx by least squares over training transitions
   (dx = x_{t+1} - x_t of encoder means, u = actions[t]), so no axis flip is ever set by hand;
-- traversal helpers: the latent range of the training encodings, the static background and a
-  reference colour per object.
+- traversal helpers: the latent range of the training encodings, the static background, and
+  colour prototypes per object taken from the model's reconstructions of its training frames.
 
 `load_world_model(path)` returns a `WorldModel`, the inference-only view the controller uses.
+
+Defaults (measured with benchmarks/train_throughput.py on a 2-core CPU; see its docstring and
+cnvae_suite/model.py): Adam at lr 1e-3 (3e-4, the paper's, needs 2-3x the epochs), batch 8
+sequences, 40 epochs, the damped transition with dt = 1, a N(0, 0.3^2) prior on x_0, bf16 autocast
+where the CPU has native bf16 (1.5x the fp32 speed, same learning curve). On 10 objects x 30
+episodes x 15 steps that trains at ~1,000-1,250 transitions/s (~2.3 min for 40 epochs); held-out
+min-axis |corr| passes 0.99 within 5 epochs on synthetic data and reaches ~0.98 on the simulated
+UR5e data. Data sets 5x smaller (the two-object Table I setting) give 5x fewer updates per
+epoch: give them ~60 epochs.
+On a machine shared with other jobs, set num_threads=1: two OpenMP threads competing with another
+process ran 20x slower than one thread here (51 vs 770 transitions/s).
 """
 from __future__ import annotations
 
@@ -21,7 +32,6 @@ import csv
 import dataclasses
 import importlib.util
 import io
-import json
 import math
 import os
 import random
@@ -29,9 +39,7 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Sequence
-
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any, Sequence
 
 import numpy as np
 
@@ -53,9 +61,10 @@ CHECKPOINT_FORMAT = "cnvae-suite-checkpoint"
 CHECKPOINT_VERSION = 1
 MODELS = ("cnvae", "nvae")
 PRECISIONS = ("auto", "fp32", "bf16")
-TRANSITIONS = ("fixed", "learned")  # the forms cnvae_suite.model implements
-# Pixels further than this (RGB Euclidean, 0-255) from the static background count as object.
-OBJECT_PIXEL_THRESHOLD = 60.0
+TRANSITIONS = ("fixed", "damped", "learned")  # the forms cnvae_suite.model implements
+# Decoded pixels further than this (RGB Euclidean, 0-255) from the static background count as
+# object; the same value as evaluation.classify_objects' default pixel_threshold.
+RECONSTRUCTION_PIXEL_THRESHOLD = 30.0
 
 
 def _help(text: str, **kwargs: Any) -> Any:
@@ -68,17 +77,18 @@ class TrainConfig:
 
     model: str = _help("cnvae (one-hot object condition) or nvae (no condition)", default="cnvae")
     seed: int = _help("seed of torch, numpy and python RNGs", default=0)
-    epochs: int = _help("total training epochs (one pass over the training episodes each)", default=60)
+    epochs: int = _help("total training epochs (one pass over the training episodes each)", default=40)
     batch_size: int = _help("sequences per batch (each gives T-1 transitions)", default=8)
     lr: float = _help("Adam learning rate", default=1e-3)
     latent_size: int = _help("size of the latent x_t (2 = xy)", default=2)
-    transition: str = _help(f"Newtonian transition form: {' | '.join(TRANSITIONS)}", default="fixed")
-    dt: float = _help("time step of the transition; the fixed form moves the latent dt*u per step", default=0.5)
+    transition: str = _help(f"Newtonian transition form: {' | '.join(TRANSITIONS)}", default="damped")
+    dt: float = _help("time step of the transition; the fixed form moves the latent dt*u per step", default=1.0)
     transition_std_init: float = _help("initial transition std sigma_tr (latent units; learned)", default=0.1)
     transition_hidden: int = _help("hidden units of the learned transition's MLP f(x, v, u)", default=32)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
-    decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=8)
+    decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
     min_std: float = _help("floor on the encoder's std", default=1e-3)
+    initial_prior_std: float = _help("std of the prior N(0, s^2) on x_0, which all start views share (0 = Eq. 4 only)", default=0.3)
     kl_weight: float = _help("weight of the KL term (1 = the ELBO)", default=1.0)
     kl_weight_start: float = _help("KL weight at epoch 0 when annealing", default=1.0)
     kl_anneal_epochs: int = _help("epochs to anneal the KL weight linearly from kl_weight_start (0 = off)", default=0)
@@ -103,7 +113,7 @@ class TrainConfig:
         for name in ("lr", "dt", "transition_std_init", "min_std"):
             if not getattr(self, name) > 0:
                 raise CnvaeError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every"):
+        for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std"):
             if getattr(self, name) < 0:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.holdout_fraction < 1.0:
@@ -143,10 +153,16 @@ class TrainConfig:
 
 
 def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size: int, action_size: int = 2) -> "NewtonianVAE":
-    """The model a config describes."""
+    """The model a config describes, its conv weights in channels-last layout.
+
+    Channels-last matches the (H, W, 3) uint8 images and measured ~15-20 % faster training steps
+    on this CPU (oneDNN); it changes memory layout only, not the maths.
+    """
+    import torch
+
     from cnvae_suite.model import NewtonianVAE
 
-    return NewtonianVAE(
+    model = NewtonianVAE(
         image_size=image_size,
         latent_size=config.latent_size,
         condition_size=condition_size,
@@ -158,7 +174,9 @@ def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size
         transition_hidden=config.transition_hidden,
         transition_std_init=config.transition_std_init,
         min_std=config.min_std,
+        initial_prior_std=config.initial_prior_std,
     )
+    return model.to(memory_format=torch.channels_last)
 
 
 # -- data split and conditions ------------------------------------------------------------------
@@ -295,6 +313,7 @@ class WorldModel:
         self.latent_range: np.ndarray | None = np.asarray(fit["latent_range"], dtype=np.float32) if fit else None
         self.background: np.ndarray | None = fit["background"].numpy() if fit else None
         self.reference_colours: dict[str, np.ndarray] = {k: np.asarray(v, dtype=np.float32) for k, v in fit.get("reference_colours", {}).items()}
+        self.object_areas: dict[str, float] = dict(fit.get("object_areas", {}))
         self.fit_stats: dict = dict(fit.get("stats", {}))
 
     @property
@@ -440,21 +459,59 @@ def fit_latent_to_action(latents: np.ndarray, actions: np.ndarray) -> tuple[np.n
     return w_transposed.T.astype(np.float32), r2
 
 
-def reference_colours(images: np.ndarray, object_ids: np.ndarray, object_names: Sequence[str], dataset_names: Sequence[str]) -> tuple[np.ndarray, dict[str, list[float]]]:
-    """(static background (H, W, 3) uint8, mean RGB of each object's non-background pixels).
+def colour_prototypes(pixels: np.ndarray, count: int = 4, iterations: int = 10) -> np.ndarray:
+    """`count` representative RGB colours (count, 3) of pixels (n, 3): k-means, deterministic."""
+    if len(pixels) == 0:
+        return np.full((1, 3), np.nan, dtype=np.float32)
+    pixels = pixels[:: max(1, len(pixels) // 20000)].astype(np.float32)
+    order = np.argsort(pixels.sum(1))  # seed with brightness quantiles: no RNG, same every run
+    centres = pixels[order[np.linspace(0, len(pixels) - 1, count).astype(int)]].copy()
+    for _ in range(iterations):
+        nearest = np.linalg.norm(pixels[:, None] - centres[None], axis=-1).argmin(1)
+        for k in range(count):
+            if np.any(nearest == k):
+                centres[k] = pixels[nearest == k].mean(0)
+    return centres
 
-    The per-pixel median over frames is the table plus anything fixed to the camera (gripper
-    fingers), since the object moves; what differs from it is the object.
+
+def static_background(images: np.ndarray) -> np.ndarray:
+    """(H, W, 3) uint8 per-pixel median over frames of images (..., H, W, 3).
+
+    The object moves, so the median is the table plus anything fixed to the camera (gripper
+    fingers); what differs from it is the object.
     """
-    frames = images.reshape(-1, *images.shape[2:])
-    step = max(1, len(frames) // 1500)
-    background = np.median(frames[::step], axis=0).astype(np.uint8)
-    colours = {}
+    frames = images.reshape(-1, *images.shape[-3:])
+    return np.median(frames[:: max(1, len(frames) // 1500)], axis=0).astype(np.uint8)
+
+
+def reference_colours(
+    model: "NewtonianVAE", latents: np.ndarray, object_ids: np.ndarray, object_names: Sequence[str],
+    dataset_names: Sequence[str], condition_size: int, background: np.ndarray, per_object: int = 200,
+) -> tuple[dict[str, list], dict[str, float]]:
+    """(colour prototypes (4, 3) per object, median object area in pixels) from the model's own
+    reconstructions of that object's training frames.
+
+    Fig. 3 classifies decoded images; calibrating on decoded (blurred, green-blended) objects
+    rather than raw frames matched the conditioned object in 74 % of grid cells on the simulated
+    YCB set against 51 % for raw-frame colours. Several prototypes keep multi-coloured objects
+    (a red can with a white label) apart from similar ones.
+    """
+    import torch
+
+    from cnvae_suite.model import images_to_uint8
+
+    colours, areas = {}, {}
     for name in object_names:
-        own = images[object_ids == dataset_names.index(name)].reshape(-1, *images.shape[2:])[::max(1, step // 2)].astype(np.float32)
-        mask = np.linalg.norm(own - background.astype(np.float32), axis=-1) > OBJECT_PIXEL_THRESHOLD
-        colours[name] = own[mask].mean(0).tolist() if mask.any() else [float("nan")] * 3
-    return background, colours
+        own = latents[object_ids == dataset_names.index(name)].reshape(-1, latents.shape[-1])
+        own = own[:: max(1, len(own) // per_object)]
+        condition = one_hot_conditions(np.full(len(own), dataset_names.index(name)), dataset_names, object_names, condition_size)
+        with torch.no_grad():
+            decoded = images_to_uint8(model.decode(torch.from_numpy(own.astype(np.float32)), condition)).numpy()
+        decoded = decoded.astype(np.float32)
+        mask = np.linalg.norm(decoded - background.astype(np.float32), axis=-1) > RECONSTRUCTION_PIXEL_THRESHOLD
+        colours[name] = colour_prototypes(decoded[mask]).tolist()
+        areas[name] = float(np.median(mask.sum((1, 2))))
+    return colours, areas
 
 
 def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_names: list[str], train_keys: list[str], condition_size: int) -> dict:
@@ -471,13 +528,18 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
     w, r2 = fit_latent_to_action(latents, dataset.actions[index])
     flat = latents.reshape(-1, latents.shape[-1])
     latent_range = np.stack([np.percentile(flat, 1, axis=0), np.percentile(flat, 99, axis=0)], axis=1)
-    background, colours = reference_colours(dataset.images[index], dataset.object_ids[index], object_names, dataset.object_names)
+    background = static_background(dataset.images[index])
+    was_training = model.training
+    model.eval()
+    colours, areas = reference_colours(model, latents, dataset.object_ids[index], object_names, dataset.object_names, condition_size, background)
+    model.train(was_training)
     return {
         "goal_latents": goal_latents,
         "latent_to_action": w.tolist(),
         "latent_range": latent_range.tolist(),
         "background": torch.from_numpy(background),
         "reference_colours": colours,
+        "object_areas": areas,
         "stats": {"latent_to_action_r2": r2, "train_transitions": int(latents.shape[0] * (latents.shape[1] - 1))},
     }
 
@@ -535,7 +597,29 @@ def train(
 
     `overrides` names the config fields the user set explicitly; on resume those must agree with
     the stored run (except `epochs`, which may extend it). `dataset` skips re-reading `data_path`.
+    torch's thread count is set from `config.num_threads` for the run and restored afterwards.
     """
+    import torch
+
+    config.validate()
+    threads = torch.get_num_threads()
+    if config.num_threads:
+        torch.set_num_threads(config.num_threads)
+    try:
+        return _train(config, data_path, out_dir, resume, progress, overrides, dataset)
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train(
+    config: TrainConfig,
+    data_path: str | os.PathLike,
+    out_dir: str | os.PathLike,
+    resume: bool,
+    progress: bool,
+    overrides: set[str] | None,
+    dataset: SequenceDataset | None,
+) -> Path:
     import torch
 
     from cnvae_suite.model import preprocess_images
@@ -550,13 +634,13 @@ def train(
             raise CnvaeError(f"{checkpoint_path} already exists; pass --resume to continue it or choose another --out")
         stored = read_checkpoint(checkpoint_path)
         config = _resume_config(TrainConfig.from_dict(stored["config"]), config, overrides if overrides is not None else set())
+        if config.epochs < int(stored["epoch"]):
+            raise CnvaeError(f"{checkpoint_path} has already trained {stored['epoch']} epochs; --epochs must be at least that, got {config.epochs}")
         if stored["dataset"]["fingerprint"] != dataset.fingerprint:
             raise CnvaeError(
                 f"{checkpoint_path} was trained on other data (fingerprint {stored['dataset']['fingerprint'][:12]}) "
                 f"than {dataset.path} ({dataset.fingerprint[:12]}); use the same data set or another --out"
             )
-    if config.num_threads:
-        torch.set_num_threads(config.num_threads)
     object_names = select_objects(dataset, config.objects)
     condition_size = len(object_names) if config.model == "cnvae" else 0
     train_keys, heldout_keys = split_episodes(dataset, object_names, config.holdout_fraction)
@@ -624,7 +708,7 @@ def train(
     model.train()
     for epoch in range(start_epoch, config.epochs):
         kl_weight = config.kl_weight_at(epoch)
-        sums = {"loss": 0.0, "recon_nll": 0.0, "kl": 0.0}
+        sums = {"loss": 0.0, "recon_nll": 0.0, "kl": 0.0, "initial_kl": 0.0}
         n_transitions = 0
         started = time.perf_counter()
         order = shuffle_rng.permutation(len(train_index))
@@ -649,6 +733,7 @@ def train(
             sums["loss"] += loss.item() * count
             sums["recon_nll"] += terms.recon_nll.mean().item() * count
             sums["kl"] += terms.kl.mean().item() * count
+            sums["initial_kl"] += terms.initial_kl.mean().item() * count
             if bar is not None:
                 bar.update(1)
                 bar.set_postfix_str(
@@ -661,6 +746,7 @@ def train(
             **{k: round(v / n_transitions, 5) for k, v in sums.items()},
             "kl_weight": kl_weight,
             "transition_std": round(float(model.transition.log_std.detach().exp().mean()), 6),
+            "persistence": round(float(model.transition.persistence.detach().mean()), 4) if config.transition == "damped" else "",
             "seconds": round(seconds, 3),
             "transitions_per_s": round(n_transitions / seconds, 1),
             "heldout_min_abs_corr": "",

@@ -162,3 +162,51 @@ def make_synthetic_dataset(
     }
     write_dataset(path, episodes, names, env_args, seed)
     return names
+
+
+_TRAINED: dict = {}
+
+
+def shared_world_model(base_dir: str | os.PathLike, model: str = "cnvae", **kwargs) -> "os.PathLike":
+    """`train_tiny_world_model` once per process and arguments (test modules share the run)."""
+    from pathlib import Path
+
+    key = (model, tuple(sorted(kwargs.items())))
+    if key not in _TRAINED:
+        out_dir = Path(base_dir) / f"shared_{len(_TRAINED)}"
+        _TRAINED[key] = train_tiny_world_model(out_dir, model=model, **kwargs)
+    return _TRAINED[key]
+
+
+def train_tiny_world_model(
+    out_dir: str | os.PathLike,
+    data_path: str | os.PathLike | None = None,
+    model: str = "cnvae",
+    epochs: int = 50,
+    seed: int = 0,
+    n_objects: int = 2,
+    episodes_per_object: int = 15,
+    **config_fields,
+) -> "os.PathLike":
+    """Train a small checkpoint on a synthetic data set (written to out_dir/data.hdf5 if not given).
+
+    For tests of downstream stages (controller, harness) that need a real checkpoint in seconds.
+    With the defaults (30-40 s on one core) a CNVAE reaches held-out |corr| > 0.99 and decodes
+    each condition's object across the latent grid; 15 epochs (~12 s) already gave 0.99 here. Returns
+    the checkpoint path; `config_fields` override TrainConfig fields (one thread by default: on a
+    shared machine two OpenMP threads can run 10x slower than one).
+    """
+    from pathlib import Path
+
+    from cnvae_suite.training import TrainConfig, train
+
+    out_dir = Path(out_dir)
+    if data_path is None:
+        data_path = out_dir / "data.hdf5"
+        if not data_path.exists():
+            make_synthetic_dataset(data_path, n_objects=n_objects, episodes_per_object=episodes_per_object, steps=15, seed=seed)
+    config_fields.setdefault("num_threads", 1)
+    config_fields.setdefault("batch_size", 4)  # small data: more, smaller updates per epoch
+    config_fields.setdefault("holdout_fraction", 0.2)
+    config = TrainConfig(model=model, epochs=epochs, seed=seed, **config_fields)
+    return train(config, data_path, out_dir / f"{model}_seed{seed}", progress=False)

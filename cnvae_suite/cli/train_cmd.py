@@ -6,7 +6,7 @@ import dataclasses
 from pathlib import Path
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.training import MODELS, PRECISIONS, TrainConfig  # torch-free: --help stays fast
+from cnvae_suite.training import MODELS, PRECISIONS, TRANSITIONS, TrainConfig  # torch-free: --help stays fast
 
 _TYPES = {"int": int, "float": float, "str": str}
 
@@ -42,6 +42,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             kwargs["choices"] = MODELS
         elif f.name == "precision":
             kwargs["choices"] = PRECISIONS
+        elif f.name == "transition":
+            kwargs["choices"] = TRANSITIONS
         elif f.name == "objects":
             kwargs.update(type=_object_list, metavar="A,B")
         else:
