@@ -73,14 +73,17 @@ class LatentPController:
         return action, {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped}
 
 
-def load_latent_controller(settings: ControllerSettings, condition: str) -> LatentPController:
-    """Load the checkpoint named by the settings, or fail with one line."""
+def load_checked_world_model(checkpoint: str | Path):
+    """Load the checkpoint the settings name, or fail with one line saying how to get one."""
     from cnvae_suite.training import load_world_model
 
-    path = Path(settings.checkpoint).expanduser()
+    path = Path(checkpoint).expanduser()
     if not path.is_file():
-        raise CnvaeError(f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` or run `cnvae-suite benchmark`")
-    return LatentPController(load_world_model(path), condition, settings.kp, settings.stop_tolerance)
+        raise CnvaeError(
+            f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` "
+            "or run `cnvae-suite benchmark`"
+        )
+    return load_world_model(path)
 
 
 class CNVAEPolicy:
@@ -121,15 +124,7 @@ class CNVAEController(PlanarXYController):
         super()._validate_composite_controller_specific_config()
         self.settings = ControllerSettings.from_dict(dict(self.composite_controller_specific_config or {}))
         self._condition_override = self.settings.condition
-        from cnvae_suite.training import load_world_model
-
-        path = Path(self.settings.checkpoint).expanduser()
-        if not path.is_file():
-            raise CnvaeError(
-                f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` "
-                "or run `cnvae-suite benchmark`"
-            )
-        self.world_model = load_world_model(path)
+        self.world_model = load_checked_world_model(self.settings.checkpoint)
         self.core = None
 
     @property

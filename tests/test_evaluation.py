@@ -22,16 +22,6 @@ from cnvae_suite.training import load_world_model
 from synthetic_data import SYNTHETIC_OBJECTS, make_synthetic_dataset, render_frames, shared_world_model
 
 
-@pytest.fixture(scope="session")
-def cnvae_path(tmp_path_factory):
-    return shared_world_model(tmp_path_factory.getbasetemp(), model="cnvae")
-
-
-@pytest.fixture(scope="session")
-def nvae_path(tmp_path_factory):
-    return shared_world_model(tmp_path_factory.getbasetemp(), model="nvae", epochs=4)
-
-
 def test_axis_matching_finds_swapped_and_flipped_axes():
     rng = np.random.default_rng(0)
     truth = rng.normal(size=(500, 2))

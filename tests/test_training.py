@@ -16,16 +16,6 @@ from cnvae_suite.training import TrainConfig, load_world_model, read_checkpoint,
 from synthetic_data import make_synthetic_dataset, shared_world_model
 
 
-@pytest.fixture(scope="session")
-def cnvae_path(tmp_path_factory):
-    return shared_world_model(tmp_path_factory.getbasetemp(), model="cnvae")
-
-
-@pytest.fixture(scope="session")
-def nvae_path(tmp_path_factory):
-    return shared_world_model(tmp_path_factory.getbasetemp(), model="nvae", epochs=4)
-
-
 @pytest.fixture(scope="module")
 def tiny_data(tmp_path_factory):
     path = tmp_path_factory.mktemp("tiny") / "tiny.hdf5"

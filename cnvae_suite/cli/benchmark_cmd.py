@@ -26,7 +26,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cnvae_suite.assets import resolve_ycb_root
     from cnvae_suite.benchmark import BenchmarkOptions, get_profile, run_benchmark
 
     get_profile(args.profile)
@@ -38,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     sidecar = run_benchmark(BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,
         results_dir=args.results_dir, objects_file=tuple(args.objects_file), ycb_root=args.ycb_root,
-        epochs=args.epochs, progress=not args.no_progress, command=["cnvae-suite", *sys.argv[2:]] if sys.argv[1:2] == ["benchmark"] else ["cnvae-suite", "benchmark"],
+        epochs=args.epochs, progress=not args.no_progress, command=["cnvae-suite", *sys.argv[1:]],
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0
