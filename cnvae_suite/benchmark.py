@@ -24,7 +24,7 @@ class Profile:
     epochs: int
     positioning_trials: int  # per known object (Table II)
     grasping_trials: int  # per known and per unseen object (Table III)
-    max_steps: int = 60
+    max_steps: int = 40  # control steps before a positioning trial gives up (the learned ones stop in about 10)
     table1_epochs: int | None = None  # the two-object models see 5x fewer updates per epoch
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
 
@@ -32,7 +32,7 @@ class Profile:
 PROFILES = {
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 8, 15, 8, 3, 2, max_steps=40,
                      table1_epochs=12),
-    "paper": Profile("paper", None, 30, 15, 40, 50, 20, table1_epochs=60),
+    "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60),
 }
 
 

@@ -7,20 +7,22 @@ Three ways in, one core (:class:`LatentPController`):
 - :class:`CNVAEPolicy`, a plain ``obs -> action`` policy for the default PLANAR_XY controller;
 - the core itself, ``LatentPController.act(image)``, for users with their own loop.
 
-W (action x latent) is the least-squares map from latent displacement to action stored in the
-checkpoint: the ELBO fixes neither the latent axes' order nor their signs, so no hand-set flips.
+W (action x latent) is the least-squares map from latent displacement to gripper displacement (in
+action units) stored in the checkpoint: the ELBO fixes neither the latent axes' order nor their
+signs, so no hand-set flips. PLANAR_XY sends the gripper ``action * max_step_m`` from where it is,
+so with kp = 1 each step aims at the estimated goal (at most one max_step_m away, direction kept).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 from robosuite.controllers.composite.composite_controller import register_composite_controller
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.planar_controller import PlanarXYController
+from cnvae_suite.planar_controller import PlanarXYController, scale_into_action_box
 
 
 @dataclass
@@ -28,10 +30,9 @@ class ControllerSettings:
     """The CNVAE controller's parameters (the JSON's composite_controller_specific_configs)."""
 
     checkpoint: str
-    kp: float = 0.8  # proportional gain on W (x_goal - x), in action units
-    stop_tolerance: float = 0.02  # stop when |u| (action units) falls below this
+    kp: float = 1.0  # proportional gain on W (x_goal - x); 1 aims at the estimated goal each step
+    stop_tolerance: float = 0.025  # stop when |u| (action units; x max_step_m = metres) falls below this
     condition: str | None = None  # None: the task's object (an unseen object's similar_to)
-    camera: str = "robot0_eye_in_hand"
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "ControllerSettings":
@@ -69,7 +70,7 @@ class LatentPController:
         latent = self.world_model.encode_mean(image_uint8[None], [self.condition])[0]
         u = self.kp * (np.asarray(self.world_model.latent_to_action) @ (self.goal_latent - latent))
         stopped = bool(np.linalg.norm(u) < self.stop_tolerance)
-        action = np.zeros_like(u) if stopped else np.clip(u, -1.0, 1.0)
+        action = np.zeros_like(u) if stopped else scale_into_action_box(u)
         return action, {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped}
 
 
@@ -119,6 +120,7 @@ class CNVAEController(PlanarXYController):
         self.core: LatentPController | None = None
         self.last_info: dict[str, Any] = {}
         self._condition_override: str | None = None
+        self._render: Callable[[], np.ndarray] | None = None
 
     def _validate_composite_controller_specific_config(self) -> None:
         super()._validate_composite_controller_specific_config()
@@ -135,14 +137,17 @@ class CNVAEController(PlanarXYController):
         super().setup_action_split_idx()
         self._action_split_indexes[self.arm] = (0, 0)
 
-    def set_task_object(self, object_name: str, similar_to: str | None, image_size: tuple[int, int]) -> None:
-        """Called by the task: condition on its object (or the override), and check the camera size."""
+    def set_task_object(self, object_name: str, similar_to: str | None, image_size: tuple[int, int],
+                        render: Callable[[], np.ndarray]) -> None:
+        """Called by the task: condition on its object (or the override), check the camera size, and
+        take the task's eye-in-hand render (top row first, the same images the data set holds)."""
         if tuple(image_size) != tuple(self.world_model.image_size):
             raise CnvaeError(
                 f"camera image size {tuple(image_size)} does not match the checkpoint's "
                 f"{tuple(self.world_model.image_size)}; set camera_heights/camera_widths to match"
             )
         condition = self._condition_override or similar_to or object_name
+        self._render = render
         self.core = LatentPController(self.world_model, condition, self.settings.kp, self.settings.stop_tolerance)
 
     def set_condition(self, condition: str) -> None:
@@ -157,20 +162,5 @@ class CNVAEController(PlanarXYController):
             return
         if self.core is None:
             raise CnvaeError("CNVAE controller has no condition; use it inside a PreGrasp task")
-        action, self.last_info = self.core.act(self._render_eye_in_hand())
+        action, self.last_info = self.core.act(self._render())
         super().set_goal(action)
-
-    def _render_eye_in_hand(self) -> np.ndarray:
-        from cnvae_suite.scene import HIDDEN_FROM_EYE_IN_HAND_GROUP
-
-        context = getattr(self.sim, "_render_context_offscreen", None)
-        if context is None:
-            raise CnvaeError("the CNVAE controller needs an offscreen renderer: make the env with has_offscreen_renderer=True")
-        height, width = self.world_model.image_size
-        previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
-        context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
-        try:
-            image = self.sim.render(camera_name=self.settings.camera, width=width, height=height)
-        finally:
-            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
-        return np.ascontiguousarray(image[::-1])  # MuJoCo reads pixels bottom row first

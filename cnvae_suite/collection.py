@@ -87,8 +87,7 @@ def random_walk_episode(env, rng: np.random.Generator, config: CollectionConfig)
         if t == steps - 1:
             actions.append(np.zeros(2))
             break
-        target_rel = env.object_pos()[:2] - env.controller.target_pos_world[:2]
-        action = _next_action(env, rng, previous, target_rel, max_step_m, config)
+        action = _next_action(env, rng, previous, env.object_rel_xy(), max_step_m, config)
         actions.append(action)
         previous = action
         obs, _, _, _ = env.step(action)
@@ -100,18 +99,22 @@ def random_walk_episode(env, rng: np.random.Generator, config: CollectionConfig)
     }
 
 
-def _next_action(env, rng, previous, target_rel, max_step_m, config, tries: int = 30) -> np.ndarray:
-    """An AR(1) random action whose commanded target keeps the object in view and near the target."""
+def _next_action(env, rng, previous, object_rel, max_step_m, config, tries: int = 30) -> np.ndarray:
+    """An AR(1) random action whose commanded target keeps the object in view and near the target.
+
+    PLANAR_XY sends the gripper ``action * max_step_m`` from where it is, so the object will sit at
+    about ``object_rel - action * max_step_m`` (the object moves opposite to the gripper).
+    """
     rho = config.action_persistence
     for _ in range(tries):
         noise = rng.normal(0.0, config.action_scale, size=2)
         action = np.clip(rho * previous + np.sqrt(1 - rho**2) * noise, -1.0, 1.0)
-        rel_after = target_rel - action * max_step_m  # the object moves opposite to the gripper
+        rel_after = object_rel - action * max_step_m
         if np.linalg.norm(rel_after) <= config.walk_radius_m and env.object_in_view(rel_after):
             return action
         previous = -previous  # bounce off the boundary
     # Fall back to heading home: always allowed.
-    return np.clip(target_rel / max_step_m * 0.5, -1.0, 1.0)
+    return np.clip(object_rel / max_step_m * 0.5, -1.0, 1.0)
 
 
 def shard_dir_for(out_path: Path) -> Path:
@@ -149,8 +152,10 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
             env_args = {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
             env.close()
     bar.close()
-    if not env_args:
-        env_args = {"env_name": "PreGraspPositioning", "type": 1, "env_kwargs": {"resumed_from_shards": True}}
+    if not env_args:  # every episode came from shards: build one env just to record its arguments
+        env = make_collection_env(config.objects[-1], config)
+        env_args = {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
+        env.close()
     env_args["collection"] = {
         "episodes_per_object": config.episodes_per_object,
         "steps_per_episode": config.steps_per_episode,

@@ -20,8 +20,9 @@ File layout (format_version 1)::
       obs/eef_xy              (T, 2) float32       end-effector xy in the world frame, metres
       obs/object_rel_xy       (T, 2) float32       object position relative to the pre-grasp
                                                    point, metres (ground truth for Table I)
-      actions                 (T, 2) float32       normalised xy action in [-1, 1]; the env moves
-                                                   the gripper by action * max_step
+      actions                 (T, 2) float32       normalised xy action in [-1, 1]; the env sends
+                                                   the gripper action * max_step_m from where it is
+                                                   (env_args["env_kwargs"]["max_step_m"])
       dones                   (T,) uint8           1 at the last step
 
 The writer builds the file under a temporary name and renames it, so a reader never sees a
@@ -93,6 +94,16 @@ class SequenceDataset:
     def image_size(self) -> tuple[int, int]:
         """(H, W) in pixels."""
         return int(self.images.shape[2]), int(self.images.shape[3])
+
+    @property
+    def max_step_m(self) -> float:
+        """Metres the gripper is sent per unit action (env_args["env_kwargs"]["max_step_m"])."""
+        try:
+            return float(self.attrs["env_args"]["env_kwargs"]["max_step_m"])
+        except (KeyError, TypeError, ValueError):
+            raise CnvaeError(
+                f"data set {self.path} does not record env_args.env_kwargs.max_step_m; recollect it with `cnvae-suite collect`"
+            ) from None
 
     def object_id(self, object_name: str) -> int:
         """The data set's index of `object_name`; CnvaeError listing the known names otherwise."""

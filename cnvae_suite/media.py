@@ -47,7 +47,7 @@ def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str
     """GIF of one positioning trial: camera view | reconstruction | top view, per control step."""
     from PIL import Image
 
-    from cnvae_suite.cnvae_controller import CNVAEPolicy, LatentPController
+    from cnvae_suite.cnvae_controller import CNVAEPolicy, ControllerSettings, LatentPController
     from cnvae_suite.envs import PreGraspPositioning
     from cnvae_suite.envs.pregrasp_positioning import camera_image, eye_in_hand_image
     from cnvae_suite.training import load_world_model
@@ -56,7 +56,8 @@ def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str
     env = PreGraspPositioning(object=object_name, objects_file=list(objects_file) or None, ycb_root=ycb_root,
                               seed=seed, camera_names=["robot0_eye_in_hand", "birdview"],
                               camera_heights=[64, 128], camera_widths=[64, 128], ignore_done=True)
-    policy = CNVAEPolicy(LatentPController(world_model, object_name, 0.8, 0.02), name=method)
+    core = LatentPController(world_model, object_name, ControllerSettings.kp, ControllerSettings.stop_tolerance)
+    policy = CNVAEPolicy(core, name=method)
     obs = env.reset()
     frames = []
     for _ in range(max_steps):

@@ -3,16 +3,20 @@ from __future__ import annotations
 
 import numpy as np
 
+from cnvae_suite.planar_controller import scale_into_action_box
+
 
 class OraclePolicy:
-    """obs -> action moving the gripper by ``gain`` times the true error each step.
+    """obs -> action sending the gripper ``gain`` times the true error each step.
 
-    Needs the privileged observable ``object_rel_xy`` (``use_object_obs=True``).
+    Needs the privileged observable ``object_rel_xy`` (``use_object_obs=True``). PLANAR_XY sends
+    the gripper the action's displacement from where it is, so gain 1 aims straight at the object
+    (at most ``max_step_m`` per step, direction kept).
     """
 
     name = "oracle"
 
-    def __init__(self, max_step_m: float, gain: float = 0.6, stop_tolerance_m: float = 0.0005) -> None:
+    def __init__(self, max_step_m: float, gain: float = 1.0, stop_tolerance_m: float = 0.0005) -> None:
         self.max_step_m = float(max_step_m)
         self.gain = float(gain)
         self.stop_tolerance_m = float(stop_tolerance_m)
@@ -22,7 +26,7 @@ class OraclePolicy:
 
     def __call__(self, obs: dict) -> np.ndarray:
         error_xy = np.asarray(obs["object_rel_xy"], dtype=float)
-        return np.clip(self.gain * error_xy / self.max_step_m, -1.0, 1.0)
+        return scale_into_action_box(self.gain * error_xy / self.max_step_m)
 
     def done(self, obs: dict) -> bool:
         """Stop once the true error is below the stopping tolerance."""

@@ -25,6 +25,13 @@ GRIPPER_OPEN = -1.0
 GRIPPER_CLOSED = 1.0
 
 
+def scale_into_action_box(u: np.ndarray) -> np.ndarray:
+    """u scaled down (direction kept) until every component lies in [-1, 1]."""
+    u = np.asarray(u, dtype=float)
+    largest = float(np.max(np.abs(u))) if u.size else 0.0
+    return u / largest if largest > 1.0 else u.copy()
+
+
 @register_composite_controller
 class PlanarXYController(CompositeController):
     """Composite controller whose action is an xy displacement of an absolute OSC target."""
@@ -90,13 +97,14 @@ class PlanarXYController(CompositeController):
         self.latch(controller.ref_pos, controller.ref_ori_mat)
 
     def set_goal(self, all_action: np.ndarray) -> None:
-        """Move the xy target by the clipped action times max_step_m; z and orientation stay latched."""
-        if self.holding:
-            all_action = np.zeros(2)
+        """xy target = measured gripper xy + clipped action * max_step_m; z and orientation stay latched."""
         if self.target_pos_world is None:
             self._latch_current_pose()
-        step_xy = np.clip(np.asarray(all_action, dtype=float)[:2], -1.0, 1.0) * self.max_step_m
-        self.target_pos_world[:2] += step_xy
+        if not self.holding:  # scripted phases keep the targets they set
+            controller = self.part_controllers[self.arm]
+            controller.update(force=True)
+            step_xy = np.clip(np.asarray(all_action, dtype=float)[:2], -1.0, 1.0) * self.max_step_m
+            self.target_pos_world[:2] = np.asarray(controller.ref_pos)[:2] + step_xy
         self._push_goals()
 
     def _push_goals(self) -> None:

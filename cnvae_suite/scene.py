@@ -13,6 +13,12 @@ from robosuite.models.base import MujocoXML
 
 TABLE_GREEN_RGBA = (0.18, 0.55, 0.22, 1.0)
 FLOOR_GREY_RGBA = (0.45, 0.45, 0.45, 1.0)
+# Half-extent (m) of the table top's green visual, beyond the 0.4 m collision top: the camera sees
+# about 0.3 m around the gripper, and the gripper goes 0.13 m from the centre plus the camera's
+# 6 cm offset. A visible table edge tells where the gripper is on the table, not where the object
+# is relative to it; the random walks never move the object, so the encoder learnt the edge as a
+# position cue and misread every trial whose object started elsewhere (spurious stops 5-15 mm off).
+TABLE_VISUAL_HALF_EXTENT_M = 0.8
 
 
 class GreenTableArena(TableArena):
@@ -49,6 +55,8 @@ class GreenTableArena(TableArena):
                 geom.set("material", "floor_matte")
             elif name == "table_visual":
                 geom.set("material", "table_green")
+                half = [float(v) for v in geom.get("size").split()]
+                geom.set("size", _fmt([max(half[0], TABLE_VISUAL_HALF_EXTENT_M), max(half[1], TABLE_VISUAL_HALF_EXTENT_M), half[2]]))
         for leg in list(self.table_legs_visual):
             parent = self.table_body
             if leg in list(parent):
@@ -56,18 +64,23 @@ class GreenTableArena(TableArena):
         self.table_legs_visual = []
 
 
-# Visual geoms of the arm and its mount (about 150k mesh faces) sit behind or above the downward
+# Visual geoms of the arm, its mount and the gripper (about 150k mesh faces) sit behind or above the downward
 # eye-in-hand camera. They move to this geom group, which the eye-in-hand render switches off;
 # other cameras (front view, videos) still show them.
 HIDDEN_FROM_EYE_IN_HAND_GROUP = 2
 
 
 def hide_from_eye_in_hand(robot_model: MujocoXML, gripper_model: MujocoXML) -> None:
-    """Move the arm's and mount's visual geoms (group 1, not the gripper's) to the hidden group."""
-    gripper_geoms = set(gripper_model.worldbody.iter("geom"))
-    for geom in robot_model.worldbody.iter("geom"):
-        if geom.get("group") == "1" and geom not in gripper_geoms:
-            geom.set("group", str(HIDDEN_FROM_EYE_IN_HAND_GROUP))
+    """Move the visual geoms (group 1) of the arm, its mount and the gripper to the hidden group.
+
+    The fingertips reach into the image corners, and the 2F-140's passive finger joints swing as
+    the arm accelerates and settle for seconds after a reset: a cue about time and acceleration,
+    not position, that the encoder would otherwise learn (it made the start view special).
+    """
+    for model in (robot_model, gripper_model):
+        for geom in model.worldbody.iter("geom"):
+            if geom.get("group") == "1":
+                geom.set("group", str(HIDDEN_FROM_EYE_IN_HAND_GROUP))
 
 
 def use_low_poly_gripper_visuals(gripper_model: MujocoXML) -> None:

@@ -8,8 +8,13 @@ epoch it fits what the controller needs and stores it in the same checkpoint:
 
 - `goal_latents[object]`: the mean encoding of the t = 0 frames of that object's training episodes
   (all walks start from the target view); for the NewtonianVAE encoded without a condition;
-- `latent_to_action` W (action x latent): u ~ W dx by least squares over training transitions
-  (dx = x_{t+1} - x_t of encoder means, u = actions[t]), so no axis flip is ever set by hand;
+- `latent_to_action` W (action x latent): the action that moves the gripper by a latent
+  displacement, u ~ W dx, by least squares over every frame of the training episodes
+  (dx = x_t - x_0 of encoder means, u = (eef_t - eef_0) / max_step_m, the achieved gripper
+  displacement in action units), so no axis flip is ever set by hand. Achieved displacements, not
+  the commanded actions: the arm lags its target, and the controller needs where the gripper must
+  go. Displacements from the episode's first frame, not single steps: they span the whole start
+  range, so the fit is not dominated by per-step encoder noise;
 - traversal helpers: the latent range of the training encodings, the static background, and
   colour prototypes per object taken from the model's reconstructions of its training frames.
 
@@ -449,10 +454,11 @@ def encode_episodes(model: "NewtonianVAE", images: np.ndarray, conditions: "torc
     return torch.cat(means).numpy().reshape(n, steps, -1)
 
 
-def fit_latent_to_action(latents: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray, float]:
-    """W (action x latent) minimising ||u - W dx||^2 over transitions, and the R^2 of that fit."""
-    dx = (latents[:, 1:] - latents[:, :-1]).reshape(-1, latents.shape[-1]).astype(np.float64)
-    u = actions[:, :-1].reshape(-1, actions.shape[-1]).astype(np.float64)
+def fit_latent_to_action(latents: np.ndarray, eef_xy: np.ndarray, max_step_m: float) -> tuple[np.ndarray, float]:
+    """W (action x latent) minimising ||u - W dx||^2 with dx = x_t - x_0, u = (eef_t - eef_0) / max_step_m
+    over all episodes (N, T, ...) and t >= 1, and the R^2 of that fit."""
+    dx = (latents[:, 1:] - latents[:, :1]).reshape(-1, latents.shape[-1]).astype(np.float64)
+    u = ((eef_xy[:, 1:] - eef_xy[:, :1]) / max_step_m).reshape(-1, eef_xy.shape[-1]).astype(np.float64)
     w_transposed, *_ = np.linalg.lstsq(dx, u, rcond=None)
     residual = u - dx @ w_transposed
     r2 = 1.0 - float((residual ** 2).sum() / max(((u - u.mean(0)) ** 2).sum(), 1e-12))
@@ -525,7 +531,7 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
     for name in object_names:
         own = dataset.object_ids[index] == dataset.object_id(name)
         goal_latents[name] = latents[own, 0].mean(0).tolist()
-    w, r2 = fit_latent_to_action(latents, dataset.actions[index])
+    w, r2 = fit_latent_to_action(latents, dataset.eef_xy[index], dataset.max_step_m)
     flat = latents.reshape(-1, latents.shape[-1])
     latent_range = np.stack([np.percentile(flat, 1, axis=0), np.percentile(flat, 99, axis=0)], axis=1)
     background = static_background(dataset.images[index])

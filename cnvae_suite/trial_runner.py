@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from cnvae_suite.cnvae_controller import ControllerSettings
 from cnvae_suite.trials import TrialSpec
 
 
@@ -21,8 +22,8 @@ class TrialSettings:
     method: str  # "nvae" | "cnvae" | "oracle"
     checkpoint: str | None  # world model for nvae / cnvae
     max_steps: int = 60  # control steps before the positioning phase gives up
-    kp: float = 0.8
-    stop_tolerance: float = 0.02  # |u| in action units below which the learned controller stops
+    kp: float = ControllerSettings.kp
+    stop_tolerance: float = ControllerSettings.stop_tolerance  # |u| (action units) at which the learned controller stops
     image_size: int = 64
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None

@@ -156,9 +156,7 @@ def make_synthetic_dataset(
     )
     env_args = {
         "env_name": "SyntheticShapes",
-        "image_size": image_size,
-        "max_step_m": max_step_m,
-        "metres_per_pixel": metres_per_pixel,
+        "env_kwargs": {"image_size": image_size, "max_step_m": max_step_m, "metres_per_pixel": metres_per_pixel},
     }
     write_dataset(path, episodes, names, env_args, seed)
     return names

@@ -34,7 +34,7 @@ def checkpoint(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cnvae")
     data = collect(folder / "data.hdf5", CollectionConfig(objects=("tomato_soup_can", "cracker_box"),
                                                           episodes_per_object=8, seed=0), progress=False)
-    return train(TrainConfig(model="cnvae", epochs=25, seed=0), data, folder / "model", progress=False)
+    return train(TrainConfig(model="cnvae", epochs=15, seed=0, eval_every=0), data, folder / "model", progress=False)
 
 
 def test_cnvae_is_registered_and_loads_through_robosuite():
@@ -55,12 +55,12 @@ def test_cnvae_controller_moves_the_error_down(checkpoint):
     for _ in range(3):
         env.reset()
         start.append(env.pregrasp_error_m())
-        for _ in range(30):
+        for _ in range(20):
             _, _, _, info = env.step(np.zeros(0))
-        assert set(info["cnvae"]) >= {"latent", "goal_latent", "u"}
+        assert set(info["cnvae"]) >= {"latent", "goal_latent", "u", "stopped"}
         final.append(info["pregrasp_error_m"])
     env.close()
-    assert np.mean(final) < 0.6 * np.mean(start)
+    assert np.mean(final) < 0.3 * np.mean(start), (start, final)
 
 
 @pytest.mark.parametrize("overrides, message", [

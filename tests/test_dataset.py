@@ -54,7 +54,7 @@ def test_round_trip_keeps_every_array_and_attribute(tmp_path):
 def test_synthetic_actions_are_the_displacements_that_happened(small_file):
     path, _ = small_file
     data = load_dataset(path)
-    step = data.attrs["env_args"]["max_step_m"]
+    step = data.max_step_m
     # actions[t] leads from obs[t] to obs[t+1]: the gripper moves +a * max_step, the object -a * max_step
     moved = data.eef_xy[:, 1:] - data.eef_xy[:, :-1]
     np.testing.assert_allclose(moved, data.actions[:, :-1] * step, atol=1e-6)
@@ -68,6 +68,15 @@ def test_fingerprint_identifies_content(small_file, tmp_path):
     other = tmp_path / "other.hdf5"
     make_synthetic_dataset(other, n_objects=2, episodes_per_object=3, steps=6, seed=6)
     assert load_dataset(other).fingerprint != load_dataset(path).fingerprint
+
+
+def test_max_step_m_is_read_from_env_args_or_errors(small_file, tmp_path):
+    assert load_dataset(small_file[0]).max_step_m == 0.02
+    episodes, names = make_synthetic_episodes(n_objects=1, episodes_per_object=1, steps=3, seed=0)
+    path = tmp_path / "no_step.hdf5"
+    write_dataset(path, episodes, names, {"env_name": "X"}, seed=0)
+    with pytest.raises(CnvaeError, match="max_step_m"):
+        load_dataset(path).max_step_m
 
 
 def test_object_lookup_names_the_known_objects(small_file):

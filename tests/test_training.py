@@ -37,18 +37,18 @@ def test_cnvae_latent_correlates_with_position_on_held_out_episodes(cnvae_path):
     assert sorted([row["latent_axis_x"], row["latent_axis_y"]]) == [0, 1]
 
 
-def test_latent_to_action_map_predicts_the_actions(cnvae_path):
-    """u ~ W dx is fitted from data (no hand-set flips) and explains the held-out actions."""
+def test_latent_to_action_map_predicts_the_gripper_displacements(cnvae_path):
+    """u ~ W dx is fitted from data (no hand-set flips) and explains held-out gripper displacements."""
     model = load_world_model(cnvae_path)
     data = load_dataset(cnvae_path.parent.parent / "data.hdf5")
     index = data.episode_indices(model.heldout_keys)
     names = [data.object_names[data.object_ids[i]] for i in index for _ in range(data.steps)]
     latents = model.encode_mean(data.images[index].reshape(-1, 64, 64, 3), names).reshape(len(index), data.steps, 2)
-    predicted = (latents[:, 1:] - latents[:, :-1]) @ model.latent_to_action.T
-    actions = data.actions[index, :-1]
-    r2 = 1 - ((predicted - actions) ** 2).sum() / ((actions - actions.mean((0, 1))) ** 2).sum()
+    predicted = (latents[:, 1:] - latents[:, :1]) @ model.latent_to_action.T
+    displacement = (data.eef_xy[index, 1:] - data.eef_xy[index, :1]) / data.max_step_m
+    r2 = 1 - ((predicted - displacement) ** 2).sum() / ((displacement - displacement.mean((0, 1))) ** 2).sum()
     assert model.latent_to_action.shape == (2, 2)
-    assert r2 > 0.7, f"R^2 of held-out actions from latent displacements: {r2:.3f}"
+    assert r2 > 0.9, f"R^2 of held-out gripper displacements from latent displacements: {r2:.3f}"
 
 
 def test_goal_latent_is_the_encoding_of_the_target_view(cnvae_path):

@@ -37,7 +37,7 @@ class PreGraspGrasping(PreGraspPositioning):
         grasp_depth_fraction: float = 0.5,
         min_grasp_height_m: float = 0.02,
         max_grasp_below_top_m: float = 0.06,
-        hold_steps: int = 10,
+        hold_steps: int = 5,
         **kwargs: Any,
     ) -> None:
         if not 0.0 < lift_success_m < lift_height_m <= 0.3:
@@ -92,11 +92,12 @@ class PreGraspGrasping(PreGraspPositioning):
         target[:2] = self.grip_site_pos()[:2]  # grasp where the gripper is, not where it was heading
         controller.gripper_command = GRIPPER_OPEN
         grasp_z = self.table_top_z + self.grasp_height_m()
-        self._move_target_z(target, grasp_z, max_step_m, settle_steps=8)
+        # Control steps at 10 Hz: 0.4 s to settle at the bottom, 0.8 s for the fingers to close.
+        self._move_target_z(target, grasp_z, max_step_m, settle_steps=4)
         controller.gripper_command = GRIPPER_CLOSED
         controller.latch(target, controller.target_ori_world)
-        self.advance(15)
-        self._move_target_z(target, grasp_z + self.lift_height_m, max_step_m / 2, settle_steps=self.hold_steps)
+        self.advance(8)
+        self._move_target_z(target, grasp_z + self.lift_height_m, max_step_m, settle_steps=self.hold_steps)
         bottom_z = self.object_pos()[2] - self.object_geometry.bottom_offset_m
         return {
             "grasp_success": self.object_lifted(),

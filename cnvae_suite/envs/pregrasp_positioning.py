@@ -9,6 +9,8 @@ from typing import Any, Sequence
 import mujoco
 import numpy as np
 from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
+import robosuite.macros as macros
+from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.observables import Observable, sensor
 
@@ -63,6 +65,11 @@ class PreGraspPositioning(ManipulationEnv):
         success_threshold_m: planar error below which positioning succeeds.
         start_offset_xy_m: fixed start offset for every reset instead of a random one.
         model_timestep_s: physics time step; 5 ms halves the physics cost of robosuite's 2 ms.
+        control_freq: 10 Hz: with the stiff, damped OSC of controllers/*.json the arm settles within
+            about 3 steps and the camera stays within 0.25 degrees of straight down while moving.
+        camera_supersample: the eye-in-hand RGB image is rendered this many times larger per side
+            and box-filtered down (anti-aliasing): at 64 px one pixel spans about 9 mm of table, and
+            without it the image, and so the latent, moves in pixel steps (4: +2.5 ms a render).
         use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
         seed: seeds the start positions (``env.rng``).
         The remaining arguments are robosuite's (camera_names, camera_heights, horizon, ...).
@@ -82,6 +89,7 @@ class PreGraspPositioning(ManipulationEnv):
         success_threshold_m: float = 0.07,
         start_offset_xy_m: tuple[float, float] | None = None,
         model_timestep_s: float = 0.005,
+        camera_supersample: int = 4,
         table_full_size: tuple[float, float, float] = (0.8, 0.8, 0.05),
         use_camera_obs: bool = True,
         use_object_obs: bool = True,
@@ -91,7 +99,7 @@ class PreGraspPositioning(ManipulationEnv):
         render_collision_mesh: bool = False,
         render_visual_mesh: bool = True,
         render_gpu_device_id: int = -1,
-        control_freq: float = 20,
+        control_freq: float = 10,
         lite_physics: bool = True,
         horizon: int = 60,
         ignore_done: bool = False,
@@ -133,6 +141,9 @@ class PreGraspPositioning(ManipulationEnv):
         self.success_threshold_m = float(success_threshold_m)
         self.fixed_start_offset_xy_m = None if start_offset_xy_m is None else np.asarray(start_offset_xy_m, float)
         self.model_timestep_s = float(model_timestep_s)
+        if camera_supersample not in (1, 2, 3, 4):
+            raise CnvaeError(f"camera_supersample={camera_supersample!r} is not supported; allowed: 1, 2, 3, 4")
+        self.camera_supersample = int(camera_supersample)
         self.table_full_size = table_full_size
         self.table_offset = np.array((0.0, 0.0, 0.8))
         self.use_object_obs = use_object_obs
@@ -224,9 +235,38 @@ class PreGraspPositioning(ManipulationEnv):
 
     def _create_camera_sensors(self, cam_name, cam_w, cam_h, cam_d, cam_segs, modality="image"):
         sensors, names = super()._create_camera_sensors(cam_name, cam_w, cam_h, cam_d, cam_segs, modality)
-        if cam_name == EYE_IN_HAND_CAMERA:
-            sensors = [self._render_without_hidden_group(s) for s in sensors]
-        return sensors, names
+        if cam_name != EYE_IN_HAND_CAMERA:
+            return sensors, names
+        if cam_d or cam_segs:  # depth / segmentation: robosuite's sensors, without supersampling
+            return [self._render_without_hidden_group(s) for s in sensors], names
+        bottom_row_first = IMAGE_CONVENTION_MAPPING[macros.IMAGE_CONVENTION] == 1  # "opengl", robosuite's default
+
+        @sensor(modality=modality)
+        def eye_in_hand_rgb(obs_cache):
+            image = self.render_eye_in_hand(cam_h, cam_w)
+            return image[::-1] if bottom_row_first else image
+
+        eye_in_hand_rgb.__name__ = names[0]
+        return [eye_in_hand_rgb], names[:1]
+
+    def render_eye_in_hand(self, height: int, width: int) -> np.ndarray:
+        """The eye-in-hand RGB image (height, width, 3) uint8, top row first, anti-aliased by
+        rendering ``camera_supersample`` times larger and averaging each block of pixels."""
+        context = getattr(self.sim, "_render_context_offscreen", None)
+        if context is None:
+            raise CnvaeError("the eye-in-hand image needs an offscreen renderer: make the env with has_offscreen_renderer=True")
+        factor = self.camera_supersample
+        previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
+        context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
+        try:
+            raw = self.sim.render(camera_name=EYE_IN_HAND_CAMERA, width=width * factor, height=height * factor)
+        finally:
+            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
+        image = raw[::-1]  # MuJoCo reads pixels bottom row first
+        if factor > 1:
+            blocks = image.reshape(height, factor, width, factor, 3).sum((1, 3), dtype=np.uint32)
+            image = ((blocks + factor * factor // 2) // (factor * factor)).astype(np.uint8)
+        return np.ascontiguousarray(image)
 
     def _render_without_hidden_group(self, camera_sensor):
         """Wrap a camera sensor so the geoms the downward camera never sees are skipped."""
@@ -400,11 +440,15 @@ class PreGraspPositioning(ManipulationEnv):
         self.controller.reset()
         self.controller.latch(self.home_pos_world, self.home_rot_world)
         if hasattr(self.controller, "set_task_object"):  # a learned controller (CNVAE): condition it
-            self.controller.set_task_object(self.object_name, self.object_spec.similar_to, self._eye_in_hand_size())
+            height, width = self._eye_in_hand_size()
+            self.controller.set_task_object(self.object_name, self.object_spec.similar_to, (height, width),
+                                            render=lambda: self.render_eye_in_hand(height, width))
 
     def place_object(self, xy_world: np.ndarray) -> None:
         """Stand the object upright on the table at ``xy_world`` (m), at rest."""
-        z = self.table_top_z + self.object_geometry.bottom_offset_m + 0.001
+        # Touching the table, not above it: a 1 mm drop after reset made the first frame (the goal
+        # view of every random walk) differ from all later ones.
+        z = self.table_top_z + self.object_geometry.bottom_offset_m
         quat_wxyz = self._object_quat()
         self.sim.data.set_joint_qpos(self.object_joint, np.concatenate([xy_world, [z], quat_wxyz]))
         self.sim.data.set_joint_qvel(self.object_joint, np.zeros(6))
