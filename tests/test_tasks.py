@@ -28,11 +28,8 @@ def centroid(mask: np.ndarray) -> np.ndarray:
 
 
 def body_mask(image: np.ndarray) -> np.ndarray:
-    """The object's pixels: not green, above the fingertips that fill the bottom rows' corners."""
-    mask = object_mask(image)
-    mask[-16:, :16] = False
-    mask[-16:, -16:] = False
-    return mask
+    """The object's pixels: not green (the gripper is hidden from the eye-in-hand view)."""
+    return object_mask(image)
 
 
 @pytest.fixture(scope="module")
@@ -97,6 +94,55 @@ def test_plus_x_action_moves_the_object_consistently_in_the_image(env):
     # The object moves opposite to the gripper, and height is held.
     assert np.all(np.diff(np.array(rel)[:, 0]) < -0.005)
     assert abs(env.grip_site_pos()[2] - env.home_pos_world[2]) < 0.01
+
+
+def test_the_start_view_is_not_special(env):
+    """The first frame after a reset equals the same view after the arm has run: no falling object,
+    no settling fingers (the encoder would learn "first frame" instead of position)."""
+    first = eye_in_hand_image(env.reset(start_offset_xy_m=(0.0, 0.0))).astype(int)
+    for _ in range(10):
+        obs, _, _, _ = env.step(np.zeros(2))
+    later = eye_in_hand_image(obs).astype(int)
+    assert np.abs(first - later).max() <= 16, np.abs(first - later).max()
+
+
+@pytest.mark.parametrize("offset", [(0.13, 0.0), (-0.13, 0.0), (0.0, 0.13), (0.0, -0.13), (0.1, 0.1)])
+def test_only_table_and_object_are_seen_at_the_edge_of_the_walk(env, offset):
+    """No table edge, floor or gripper in view anywhere the random walks go: they would tell the
+    encoder where the gripper is on the table instead of where the object is relative to it."""
+    env.reset(start_offset_xy_m=(0.0, 0.0))
+    env.place_object(env.home_pos_world[:2] + np.array([0.5, 0.5]))  # far out of view
+    env.controller.latch(np.r_[env.home_pos_world[:2] + np.asarray(offset), env.home_pos_world[2]],
+                         env.home_rot_world)
+    env.advance(10)
+    assert np.linalg.norm(env.grip_site_pos()[:2] - env.home_pos_world[:2] - offset) < 0.002
+    image = env.render_eye_in_hand(64, 64)
+    assert not object_mask(image).any(), "something other than the green table is in view"
+    assert np.ptp(image.reshape(-1, 3), axis=0).max() <= 2
+
+
+def test_eye_in_hand_render_is_antialiased_and_is_the_observation(env):
+    obs = env.reset(start_offset_xy_m=(0.031, 0.017))
+    image = env.render_eye_in_hand(64, 64)
+    assert np.array_equal(image, eye_in_hand_image(obs))
+    table = np.median(image.reshape(-1, 3), axis=0)
+    inside = object_mask(image)
+    # Edge pixels blend object and table: colours that are neither appear along the silhouette.
+    edge = inside & ~np.roll(inside, 1, 0) | inside & ~np.roll(inside, 1, 1)
+    blended = np.abs(image[edge].astype(int) - table).sum(1)
+    assert edge.sum() > 5 and np.median(blended) < np.median(np.abs(image[inside & ~edge].astype(int) - table).sum(1))
+
+
+def test_action_is_a_displacement_from_where_the_gripper_is(env):
+    env.reset(start_offset_xy_m=(0.08, 0.0))
+    start = env.grip_site_pos()[:2].copy()
+    env.step(np.array([1.0, -0.5]))
+    for _ in range(3):
+        env.step(np.zeros(2))  # zero holds the gripper where it is, with no accumulated target
+    moved = env.grip_site_pos()[:2] - start
+    np.testing.assert_allclose(moved, [0.02, -0.01], atol=0.004)
+    target_lead = env.controller.target_pos_world[:2] - env.grip_site_pos()[:2]
+    assert np.linalg.norm(target_lead) < 0.002
 
 
 def test_seed_reproduces_the_first_images():
