@@ -71,7 +71,7 @@ class PreGraspPositioning(ManipulationEnv):
             and box-filtered down (anti-aliasing): at 64 px one pixel spans about 9 mm of table, and
             without it the image, and so the latent, moves in pixel steps. Measured with a CNVAE
             trained on data rendered the same way (5 objects x 10 positioning trials): mean final
-            error 0.85 mm at 1, 0.59 mm at 2, 0.39 mm at 4; the render costs about 2, 4 and 6 ms.
+            error 0.85 mm at 1, 0.59 mm at 2, 0.39 mm at 4; a render costs 3.7, 4.4 and 5.1 ms.
         use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
         seed: seeds the start positions (``env.rng``).
         The remaining arguments are robosuite's (camera_names, camera_heights, horizon, ...).
