@@ -30,8 +30,9 @@ class Profile:
 
 
 PROFILES = {
-    "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 8, 15, 8, 3, 2, max_steps=40,
-                     table1_epochs=12),
+    # Quick: every stage at a size where the learned controllers already work (a few minutes).
+    "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
+                     table1_epochs=30),
     "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60),
 }
 
