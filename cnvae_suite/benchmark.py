@@ -127,7 +127,9 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
         objects_file=tuple(options.objects_file),
         ycb_root=options.ycb_root,
     )
-    collect(data_path, config, progress=options.progress)
+    from cnvae_suite.trials import default_workers
+
+    collect(data_path, config, progress=options.progress, workers=options.workers or default_workers())
 
 
 def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options) -> Path:

@@ -14,7 +14,7 @@ import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import Callable, Sequence
 
 import numpy as np
 from tqdm import tqdm
@@ -122,48 +122,94 @@ def shard_dir_for(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
 
-def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: bool = True) -> Path:
-    """Collect all episodes (resuming from shards) and write the HDF5 data set atomically."""
+def shard_path(shards: Path, object_name: str, index: int, seed: int) -> Path:
+    """The shard file of one episode."""
+    return shards / f"{object_name}__{index:04d}__{seed}.npz"
+
+
+def collect_object_shards(object_name: str, shards: Path, config: CollectionConfig,
+                          on_episode: Callable[[], object] | None = None) -> dict | None:
+    """Collect this object's missing episode shards; the env's arguments, or None if none was missing.
+
+    A top-level function so that worker processes can run it; each episode is fixed by its own
+    seed, so which process collects it changes nothing.
+    """
+    from cnvae_suite.envs.pregrasp_positioning import env_args
+    from cnvae_suite.runtime import configure_headless_rendering
+
+    configure_headless_rendering()
+    env, meta = None, None
+    for index in range(config.episodes_per_object):
+        seed = episode_seed(config.seed, object_name, index)
+        shard = shard_path(shards, object_name, index, seed)
+        if not shard.exists():
+            if env is None:
+                env = make_collection_env(object_name, config)
+            arrays = random_walk_episode(env, np.random.default_rng(seed), config)
+            with atomic_path(shard) as tmp:
+                with open(tmp, "wb") as handle:
+                    np.savez(handle, **arrays)
+        if on_episode is not None:
+            on_episode()
+    if env is not None:
+        meta = env_args(env)
+        env.close()
+    return meta
+
+
+def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: bool = True, workers: int = 1) -> Path:
+    """Collect all episodes (resuming from shards) and write the HDF5 data set atomically.
+
+    workers > 1 collects objects in that many spawned processes (MuJoCo/EGL does not survive
+    fork); the data set is the same for any number of workers.
+    """
     config.validate()
+    if not isinstance(workers, int) or workers < 1:
+        raise CnvaeError(f"workers={workers!r} must be a whole number >= 1")
     out = Path(out_path)
     shards = shard_dir_for(out)
     shards.mkdir(parents=True, exist_ok=True)
-    total = len(config.objects) * config.episodes_per_object
-    bar = tqdm(total=total, desc="collect", unit="episode", disable=not progress)
+    bar = tqdm(total=len(config.objects) * config.episodes_per_object, desc="collect", unit="episode",
+               disable=not progress)
+    metas: list[dict | None] = []
+    if workers == 1 or len(config.objects) == 1:
+        for object_name in config.objects:
+            metas.append(collect_object_shards(object_name, shards, config, on_episode=lambda: bar.update(1)))
+    else:
+        import concurrent.futures as cf
+        import multiprocessing
+
+        context = multiprocessing.get_context("spawn")
+        with cf.ProcessPoolExecutor(min(workers, len(config.objects)), mp_context=context) as pool:
+            futures = [pool.submit(collect_object_shards, name, shards, config) for name in config.objects]
+            for future in cf.as_completed(futures):
+                metas.append(future.result())
+                bar.update(config.episodes_per_object)
+    bar.close()
     episodes: list[Episode] = []
-    env_args: dict = {}
     for object_id, object_name in enumerate(config.objects):
-        env = None
         for index in range(config.episodes_per_object):
             seed = episode_seed(config.seed, object_name, index)
-            shard = shards / f"{object_name}__{index:04d}__{seed}.npz"
-            if not shard.exists():
-                if env is None:
-                    env = make_collection_env(object_name, config)
-                arrays = random_walk_episode(env, np.random.default_rng(seed), config)
-                with atomic_path(shard) as tmp:
-                    with open(tmp, "wb") as handle:
-                        np.savez(handle, **arrays)
-            with np.load(shard) as data:
+            with np.load(shard_path(shards, object_name, index, seed)) as data:
                 arrays = {key: data[key] for key in data.files}
             episodes.append(Episode(object_id=object_id, episode_seed=seed, **arrays))
-            bar.update(1)
-        if env is not None:
-            env_args = {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
-            env.close()
-    bar.close()
-    if not env_args:  # every episode came from shards: build one env just to record its arguments
+    recorded = next((meta for meta in metas if meta is not None), None)
+    if recorded is None:  # every episode came from shards: build one env just to record its arguments
+        from cnvae_suite.envs.pregrasp_positioning import env_args
+
         env = make_collection_env(config.objects[-1], config)
-        env_args = {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
+        recorded = env_args(env)
         env.close()
-    env_args["collection"] = {
+    # The same for every object (and so for any order in which workers finish), less the object.
+    recorded["env_kwargs"] = {k: v for k, v in recorded["env_kwargs"].items() if k != "object"}
+    recorded["collection"] = {
         "episodes_per_object": config.episodes_per_object,
         "steps_per_episode": config.steps_per_episode,
         "walk_radius_m": config.walk_radius_m,
         "action_persistence": config.action_persistence,
         "action_scale": config.action_scale,
     }
-    write_dataset(out, episodes, list(config.objects), env_args, config.seed)
+    write_dataset(out, episodes, list(config.objects), recorded, config.seed)
     for shard in shards.glob("*.npz"):
         shard.unlink()
     shards.rmdir()

@@ -54,6 +54,17 @@ def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
     assert other.fingerprint != first.fingerprint
 
 
+def test_two_workers_write_the_same_data_set_as_one(tmp_path):
+    serial = collect(tmp_path / "serial.hdf5", CollectionConfig(**SMALL), progress=False, workers=1)
+    parallel = collect(tmp_path / "parallel.hdf5", CollectionConfig(**SMALL), progress=False, workers=2)
+    one, two = load_dataset(serial), load_dataset(parallel)
+    assert one.fingerprint == two.fingerprint
+    assert one.attrs["env_args"] == two.attrs["env_args"]
+    assert "object" not in one.attrs["env_args"]["env_kwargs"] and one.max_step_m == 0.02
+    with pytest.raises(CnvaeError, match="workers"):
+        collect(tmp_path / "x.hdf5", CollectionConfig(**SMALL), progress=False, workers=0)
+
+
 @pytest.mark.parametrize("field, value", [("episodes_per_object", 0), ("steps_per_episode", 1), ("image_size", 50)])
 def test_bad_collection_sizes_fail_clearly(tmp_path, field, value):
     with pytest.raises(CnvaeError, match=field):

@@ -20,6 +20,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--image-size", type=int, default=64, help="camera image side in pixels (default 64)")
     parser.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
+    parser.add_argument("--workers", type=int, default=None,
+                        help="processes collecting objects in parallel (default: the usable cores); the data set does not depend on it")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -41,6 +43,7 @@ def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...
 def run(args: argparse.Namespace) -> int:
     from cnvae_suite.collection import CollectionConfig, collect
     from cnvae_suite.runtime import configure_headless_rendering
+    from cnvae_suite.trials import default_workers
 
     configure_headless_rendering()
     config = CollectionConfig(
@@ -52,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
         objects_file=tuple(args.objects_file),
         ycb_root=args.ycb_root,
     )
-    path = collect(args.out, config, progress=not args.no_progress)
+    workers = default_workers() if args.workers is None else args.workers
+    path = collect(args.out, config, progress=not args.no_progress, workers=workers)
     print(f"wrote {path} ({len(config.objects)} objects x {config.episodes_per_object} episodes x "
           f"{config.steps_per_episode} images)")
     return 0

@@ -1,7 +1,6 @@
 """PreGraspPositioning: move the gripper in the table plane until it is above the object."""
 from __future__ import annotations
 
-import json
 from importlib import resources
 from pathlib import Path
 from typing import Any, Sequence
@@ -505,6 +504,7 @@ class PreGraspPositioning(ManipulationEnv):
             "max_step_m": self.controller.max_step_m,
             "gripper": self.robots[0].gripper_type["right"],
             "camera_size": [int(self.camera_heights[0]), int(self.camera_widths[0])],
+            "camera_supersample": self.camera_supersample,
         }
 
 
@@ -521,6 +521,6 @@ def eye_in_hand_image(obs: dict) -> np.ndarray:
     return camera_image(obs, EYE_IN_HAND_CAMERA)
 
 
-def env_args_json(env: PreGraspPositioning) -> str:
-    """The env's recorded arguments as JSON (robomimic's env_args attribute)."""
-    return json.dumps({"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()})
+def env_args(env: PreGraspPositioning) -> dict[str, Any]:
+    """The env's recorded arguments (robomimic's env_args attribute of a data set)."""
+    return {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}
