@@ -111,6 +111,7 @@ def _timed(fn) -> float:
 def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions) -> None:
     from cnvae_suite.collection import CollectionConfig, collect
     from cnvae_suite.dataset import load_dataset
+    from cnvae_suite.trials import default_workers
 
     if data_path.exists():
         dataset = load_dataset(data_path)
@@ -127,8 +128,6 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
         objects_file=tuple(options.objects_file),
         ycb_root=options.ycb_root,
     )
-    from cnvae_suite.trials import default_workers
-
     collect(data_path, config, progress=options.progress, workers=options.workers or default_workers())
 
 

@@ -34,7 +34,7 @@ def scale_into_action_box(u: np.ndarray) -> np.ndarray:
 
 @register_composite_controller
 class PlanarXYController(CompositeController):
-    """Composite controller whose action is an xy displacement of an absolute OSC target."""
+    """Composite controller whose action is an xy displacement of the gripper from where it is."""
 
     name = "PLANAR_XY"
 

@@ -1,16 +1,17 @@
 """PreGraspPositioning: move the gripper in the table plane until it is above the object."""
 from __future__ import annotations
 
+from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Iterator, Sequence
 
 import mujoco
 import numpy as np
-from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 import robosuite.macros as macros
-from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
+from robosuite.environments.manipulation.manipulation_env import ManipulationEnv
 from robosuite.models.tasks import ManipulationTask
+from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 from robosuite.utils.observables import Observable, sensor
 
 from cnvae_suite.errors import CnvaeError
@@ -253,16 +254,9 @@ class PreGraspPositioning(ManipulationEnv):
     def render_eye_in_hand(self, height: int, width: int) -> np.ndarray:
         """The eye-in-hand RGB image (height, width, 3) uint8, top row first, anti-aliased by
         rendering ``camera_supersample`` times larger and averaging each block of pixels."""
-        context = getattr(self.sim, "_render_context_offscreen", None)
-        if context is None:
-            raise CnvaeError("the eye-in-hand image needs an offscreen renderer: make the env with has_offscreen_renderer=True")
         factor = self.camera_supersample
-        previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
-        context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
-        try:
+        with self._hidden_group_off():
             raw = self.sim.render(camera_name=EYE_IN_HAND_CAMERA, width=width * factor, height=height * factor)
-        finally:
-            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
         image = raw[::-1]  # MuJoCo reads pixels bottom row first
         if factor > 1:  # block sums by strided adds: 5x faster than a reshape-sum, the same integers
             blocks = np.zeros((height, width, 3), dtype=np.uint16)
@@ -272,17 +266,25 @@ class PreGraspPositioning(ManipulationEnv):
             image = ((blocks + factor * factor // 2) // (factor * factor)).astype(np.uint8)
         return np.ascontiguousarray(image)
 
+    @contextmanager
+    def _hidden_group_off(self) -> Iterator[None]:
+        """Skip the geoms the downward camera never sees (arm, mount, gripper) for one render."""
+        context = getattr(self.sim, "_render_context_offscreen", None)
+        if context is None:
+            raise CnvaeError("the eye-in-hand image needs an offscreen renderer: make the env with has_offscreen_renderer=True")
+        previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
+        context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
+        try:
+            yield
+        finally:
+            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
+
     def _render_without_hidden_group(self, camera_sensor):
-        """Wrap a camera sensor so the geoms the downward camera never sees are skipped."""
+        """Wrap a camera sensor (depth, segmentation) so it renders without the hidden group."""
 
         def wrapped(obs_cache):
-            context = self.sim._render_context_offscreen
-            previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
-            context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
-            try:
+            with self._hidden_group_off():
                 return camera_sensor(obs_cache)
-            finally:
-                context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
 
         wrapped.__name__ = camera_sensor.__name__
         wrapped.__modality__ = camera_sensor.__modality__
