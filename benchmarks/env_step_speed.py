@@ -35,7 +35,11 @@ def main() -> None:
     import robosuite
 
     import cnvae_suite  # noqa: F401
-    from cnvae_suite.collection import CollectionConfig, make_collection_env, random_walk_episode
+    from cnvae_suite.data.collection import (
+        CollectionConfig,
+        make_collection_env,
+        random_walk_episode,
+    )
 
     camera = dict(has_renderer=False, has_offscreen_renderer=True, use_camera_obs=True,
                   camera_names="robot0_eye_in_hand", camera_heights=64, camera_widths=64)

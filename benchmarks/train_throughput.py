@@ -66,8 +66,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cnvae_suite.model import preprocess_images  # noqa: E402
-from cnvae_suite.training import TrainConfig, build_model, train  # noqa: E402
+from cnvae_suite.world_model.config import TrainConfig, build_model  # noqa: E402
+from cnvae_suite.world_model.model import preprocess_images  # noqa: E402
+from cnvae_suite.world_model.training import train
 
 
 def parse_overrides(pairs: list[str]) -> dict:
@@ -181,9 +182,10 @@ def pipeline(config: TrainConfig, data: str | None, out: Path, two_objects: tupl
 
     Writes Table I for both settings and Fig. 3 for every model into `out`; returns wall times.
     """
-    from cnvae_suite.dataset import load_dataset
-    from cnvae_suite.evaluation import correlation_table, traversal_figures, write_correlation_table
-    from cnvae_suite.training import load_world_model
+    from cnvae_suite.bench.fig3 import traversal_figures
+    from cnvae_suite.bench.table1 import correlation_table, write_correlation_table
+    from cnvae_suite.data.dataset import load_dataset
+    from cnvae_suite.world_model.checkpoint import load_world_model
 
     out.mkdir(parents=True, exist_ok=True)
     if data is None:

@@ -2,13 +2,16 @@
 
 Importing this package registers the tasks ``PreGraspPositioning`` and ``PreGraspGrasping`` and
 the composite controllers ``PLANAR_XY`` and ``CNVAE`` with robosuite.
+
+The pipeline's stages, each a subpackage that imports only from the stages before it:
+objects -> envs -> data -> world_model -> policies -> bench -> cli.
 """
 from cnvae_suite.runtime import configure_headless_rendering
 
 configure_headless_rendering()
 
-from cnvae_suite import cnvae_controller, planar_controller  # noqa: E402,F401  (registers PLANAR_XY and CNVAE)
-from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402
+from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402  (registers the tasks, PLANAR_XY)
+from cnvae_suite.policies import cnvae_controller  # noqa: E402,F401  (registers CNVAE)
 
 __version__ = "0.1.0"
 __all__ = ["PreGraspPositioning", "PreGraspGrasping", "__version__"]

@@ -5,7 +5,6 @@ import os
 from pathlib import Path
 
 import pytest
-
 from synthetic_data import shared_world_model
 
 os.environ.setdefault("MUJOCO_GL", "egl")

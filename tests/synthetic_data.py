@@ -6,7 +6,7 @@ starts with the object at the same place in the view (the target view); each act
 gripper by `action * max_step_m` in xy, so the object moves the opposite way in the image. Actions
 are shrunk where a step would push the object out of view, so the recorded action is always the
 displacement that happened. `object_rel_xy` is the exact object position relative to the pre-grasp
-point (zero at t = 0). Written with `cnvae_suite.dataset.write_dataset`, i.e. in exactly the
+point (zero at t = 0). Written with `cnvae_suite.data.dataset.write_dataset`, i.e. in exactly the
 collector's format, so other tests can train small checkpoints without MuJoCo.
 """
 from __future__ import annotations
@@ -15,7 +15,7 @@ import os
 
 import numpy as np
 
-from cnvae_suite.dataset import Episode, write_dataset
+from cnvae_suite.data.dataset import Episode, write_dataset
 
 # name, RGB colour, shape, size (pixels at a 64-pixel image side)
 SYNTHETIC_OBJECTS: list[tuple[str, tuple[int, int, int], str, float]] = [
@@ -196,7 +196,8 @@ def train_tiny_world_model(
     """
     from pathlib import Path
 
-    from cnvae_suite.training import TrainConfig, train
+    from cnvae_suite.world_model.config import TrainConfig
+    from cnvae_suite.world_model.training import train
 
     out_dir = Path(out_dir)
     if data_path is None:

@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pytest
 
-from cnvae_suite import assets
 from cnvae_suite.cli import main as cli_main
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.objects import assets
 
 SHARED_YCB = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb_sim"
 TOP_DIR = f"YCB_sim-{assets.PINNED_COMMIT}"

@@ -1,18 +1,18 @@
 """The CNVAE composite controller: robosuite's loader, construction-time errors, and real positioning."""
 from __future__ import annotations
 
-import json
 from importlib import resources
 
 import numpy as np
 import pytest
+import robosuite
+from conftest import needs_ycb
 
 import cnvae_suite  # noqa: F401  (registers the tasks and controllers)
-import robosuite
-from cnvae_suite.collection import CollectionConfig, collect
+from cnvae_suite.data.collection import CollectionConfig, collect
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.training import TrainConfig, train
-from conftest import needs_ycb
+from cnvae_suite.world_model.config import TrainConfig
+from cnvae_suite.world_model.training import train
 
 pytestmark = needs_ycb
 
@@ -39,7 +39,9 @@ def checkpoint(tmp_path_factory):
 
 def test_cnvae_is_registered_and_loads_through_robosuite():
     from robosuite.controllers import load_composite_controller_config
-    from robosuite.controllers.composite.composite_controller import REGISTERED_COMPOSITE_CONTROLLERS_DICT
+    from robosuite.controllers.composite.composite_controller import (
+        REGISTERED_COMPOSITE_CONTROLLERS_DICT,
+    )
 
     for name in ("cnvae.json", "nvae.json"):
         config = load_composite_controller_config(controller=packaged_config(name))

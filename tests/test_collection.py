@@ -4,12 +4,12 @@ from __future__ import annotations
 import h5py
 import numpy as np
 import pytest
-
-import cnvae_suite.collection as collection
-from cnvae_suite.collection import CollectionConfig, collect, shard_dir_for
-from cnvae_suite.dataset import load_dataset
-from cnvae_suite.errors import CnvaeError
 from conftest import needs_ycb
+
+import cnvae_suite.data.collection as collection
+from cnvae_suite.data.collection import CollectionConfig, collect, shard_dir_for
+from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.errors import CnvaeError
 
 pytestmark = needs_ycb
 

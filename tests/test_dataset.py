@@ -6,10 +6,15 @@ import json
 import h5py
 import numpy as np
 import pytest
-
-from cnvae_suite.dataset import ACTION_CONVENTION, Episode, load_dataset, write_dataset
-from cnvae_suite.errors import CnvaeError
 from synthetic_data import make_synthetic_dataset, make_synthetic_episodes
+
+from cnvae_suite.data.dataset import (
+    ACTION_CONVENTION,
+    Episode,
+    load_dataset,
+    write_dataset,
+)
+from cnvae_suite.errors import CnvaeError
 
 
 @pytest.fixture(scope="module")

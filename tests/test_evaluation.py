@@ -4,22 +4,27 @@ from __future__ import annotations
 import numpy as np
 import pandas as pd
 import pytest
+from synthetic_data import (
+    SYNTHETIC_OBJECTS,
+    make_synthetic_dataset,
+    render_frames,
+)
 
-from cnvae_suite.cli import main
-from cnvae_suite.dataset import load_dataset
-from cnvae_suite.errors import CnvaeError
-from cnvae_suite.evaluation import (
-    bootstrap_correlation,
-    classify_objects,
+from cnvae_suite.bench.fig3 import classify_objects, traversal_figure
+from cnvae_suite.bench.table1 import (
     correlation_table,
-    matched_correlation,
     parse_named_checkpoints,
-    pearson,
-    traversal_figure,
     write_correlation_table,
 )
-from cnvae_suite.training import load_world_model
-from synthetic_data import SYNTHETIC_OBJECTS, make_synthetic_dataset, render_frames, shared_world_model
+from cnvae_suite.cli import main
+from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.world_model.checkpoint import load_world_model
+from cnvae_suite.world_model.metrics import (
+    bootstrap_correlation,
+    matched_correlation,
+    pearson,
+)
 
 
 def test_axis_matching_finds_swapped_and_flipped_axes():

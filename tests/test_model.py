@@ -7,9 +7,16 @@ import pytest
 import torch
 from torch import nn
 
-from cnvae_suite import training
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.model import TRANSITIONS, NewtonianTransition, NewtonianVAE, gaussian_kl, images_to_uint8, preprocess_images
+from cnvae_suite.world_model import config as training
+from cnvae_suite.world_model.model import (
+    TRANSITIONS,
+    NewtonianTransition,
+    NewtonianVAE,
+    gaussian_kl,
+    images_to_uint8,
+    preprocess_images,
+)
 
 
 def _batch(batch=3, steps=5, condition_size=2, seed=0):

@@ -11,10 +11,10 @@ import numpy as np
 import pytest
 from robosuite.models.world import MujocoWorldBase
 
-from cnvae_suite import object_models
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.object_models import build_object_model, ensure_object_files, read_msh
-from cnvae_suite.object_specs import load_object_specs
+from cnvae_suite.objects import mjcf as object_models
+from cnvae_suite.objects.mjcf import build_object_model, ensure_object_files, read_msh
+from cnvae_suite.objects.specs import load_object_specs
 
 SHARED_YCB = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb_sim"
 CATALOG = load_object_specs()

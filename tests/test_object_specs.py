@@ -10,7 +10,7 @@ from pathlib import Path
 import pytest
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.object_specs import load_object_specs
+from cnvae_suite.objects.specs import load_object_specs
 
 SHARED_YCB = Path(__file__).resolve().parents[2] / "shared" / "assets" / "ycb_sim"
 TABLE_II = [  # the paper's Table II, in its order

@@ -9,9 +9,10 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cnvae_suite import tables
+from cnvae_suite.bench import tables
+from cnvae_suite.bench.provenance import run_metadata
+from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.tables import grasping_table, positioning_table, run_metadata, write_table
 
 # --- Table II from the paper: (object, NVAE errors in mm of its successes, CNVAE successes, CNVAE errors mm)
 K = 12.76 * math.sqrt(1.5)  # three errors m-K, m, m+K have population std 12.76

@@ -3,15 +3,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+import robosuite
+from conftest import needs_ycb
 
 import cnvae_suite  # noqa: F401  (registers the tasks)
-import robosuite
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning
 from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.object_specs import load_object_specs
-from cnvae_suite.oracle import OraclePolicy
-from conftest import needs_ycb
+from cnvae_suite.objects.specs import load_object_specs
+from cnvae_suite.policies.oracle import OraclePolicy
 
 pytestmark = needs_ycb
 

@@ -6,14 +6,16 @@ import dataclasses
 import numpy as np
 import pytest
 import torch
+from synthetic_data import make_synthetic_dataset
 
+from cnvae_suite.bench.table1 import correlation_table
 from cnvae_suite.cli import main
-from cnvae_suite.dataset import load_dataset
+from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.evaluation import correlation_table
-from cnvae_suite.model import NewtonianVAE
-from cnvae_suite.training import TrainConfig, load_world_model, read_checkpoint, split_episodes, train
-from synthetic_data import make_synthetic_dataset, shared_world_model
+from cnvae_suite.world_model.checkpoint import load_world_model, read_checkpoint
+from cnvae_suite.world_model.config import TrainConfig
+from cnvae_suite.world_model.model import NewtonianVAE
+from cnvae_suite.world_model.training import split_episodes, train
 
 
 @pytest.fixture(scope="module")

@@ -1,11 +1,12 @@
-"""Simulator trials (cnvae_suite.trial_runner): the rows do not depend on the number of workers."""
+"""Simulator trials (cnvae_suite.bench.trial): the rows do not depend on the number of workers."""
 from __future__ import annotations
 
 import os
 
-from cnvae_suite.trial_runner import TrialSettings, init_worker, run_trial, settings_dict
-from cnvae_suite.trials import TrialStore, make_manifest, run_trials
 from conftest import needs_ycb
+
+from cnvae_suite.bench.harness import TrialStore, make_manifest, run_trials
+from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
 
 pytestmark = needs_ycb
 

@@ -22,8 +22,7 @@ if str(TESTS_DIR) not in sys.path:
 
 import trial_fns  # noqa: E402
 
-from cnvae_suite.errors import CnvaeError  # noqa: E402
-from cnvae_suite.trials import (  # noqa: E402
+from cnvae_suite.bench.harness import (  # noqa: E402
     TrialError,
     TrialSpec,
     TrialStore,
@@ -32,8 +31,9 @@ from cnvae_suite.trials import (  # noqa: E402
     make_manifest,
     run_trials,
     save_manifest,
-    wilson_interval,
 )
+from cnvae_suite.bench.stats import wilson_interval
+from cnvae_suite.errors import CnvaeError  # noqa: E402
 
 GROUPS = [
     ("positioning", "known", "mustard_bottle", "mustard_bottle", 4),
@@ -232,7 +232,7 @@ KILLED_RUN = textwrap.dedent(
     """
     import sys
     import trial_fns
-    from cnvae_suite.trials import TrialStore, load_manifest, run_trials
+    from cnvae_suite.bench.harness import TrialStore, load_manifest, run_trials
     run_trials("cnvae", load_manifest(sys.argv[1]), trial_fns.toy_trial, TrialStore(sys.argv[2]),
                workers=1, worker_init=trial_fns.configure, init_args=(None, None, 0.05), progress=False)
     """

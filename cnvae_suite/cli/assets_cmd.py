@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from cnvae_suite import assets
+from cnvae_suite.objects import assets
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

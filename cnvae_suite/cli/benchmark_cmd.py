@@ -26,7 +26,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from cnvae_suite.benchmark import BenchmarkOptions, get_profile, run_benchmark
+    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, run_benchmark
 
     get_profile(args.profile)
     if args.workers is not None and args.workers < 1:
@@ -45,8 +45,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _ensure_assets(ycb_root: str | None) -> None:
     """Fetch the YCB assets into the cache when none are found (the main job's first run)."""
-    from cnvae_suite.assets import fetch_assets, resolve_ycb_root
     from cnvae_suite.errors import CnvaeError
+    from cnvae_suite.objects.assets import fetch_assets, resolve_ycb_root
 
     try:
         resolve_ycb_root(ycb_root)

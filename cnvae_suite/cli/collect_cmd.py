@@ -28,7 +28,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...]:
     """Object names from a comma-separated list or a set name of the catalog."""
-    from cnvae_suite.object_specs import load_object_specs
+    from cnvae_suite.objects.specs import load_object_specs
 
     catalog = load_object_specs(objects_files)
     sets = {"known": catalog.known, "unseen": catalog.unseen, "table1": catalog.table1}
@@ -41,9 +41,9 @@ def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...
 
 
 def run(args: argparse.Namespace) -> int:
-    from cnvae_suite.collection import CollectionConfig, collect
+    from cnvae_suite.bench.harness import default_workers
+    from cnvae_suite.data.collection import CollectionConfig, collect
     from cnvae_suite.runtime import configure_headless_rendering
-    from cnvae_suite.trials import default_workers
 
     configure_headless_rendering()
     config = CollectionConfig(

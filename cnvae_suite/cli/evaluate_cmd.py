@@ -38,17 +38,21 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 
 def _load_models(values: list[str], require_fit: bool) -> dict:
-    from cnvae_suite.evaluation import parse_named_checkpoints
-    from cnvae_suite.training import load_world_model  # imports torch
+    from cnvae_suite.bench.table1 import parse_named_checkpoints
+    from cnvae_suite.world_model.checkpoint import load_world_model  # imports torch
 
     return {name: load_world_model(path, require_fit=require_fit) for name, path in parse_named_checkpoints(values).items()}
 
 
 def correlation_handler(args: argparse.Namespace) -> int:
     """Write Table I and print it."""
-    from cnvae_suite.dataset import load_dataset
+    from cnvae_suite.bench.table1 import (
+        correlation_markdown,
+        correlation_table,
+        write_correlation_table,
+    )
+    from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.errors import CnvaeError
-    from cnvae_suite.evaluation import correlation_markdown, correlation_table, write_correlation_table
 
     if args.bootstrap < 1:
         raise CnvaeError(f"--bootstrap must be at least 1, got {args.bootstrap}")
@@ -62,8 +66,8 @@ def correlation_handler(args: argparse.Namespace) -> int:
 
 def traversal_handler(args: argparse.Namespace) -> int:
     """Write one Fig. 3 PNG per checkpoint."""
+    from cnvae_suite.bench.fig3 import traversal_figures
     from cnvae_suite.errors import CnvaeError
-    from cnvae_suite.evaluation import traversal_figures
 
     if args.grid < 2:
         raise CnvaeError(f"--grid must be at least 2, got {args.grid}")

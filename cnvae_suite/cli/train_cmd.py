@@ -6,7 +6,12 @@ import dataclasses
 from pathlib import Path
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.training import MODELS, PRECISIONS, TRANSITIONS, TrainConfig  # torch-free: --help stays fast
+from cnvae_suite.world_model.config import (  # torch-free: --help stays fast
+    MODELS,
+    PRECISIONS,
+    TRANSITIONS,
+    TrainConfig,
+)
 
 _TYPES = {"int": int, "float": float, "str": str}
 
@@ -54,7 +59,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 
 def handler(args: argparse.Namespace) -> int:
     """Build the config from the given options and train."""
-    from cnvae_suite.training import train  # imports torch
+    from cnvae_suite.world_model.training import train  # imports torch
 
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     given = {name: getattr(args, name) for name in names if hasattr(args, name)}

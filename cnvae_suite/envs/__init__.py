@@ -1,4 +1,7 @@
-"""The pre-grasp tasks; importing this module registers them with robosuite."""
+"""Stage 2, envs: the PreGrasp tasks, their scene, the PLANAR_XY controller and the env factory.
+
+Importing this package registers the tasks and PLANAR_XY with robosuite.
+"""
 from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
 from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
 

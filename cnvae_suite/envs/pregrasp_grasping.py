@@ -5,9 +5,9 @@ from typing import Any
 
 import numpy as np
 
+from cnvae_suite.envs.planar_xy import GRIPPER_CLOSED, GRIPPER_OPEN
 from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.planar_controller import GRIPPER_CLOSED, GRIPPER_OPEN
 
 
 class PreGraspGrasping(PreGraspPositioning):

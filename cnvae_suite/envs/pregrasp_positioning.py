@@ -14,16 +14,16 @@ from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 from robosuite.utils.observables import Observable, sensor
 
-from cnvae_suite.errors import CnvaeError
-from cnvae_suite.kinematics import solve_site_pose, straight_down_rotation
-from cnvae_suite.planar_controller import PlanarXYController
-from cnvae_suite.scene import (
+from cnvae_suite.envs.kinematics import solve_site_pose, straight_down_rotation
+from cnvae_suite.envs.planar_xy import PlanarXYController
+from cnvae_suite.envs.scene import (
     HIDDEN_FROM_EYE_IN_HAND_GROUP,
     GreenTableArena,
     configure_fast_rendering,
     hide_from_eye_in_hand,
     use_low_poly_gripper_visuals,
 )
+from cnvae_suite.errors import CnvaeError
 
 EYE_IN_HAND_CAMERA = "robot0_eye_in_hand"
 
@@ -116,7 +116,7 @@ class PreGraspPositioning(ManipulationEnv):
         seed: int | None = None,
         initialization_noise=None,
     ) -> None:
-        from cnvae_suite.object_specs import load_object_specs
+        from cnvae_suite.objects.specs import load_object_specs
 
         robot_names = [robots] if isinstance(robots, str) else list(robots)
         if robot_names != ["UR5e"]:
@@ -201,8 +201,8 @@ class PreGraspPositioning(ManipulationEnv):
 
     # --- model ---------------------------------------------------------------------------------------
     def _load_model(self) -> None:
-        from cnvae_suite.assets import resolve_ycb_root
-        from cnvae_suite.object_models import build_object_model
+        from cnvae_suite.objects.assets import resolve_ycb_root
+        from cnvae_suite.objects.mjcf import build_object_model
 
         super()._load_model()
         robot = self.robots[0]

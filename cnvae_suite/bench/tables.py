@@ -7,14 +7,9 @@ success rates follow the paper's columns.
 """
 from __future__ import annotations
 
-import datetime as dt
-import importlib.metadata
 import math
 import numbers
 import os
-import platform
-import shlex
-import subprocess
 from collections import defaultdict
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -22,9 +17,10 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench.provenance import utc_now
+from cnvae_suite.bench.stats import wilson_interval
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
-from cnvae_suite.trials import wilson_interval
 
 DEFAULT_METHOD_TITLES = {
     "nvae": "NewtonianVAE",
@@ -35,7 +31,6 @@ REQUIRED_ROW_FIELDS = ("method", "trial_id", "task", "object_name", "object_set"
 SUCCESSES = "Successes"
 ERROR_MM = "Error (x10^-3 m)"
 CI95 = "Success 95% CI"
-VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
 
 Rows = Iterable[Mapping[str, Any]]
 Cell = list[Mapping[str, Any]]
@@ -145,33 +140,8 @@ def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar
     with atomic_path(paths["csv"]) as tmp:
         df.to_csv(tmp, index=False)
     write_text_atomic(paths["md"], df.to_markdown(index=False) + "\n")
-    write_json_atomic(paths["json"], {**dict(sidecar), "table": stem, "table_generated_utc": _utc_now()})
+    write_json_atomic(paths["json"], {**dict(sidecar), "table": stem, "table_generated_utc": utc_now()})
     return paths
-
-
-def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
-    """What produced a result: command line, git commit (+ dirty flag), package versions, UTC time.
-
-    The commit is "unknown" (and dirty None) when the package is not inside its git checkout.
-    Versions are None for packages that are not installed. `extra` entries are added last.
-    """
-    commit, dirty = _git_state(Path(__file__).resolve().parent.parent)
-    versions = {"python": platform.python_version()}
-    for package in VERSIONED_PACKAGES:
-        try:
-            versions[package] = importlib.metadata.version(package)
-        except importlib.metadata.PackageNotFoundError:
-            versions[package] = None
-    return {
-        "command": [str(part) for part in command],
-        "command_line": shlex.join(str(part) for part in command),
-        "git_commit": commit,
-        "git_dirty": dirty,
-        "versions": versions,
-        "platform": platform.platform(),
-        "utc_time": _utc_now(),
-        **dict(extra or {}),
-    }
 
 
 # ----------------------------------------------------------------------------------------------
@@ -291,30 +261,3 @@ def _names(pairs: Sequence[tuple[str, str]]) -> str:
     return shown + (f" and {len(pairs) - 8} more" if len(pairs) > 8 else "")
 
 
-# ----------------------------------------------------------------------------------------------
-# Provenance
-
-
-def _utc_now() -> str:
-    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
-
-
-def _git_state(repo: Path) -> tuple[str, bool | None]:
-    """(HEAD commit, whether tracked files differ from it) of `repo`, or ("unknown", None)."""
-
-    def git(*args: str) -> str | None:
-        try:
-            done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=20)
-        except (OSError, subprocess.TimeoutExpired):
-            return None
-        return done.stdout.strip() if done.returncode == 0 else None
-
-    top = git("rev-parse", "--show-toplevel")
-    # An installed copy may sit inside some other repository; its commit would say nothing about us.
-    if top is None or Path(top).resolve() != repo:
-        return "unknown", None
-    commit = git("rev-parse", "HEAD")
-    if commit is None:  # a checkout with no commit yet
-        return "unknown", None
-    status = git("status", "--porcelain", "--untracked-files=no")
-    return commit, None if status is None else bool(status)

@@ -61,7 +61,7 @@ def get_profile(name: str) -> Profile:
 
 def run_benchmark(options: BenchmarkOptions) -> dict:
     """Run every stage; returns the sidecar metadata (also written beside each table)."""
-    from cnvae_suite.object_specs import load_object_specs
+    from cnvae_suite.objects.specs import load_object_specs
 
     profile = get_profile(options.profile)
     if options.epochs is not None:
@@ -109,9 +109,9 @@ def _timed(fn) -> float:
 
 
 def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions) -> None:
-    from cnvae_suite.collection import CollectionConfig, collect
-    from cnvae_suite.dataset import load_dataset
-    from cnvae_suite.trials import default_workers
+    from cnvae_suite.bench.harness import default_workers
+    from cnvae_suite.data.collection import CollectionConfig, collect
+    from cnvae_suite.data.dataset import load_dataset
 
     if data_path.exists():
         dataset = load_dataset(data_path)
@@ -132,7 +132,9 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
 
 
 def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options) -> Path:
-    from cnvae_suite.training import CHECKPOINT_NAME, TrainConfig, load_world_model, train
+    from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
+    from cnvae_suite.world_model.config import TrainConfig
+    from cnvae_suite.world_model.training import train
 
     epochs = (profile.table1_epochs or profile.epochs) if objects else profile.epochs
     checkpoint = out_dir / CHECKPOINT_NAME
@@ -151,9 +153,10 @@ def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile
 
 
 def _table1(models, data_path, table1, results_dir, options):
-    from cnvae_suite.dataset import load_dataset
-    from cnvae_suite.evaluation import correlation_table, traversal_figures, write_correlation_table
-    from cnvae_suite.training import load_world_model
+    from cnvae_suite.bench.fig3 import traversal_figures
+    from cnvae_suite.bench.table1 import correlation_table, write_correlation_table
+    from cnvae_suite.data.dataset import load_dataset
+    from cnvae_suite.world_model.checkpoint import load_world_model
 
     dataset = load_dataset(data_path)
     loaded = {name: load_world_model(path) for name, path in models.items()}
@@ -165,10 +168,21 @@ def _table1(models, data_path, table1, results_dir, options):
 
 
 def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options) -> list[dict]:
-    from cnvae_suite.collection import make_collection_env
-    from cnvae_suite.trial_runner import TrialSettings, init_worker, run_trial, settings_dict
-    from cnvae_suite.trials import TrialStore, load_manifest, make_manifest, run_trials, save_manifest
-    import numpy as np
+
+    from cnvae_suite.bench.harness import (
+        TrialStore,
+        load_manifest,
+        make_manifest,
+        run_trials,
+        save_manifest,
+    )
+    from cnvae_suite.bench.trial import (
+        TrialSettings,
+        init_worker,
+        run_trial,
+        settings_dict,
+    )
+    from cnvae_suite.data.collection import make_collection_env
 
     manifest_path = run_dir / "manifest.json"
     if manifest_path.exists():
@@ -178,7 +192,7 @@ def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options) 
 
         def sampler_for(name):
             if name not in samplers:
-                from cnvae_suite.collection import CollectionConfig
+                from cnvae_suite.data.collection import CollectionConfig
 
                 env = make_collection_env(name, CollectionConfig(objects=(name,), objects_file=tuple(options.objects_file), ycb_root=options.ycb_root))
                 samplers[name] = env
@@ -214,7 +228,7 @@ def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options) 
 def _sidecar(options, profile, models, timings, known, unseen) -> dict:
     from dataclasses import asdict
 
-    from cnvae_suite.tables import run_metadata
+    from cnvae_suite.bench.provenance import run_metadata
 
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
@@ -228,8 +242,8 @@ def _sidecar(options, profile, models, timings, known, unseen) -> dict:
 
 
 def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df) -> None:
+    from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
     from cnvae_suite.io_utils import write_json_atomic
-    from cnvae_suite.tables import grasping_table, positioning_table, write_table
 
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
@@ -244,7 +258,7 @@ def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
 
 
 def _media(rows, models, results_dir, known, options) -> None:
-    from cnvae_suite.media import error_plot, trial_video
+    from cnvae_suite.bench.media import error_plot, trial_video
 
     error_plot(rows, Path(results_dir) / "positioning_error_over_steps.png")
     for method in ("nvae", "cnvae"):

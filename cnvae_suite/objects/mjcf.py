@@ -25,9 +25,9 @@ import mujoco
 import numpy as np
 from robosuite.models.objects import MujocoXMLObject
 
-from cnvae_suite.assets import FETCH_HINT, cache_root
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.object_specs import YCB_PREFIX, CollisionShape, ObjectSpec
+from cnvae_suite.objects.assets import FETCH_HINT, cache_root
+from cnvae_suite.objects.specs import YCB_PREFIX, CollisionShape, ObjectSpec
 
 BUILDER_VERSION = 1  # bump when the generated files change, so old cache entries are not reused
 TEXTURE_SIZE_PX = 256  # plenty for 64x64 camera images

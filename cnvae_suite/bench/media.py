@@ -47,10 +47,14 @@ def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str
     """GIF of one positioning trial: camera view | reconstruction | top view, per control step."""
     from PIL import Image
 
-    from cnvae_suite.cnvae_controller import CNVAEPolicy, ControllerSettings, LatentPController
     from cnvae_suite.envs import PreGraspPositioning
     from cnvae_suite.envs.pregrasp_positioning import camera_image, eye_in_hand_image
-    from cnvae_suite.training import load_world_model
+    from cnvae_suite.policies.latent_p import (
+        CNVAEPolicy,
+        ControllerSettings,
+        LatentPController,
+    )
+    from cnvae_suite.world_model.checkpoint import load_world_model
 
     world_model = load_world_model(checkpoint)
     env = PreGraspPositioning(object=object_name, objects_file=list(objects_file) or None, ycb_root=ycb_root,

@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnvae_suite.planar_controller import scale_into_action_box
+from cnvae_suite.envs.planar_xy import scale_into_action_box
 
 
 class OraclePolicy:

@@ -20,7 +20,6 @@ import pickle
 import traceback
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from statistics import NormalDist
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
@@ -536,29 +535,6 @@ def _init_error(method: str, store: TrialStore, described: tuple[str, str]) -> T
     return TrialError(
         f"worker_init for method {method!r} failed with {summary}; {_kept(method, store)}",
         traceback_text=details)
-
-
-# ----------------------------------------------------------------------------------------------
-# Statistics
-
-
-def wilson_interval(successes: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
-    """Wilson score interval (low, high) of a success rate, as fractions in [0, 1]."""
-    if not _is_int(n) or n < 1:
-        raise CnvaeError(f"number of trials is {n!r}; a success rate needs a whole number >= 1")
-    if not _is_int(successes) or not 0 <= successes <= n:
-        raise CnvaeError(f"successes is {successes!r}; expected a whole number from 0 to {n}")
-    if not isinstance(confidence, numbers.Real) or not 0 < confidence < 1:
-        raise CnvaeError(f"confidence is {confidence!r}; expected a number strictly between 0 and 1")
-    z = NormalDist().inv_cdf(0.5 + confidence / 2)
-    p = successes / n
-    denominator = 1 + z * z / n
-    centre = (p + z * z / (2 * n)) / denominator
-    half_width = z / denominator * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
-    # At 0 and n the bounds are exactly 0 and 1; rounding must not push them past.
-    low = 0.0 if successes == 0 else max(0.0, centre - half_width)
-    high = 1.0 if successes == n else min(1.0, centre + half_width)
-    return low, high
 
 
 # ----------------------------------------------------------------------------------------------

@@ -14,12 +14,12 @@ import hashlib
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Callable
 
 import numpy as np
 from tqdm import tqdm
 
-from cnvae_suite.dataset import Episode, write_dataset
+from cnvae_suite.data.dataset import Episode, write_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path
 

@@ -11,8 +11,8 @@ from typing import Any
 
 import numpy as np
 
-from cnvae_suite.cnvae_controller import ControllerSettings
-from cnvae_suite.trials import TrialSpec
+from cnvae_suite.bench.harness import TrialSpec
+from cnvae_suite.policies.latent_p import ControllerSettings
 
 
 @dataclass(frozen=True)
@@ -48,7 +48,7 @@ def init_worker(settings: dict) -> None:
     _CACHE["settings"] = parsed
     _CACHE["envs"] = {}
     if parsed.method != "oracle":
-        from cnvae_suite.training import load_world_model
+        from cnvae_suite.world_model.checkpoint import load_world_model
 
         _CACHE["world_model"] = load_world_model(parsed.checkpoint)
 
@@ -75,8 +75,8 @@ def _env(task: str, object_name: str):
 
 def make_policy(settings: TrialSettings, condition: str, max_step_m: float, world_model=None):
     """The method's obs -> action policy (with ``done(obs)``)."""
-    from cnvae_suite.cnvae_controller import CNVAEPolicy, LatentPController
-    from cnvae_suite.oracle import OraclePolicy
+    from cnvae_suite.policies.latent_p import CNVAEPolicy, LatentPController
+    from cnvae_suite.policies.oracle import OraclePolicy
 
     if settings.method == "oracle":
         return OraclePolicy(max_step_m)

@@ -45,7 +45,7 @@ def default_ycb_cache() -> Path:
 
 def expected_sha256() -> dict[str, str]:
     """Relative POSIX path -> SHA256 hex of every file the project needs from YCB_sim."""
-    text = importlib.resources.files("cnvae_suite").joinpath(SHA256_LIST_RESOURCE).read_text()
+    text = importlib.resources.files("cnvae_suite.objects").joinpath(SHA256_LIST_RESOURCE).read_text()
     return parse_sha256_list(text)
 
 

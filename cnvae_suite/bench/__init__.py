@@ -1,0 +1,1 @@
+"""Stage 6, bench: methods, manifests, trials, Tables I-III, provenance, media and the pipeline."""

@@ -1,0 +1,66 @@
+"""What produced a result: command line, git commit, package versions, time (every sidecar's header)."""
+from __future__ import annotations
+
+import datetime as dt
+import importlib.metadata
+import platform
+import shlex
+import subprocess
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
+# The checkout this package lives in: cnvae_suite/bench/provenance.py -> three levels up.
+REPO_ROOT = Path(__file__).resolve().parents[2]
+
+
+def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
+    """What produced a result: command line, git commit (+ dirty flag), package versions, UTC time.
+
+    The commit is "unknown" (and dirty None) when the package is not inside its git checkout.
+    Versions are None for packages that are not installed. `extra` entries are added last.
+    """
+    commit, dirty = _git_state(REPO_ROOT)
+    versions = {"python": platform.python_version()}
+    for package in VERSIONED_PACKAGES:
+        try:
+            versions[package] = importlib.metadata.version(package)
+        except importlib.metadata.PackageNotFoundError:
+            versions[package] = None
+    return {
+        "command": [str(part) for part in command],
+        "command_line": shlex.join(str(part) for part in command),
+        "git_commit": commit,
+        "git_dirty": dirty,
+        "versions": versions,
+        "platform": platform.platform(),
+        "utc_time": utc_now(),
+        **dict(extra or {}),
+    }
+
+
+
+
+def utc_now() -> str:
+    return dt.datetime.now(dt.timezone.utc).isoformat(timespec="seconds")
+
+
+def _git_state(repo: Path) -> tuple[str, bool | None]:
+    """(HEAD commit, whether tracked files differ from it) of `repo`, or ("unknown", None)."""
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=20)
+        except (OSError, subprocess.TimeoutExpired):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    top = git("rev-parse", "--show-toplevel")
+    # An installed copy may sit inside some other repository; its commit would say nothing about us.
+    if top is None or Path(top).resolve() != repo:
+        return "unknown", None
+    commit = git("rev-parse", "HEAD")
+    if commit is None:  # a checkout with no commit yet
+        return "unknown", None
+    status = git("status", "--porcelain", "--untracked-files=no")
+    return commit, None if status is None else bool(status)

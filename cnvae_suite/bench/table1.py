@@ -1,0 +1,145 @@
+"""Table I (latent-position correlation) and Fig. 3 (latent traversal) of the paper.
+
+Table I: per-axis Pearson correlation between the encoder-mean latent and the true object position
+(`object_rel_xy`) on held-out episodes. The ELBO fixes neither the order nor the sign of latent
+axes, so each true axis is matched to the latent axis with the largest |r| (the assignment that
+maximises the summed |r|); the signed r of that match and its absolute value are reported, with a
+bootstrap confidence interval that resamples whole episodes (frames of one walk are correlated).
+
+Fig. 3: decode a grid over the latent range under each condition (and with none for the
+NewtonianVAE), and colour each cell by which object the reconstruction shows: its pixels that
+differ from the static background each vote for the object owning the nearest colour prototype
+(prototypes fitted at training time from the model's reconstructions of each object's frames),
+or "none" if too few pixels vote.
+"""
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import TYPE_CHECKING, Sequence
+
+import numpy as np
+import pandas as pd
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import write_text_atomic
+from cnvae_suite.world_model.metrics import bootstrap_correlation, matched_correlation
+
+if TYPE_CHECKING:  # evaluation only reads a trained model; it never imports the training loop
+    from cnvae_suite.data.dataset import SequenceDataset
+    from cnvae_suite.world_model.checkpoint import WorldModel
+
+TRUE_AXES = ("x", "y")
+# Fig. 3's colours: object (1) red, object (2) yellow, no object black; more objects follow tab10.
+OBJECT_COLOURS = ["#d62728", "#ffd700", "#1f77b4", "#2ca02c", "#9467bd", "#8c564b", "#e377c2", "#17becf", "#ff7f0e", "#bcbd22"]
+NONE_COLOUR = "#000000"
+
+
+# -- Table I ------------------------------------------------------------------------------------
+def evaluation_episodes(model: "WorldModel", dataset: "SequenceDataset") -> tuple[np.ndarray, str]:
+    """Episode indices to evaluate `model` on, and how they were chosen.
+
+    The model's held-out episodes if `dataset` is its training data; otherwise (a separately
+    collected data set) every episode of the model's objects, none of which it has seen.
+    """
+    model.check_dataset(dataset)
+    if dataset.fingerprint == model.dataset_fingerprint:
+        if not model.heldout_keys:
+            raise CnvaeError(f"checkpoint {model.path} holds out no episodes (holdout_fraction 0); evaluate on another data set")
+        return dataset.episode_indices(model.heldout_keys), "held-out"
+    own = np.isin(dataset.object_ids, [dataset.object_id(name) for name in model.object_names])
+    return np.flatnonzero(own), "unseen data set"
+
+
+def encode_episodes_mean(model: "WorldModel", dataset: "SequenceDataset", index: np.ndarray) -> np.ndarray:
+    """Encoder means (n, T, latent) of episodes `index`, each under its own object's condition."""
+    steps = dataset.steps
+    images = dataset.images[index].reshape(-1, *dataset.images.shape[2:])
+    names = [dataset.object_names[dataset.object_ids[i]] for i in index for _ in range(steps)]
+    return model.encode_mean(images, names).reshape(len(index), steps, -1)
+
+
+def correlation_table(
+    models: dict[str, "WorldModel"],
+    dataset: "SequenceDataset",
+    n_bootstrap: int = 1000,
+    seed: int = 0,
+    confidence: float = 0.95,
+) -> pd.DataFrame:
+    """Table I: one row per model with matched signed and absolute r per axis and bootstrap CIs."""
+    if not models:
+        raise CnvaeError("correlation_table needs at least one model")
+    if not 0 < confidence < 1:
+        raise CnvaeError(f"confidence must be in (0, 1), got {confidence}")
+    low_q, high_q = 50 * (1 - confidence), 50 * (1 + confidence)
+    rows = []
+    for name, model in models.items():
+        index, split = evaluation_episodes(model, dataset)
+        latents = encode_episodes_mean(model, dataset, index)
+        truth = dataset.object_rel_xy[index].astype(np.float64)
+        axes, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), truth.reshape(-1, truth.shape[-1]))
+        # one bootstrap stream per model, so adding a model does not change another's interval
+        rng = np.random.default_rng([seed, len(rows)])
+        row = {
+            "model": name,
+            "condition_size": model.condition_size,
+            "objects": len(model.object_names),
+            "episodes": len(index),
+            "frames": int(latents.shape[0] * latents.shape[1]),
+            "split": split,
+        }
+        for j, axis in enumerate(TRUE_AXES[: truth.shape[-1]]):
+            samples = bootstrap_correlation(latents[:, :, axes[j]].astype(np.float64), truth[:, :, j], n_bootstrap, rng)
+            row[f"latent_axis_{axis}"] = axes[j]
+            row[f"corr_{axis}"] = corr[j]
+            row[f"corr_{axis}_low"], row[f"corr_{axis}_high"] = np.percentile(samples, [low_q, high_q])
+            row[f"abs_corr_{axis}"] = abs(corr[j])
+            row[f"abs_corr_{axis}_low"], row[f"abs_corr_{axis}_high"] = np.percentile(np.abs(samples), [low_q, high_q])
+        rows.append(row)
+    table = pd.DataFrame(rows)
+    table.attrs["confidence"] = confidence
+    table.attrs["n_bootstrap"] = n_bootstrap
+    return table
+
+
+def correlation_markdown(table: pd.DataFrame) -> str:
+    """Table I in the paper's layout (X, Y), signed and absolute, with the CI in brackets."""
+    confidence = int(round(100 * table.attrs.get("confidence", 0.95)))
+    view = pd.DataFrame({"Model": table["model"]})
+    for axis in TRUE_AXES:
+        if f"corr_{axis}" not in table:
+            continue
+        # "|X|" would break the Markdown table's columns
+        for prefix, label in (("corr", axis.upper()), ("abs_corr", f"abs {axis.upper()}")):
+            view[label] = [
+                f"{r[f'{prefix}_{axis}']:.3f} [{r[f'{prefix}_{axis}_low']:.3f}, {r[f'{prefix}_{axis}_high']:.3f}]"
+                for _, r in table.iterrows()
+            ]
+    view["Episodes"] = [f"{r['episodes']} ({r['split']})" for _, r in table.iterrows()]
+    note = (
+        f"\n\nPearson r between the encoder-mean latent and the true object position per axis, latent axes "
+        f"matched to true axes by maximum |r|; [{confidence}% bootstrap CI over episodes].\n"
+    )
+    return view.to_markdown(index=False) + note
+
+
+def write_correlation_table(table: pd.DataFrame, out_dir: str | os.PathLike, stem: str = "table1_correlation") -> tuple[Path, Path]:
+    """Write Table I as `stem`.csv and `stem`.md in `out_dir`, atomically."""
+    out_dir = Path(out_dir)
+    csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
+    write_text_atomic(csv_path, table.to_csv(index=False))
+    write_text_atomic(md_path, correlation_markdown(table))
+    return csv_path, md_path
+
+
+def parse_named_checkpoints(values: Sequence[str]) -> dict[str, str]:
+    """`name=path` strings to {name: path}; CnvaeError on a malformed or repeated one."""
+    named = {}
+    for value in values:
+        name, sep, path = value.partition("=")
+        if not sep or not name or not path:
+            raise CnvaeError(f"--checkpoint wants NAME=PATH (e.g. cnvae=runs/cnvae/checkpoint.pt), got {value!r}")
+        if name in named:
+            raise CnvaeError(f"--checkpoint name {name!r} is given twice")
+        named[name] = path
+    return named

@@ -1,0 +1,1 @@
+"""Stage 5, policies: latent P control (obs -> action), the CNVAE composite controller, the oracle."""

@@ -1,0 +1,140 @@
+"""Every hyperparameter of a (C)NVAE training run, and the model a config describes.
+
+Defaults (measured with benchmarks/train_throughput.py on a 2-core CPU; see its docstring and
+cnvae_suite/world_model/model.py): Adam at lr 1e-3 (3e-4, the paper's, needs 2-3x the epochs),
+batch 8 sequences, 40 epochs, the damped transition with dt = 1, a N(0, 0.3^2) prior on x_0, bf16
+autocast where the CPU has native bf16 (1.5x the fp32 speed, same learning curve).
+On a machine shared with other jobs, set num_threads=1: two OpenMP threads competing with another
+process ran 20x slower than one thread here (51 vs 770 transitions/s).
+"""
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from cnvae_suite.errors import CnvaeError
+
+if TYPE_CHECKING:
+    from cnvae_suite.world_model.model import NewtonianVAE
+
+# torch and the model are imported inside functions: the CLI reads TrainConfig for `--help`
+# without paying for torch's import.
+
+MODELS = ("cnvae", "nvae")
+PRECISIONS = ("auto", "fp32", "bf16")
+TRANSITIONS = ("fixed", "damped", "learned")  # the forms cnvae_suite.world_model.model implements
+
+
+def _help(text: str, **kwargs: Any) -> Any:
+    return field(metadata={"help": text}, **kwargs)
+
+
+@dataclass
+class TrainConfig:
+    """Every hyperparameter of a training run; saved with each checkpoint."""
+
+    model: str = _help("cnvae (one-hot object condition) or nvae (no condition)", default="cnvae")
+    seed: int = _help("seed of torch, numpy and python RNGs", default=0)
+    epochs: int = _help("total training epochs (one pass over the training episodes each)", default=40)
+    batch_size: int = _help("sequences per batch (each gives T-1 transitions)", default=8)
+    lr: float = _help("Adam learning rate", default=1e-3)
+    latent_size: int = _help("size of the latent x_t (2 = xy)", default=2)
+    transition: str = _help(f"Newtonian transition form: {' | '.join(TRANSITIONS)}", default="damped")
+    dt: float = _help("time step of the transition; the fixed form moves the latent dt*u per step", default=1.0)
+    transition_std_init: float = _help("initial transition std sigma_tr (latent units; learned)", default=0.1)
+    transition_hidden: int = _help("hidden units of the learned transition's MLP f(x, v, u)", default=32)
+    decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
+    decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
+    min_std: float = _help("floor on the encoder's std", default=1e-3)
+    initial_prior_std: float = _help("std of the prior N(0, s^2) on x_0, which all start views share (0 = Eq. 4 only)", default=0.3)
+    kl_weight: float = _help("weight of the KL term (1 = the ELBO)", default=1.0)
+    kl_weight_start: float = _help("KL weight at epoch 0 when annealing", default=1.0)
+    kl_anneal_epochs: int = _help("epochs to anneal the KL weight linearly from kl_weight_start (0 = off)", default=0)
+    grad_clip: float = _help("clip the gradient norm to this (0 = off)", default=0.0)
+    holdout_fraction: float = _help("fraction of each object's episodes held out for evaluation (the last ones)", default=0.1)
+    objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
+    precision: str = _help("auto (bf16 autocast where the CPU has native bf16) | fp32 | bf16", default="auto")
+    num_threads: int = _help("torch CPU threads (0 = torch's default)", default=0)
+    eval_every: int = _help("log held-out |correlation| every this many epochs (0 = never)", default=1)
+
+    def validate(self) -> None:
+        """CnvaeError naming the first bad field."""
+        if self.model not in MODELS:
+            raise CnvaeError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
+        if self.transition not in TRANSITIONS:
+            raise CnvaeError(f"transition must be one of {', '.join(TRANSITIONS)}, got {self.transition!r}")
+        if self.precision not in PRECISIONS:
+            raise CnvaeError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        for name in ("epochs", "batch_size", "latent_size", "transition_hidden", "decoder_channels", "decoder_downsample"):
+            if getattr(self, name) < 1:
+                raise CnvaeError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("lr", "dt", "transition_std_init", "min_std"):
+            if not getattr(self, name) > 0:
+                raise CnvaeError(f"{name} must be positive, got {getattr(self, name)}")
+        for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std"):
+            if getattr(self, name) < 0:
+                raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if not 0.0 <= self.holdout_fraction < 1.0:
+            raise CnvaeError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
+
+    def kl_weight_at(self, epoch: int) -> float:
+        """KL weight during `epoch` (0-based)."""
+        if self.kl_anneal_epochs == 0 or epoch >= self.kl_anneal_epochs:
+            return self.kl_weight
+        return self.kl_weight_start + (self.kl_weight - self.kl_weight_start) * epoch / self.kl_anneal_epochs
+
+    def use_bf16(self) -> bool:
+        """Whether to run convs under bf16 autocast (about 2x faster on CPUs with AMX/AVX512-BF16)."""
+        import torch
+
+        if self.precision != "auto":
+            return self.precision == "bf16"
+        try:
+            return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
+        except AttributeError:  # older torch: stay exact
+            return False
+
+    def describe(self) -> str:
+        """One `name = value  # help` line per field."""
+        lines = []
+        for f in dataclasses.fields(self):
+            lines.append(f"  {f.name:20s} = {getattr(self, f.name)!r:12}  # {f.metadata['help']}")
+        return "TrainConfig\n" + "\n".join(lines)
+
+    @classmethod
+    def from_dict(cls, values: dict) -> "TrainConfig":
+        known = {f.name for f in dataclasses.fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise CnvaeError(f"unknown config field(s) {', '.join(unknown)}; known: {', '.join(sorted(known))}")
+        return cls(**values)
+
+
+def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size: int, action_size: int = 2) -> "NewtonianVAE":
+    """The model a config describes, its conv weights in channels-last layout.
+
+    Channels-last matches the (H, W, 3) uint8 images and measured ~15-20 % faster training steps
+    on this CPU (oneDNN); it changes memory layout only, not the maths.
+    """
+    import torch
+
+    from cnvae_suite.world_model.model import NewtonianVAE
+
+    model = NewtonianVAE(
+        image_size=image_size,
+        latent_size=config.latent_size,
+        condition_size=condition_size,
+        action_size=action_size,
+        transition=config.transition,
+        dt=config.dt,
+        decoder_channels=config.decoder_channels,
+        decoder_downsample=config.decoder_downsample,
+        transition_hidden=config.transition_hidden,
+        transition_std_init=config.transition_std_init,
+        min_std=config.min_std,
+        initial_prior_std=config.initial_prior_std,
+    )
+    return model.to(memory_format=torch.channels_last)
+
+
