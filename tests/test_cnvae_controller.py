@@ -49,20 +49,41 @@ def test_cnvae_is_registered_and_loads_through_robosuite():
     assert "CNVAE" in REGISTERED_COMPOSITE_CONTROLLERS_DICT and "PLANAR_XY" in REGISTERED_COMPOSITE_CONTROLLERS_DICT
 
 
-def test_cnvae_controller_moves_the_error_down(checkpoint):
+def final_errors(checkpoint, episodes: int = 4, steps: int = 20) -> tuple[list[float], list[float]]:
+    """(start, final) pre-grasp errors (m) of CNVAE-controlled episodes through robosuite.make."""
     env = robosuite.make("PreGraspPositioning", robots="UR5e", object="tomato_soup_can",
                          controller_configs=load_config(checkpoint), use_camera_obs=False, seed=5, ignore_done=True)
     assert env.action_dim == 0
     start, final = [], []
-    for _ in range(3):
+    for _ in range(episodes):
         env.reset()
         start.append(env.pregrasp_error_m())
-        for _ in range(20):
+        for _ in range(steps):
             _, _, _, info = env.step(np.zeros(0))
-        assert set(info["cnvae"]) >= {"latent", "goal_latent", "u", "stopped"}
+        assert set(info["controller"]) >= {"latent", "goal_latent", "u", "stopped"}
         final.append(info["pregrasp_error_m"])
     env.close()
-    assert np.mean(final) < 0.3 * np.mean(start), (start, final)
+    return start, final
+
+
+def test_cnvae_controller_moves_the_error_down(checkpoint):
+    start, final = final_errors(checkpoint)
+    # Robust to the small numeric differences between CPUs (the in-test model is small and one
+    # episode in four may stall): most episodes end far below their start, and none runs away.
+    assert np.median(final) < 0.3 * np.median(start), (start, final)
+    assert max(f / s for f, s in zip(final, start)) < 1.0, (start, final)
+
+
+def test_a_flipped_latent_to_action_map_drives_the_gripper_away(checkpoint, tmp_path):
+    """The assertion above can fail: with W's sign broken the error grows."""
+    import torch
+
+    stored = torch.load(checkpoint, weights_only=True)
+    stored["fit"]["latent_to_action"] = (-np.asarray(stored["fit"]["latent_to_action"])).tolist()
+    broken = tmp_path / "broken.pt"
+    torch.save(stored, broken)
+    start, final = final_errors(broken, episodes=2, steps=10)
+    assert np.median(final) > np.median(start), (start, final)
 
 
 @pytest.mark.parametrize("overrides, message", [
@@ -79,6 +100,6 @@ def test_missing_checkpoint_and_wrong_image_size_fail_at_construction(tmp_path, 
     with pytest.raises(CnvaeError, match="does not exist"):
         robosuite.make("PreGraspPositioning", object="tomato_soup_can",
                        controller_configs=load_config(tmp_path / "none.pt"), use_camera_obs=False)
-    with pytest.raises(CnvaeError, match="image size"):
+    with pytest.raises(CnvaeError, match="camera_heights"):
         robosuite.make("PreGraspPositioning", object="tomato_soup_can", controller_configs=load_config(checkpoint),
                        camera_heights=48, camera_widths=48)

@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cnvae_suite.bench import tables
+from cnvae_suite.bench import provenance
 from cnvae_suite.bench.provenance import run_metadata
 from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
 from cnvae_suite.errors import CnvaeError
@@ -235,10 +235,10 @@ def test_git_state_reports_commit_and_dirty_flag(monkeypatch, tmp_path):
         out = next(v for k, v in answers.items() if k in args)
         return subprocess.CompletedProcess(args, 0, stdout=out + "\n", stderr="")
 
-    monkeypatch.setattr(tables.subprocess, "run", fake_git)
-    assert tables._git_state(tmp_path) == ("a" * 40, True)
-    assert tables._git_state(tmp_path / "elsewhere") == ("unknown", None)  # inside another repository
+    monkeypatch.setattr(provenance.subprocess, "run", fake_git)
+    assert provenance._git_state(tmp_path) == ("a" * 40, True)
+    assert provenance._git_state(tmp_path / "elsewhere") == ("unknown", None)  # inside another repository
 
 
 def test_git_state_outside_a_checkout_is_unknown(tmp_path):
-    assert tables._git_state(Path(tmp_path)) == ("unknown", None)
+    assert provenance._git_state(Path(tmp_path)) == ("unknown", None)

@@ -43,6 +43,17 @@ def toy_trial(spec: TrialSpec) -> dict:
     }
 
 
+def announce_pid(folder: str) -> None:
+    """worker_init: write this worker's pid as an empty file named by it into `folder`."""
+    open(os.path.join(folder, str(os.getpid())), "w").close()
+
+
+def slow_trial(spec: TrialSpec) -> dict:
+    """A trial that takes a minute: long enough to kill its run while it is going."""
+    time.sleep(60)
+    return {"success": True}
+
+
 def not_a_dict_trial(spec: TrialSpec) -> list:
     """A buggy trial function: returns the wrong type."""
     return [spec.trial_id]

@@ -151,13 +151,13 @@ def traversal_figures(models: dict[str, "WorldModel"], out_dir: str | os.PathLik
     """Fig. 3 for each model: `out_dir`/fig3_traversal_<name>.png."""
     paths = []
     for name, model in models.items():
-        path = Path(out_dir) / f"fig3_traversal_{_safe(name)}.png"
+        path = Path(out_dir) / f"fig3_traversal_{safe_name(name)}.png"
         traversal_figure(model, path, title=f"{name}: objects decoded across the latent space", grid_size=grid_size)
         paths.append(path)
     return paths
 
 
-def _safe(name: str) -> str:
+def safe_name(name: str) -> str:
     return "".join(c if c.isalnum() or c in "-_" else "_" for c in name)
 
 

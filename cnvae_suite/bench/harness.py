@@ -13,7 +13,6 @@ import dataclasses
 import hashlib
 import json
 import math
-import multiprocessing
 import numbers
 import os
 import pickle
@@ -27,6 +26,7 @@ from tqdm import tqdm
 
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic
+from cnvae_suite.parallel import WorkerLost, check_executor, make_executor
 
 TASKS = ("positioning", "grasping")
 OBJECT_SETS = ("known", "unseen")
@@ -330,6 +330,8 @@ def run_trials(
     worker_init: Callable[..., Any] | None = None,
     init_args: Sequence[Any] = (),
     progress: bool = True,
+    executor: str = "process",
+    ray_address: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run the trials of `manifest` not yet in `store` for `method`; return all its rows in manifest order.
 
@@ -340,20 +342,25 @@ def run_trials(
     1 runs in-process without a pool; default: the usable cores. Rows are appended in this process
     as results arrive. A raising trial stops the run with a TrialError naming it; rows already
     appended stay, and a rerun resumes.
+    executor: "process" (the spawn pool) or "ray" (one Ray actor per worker, even for workers=1;
+    Ray is started locally unless already initialised, or at ray_address / $RAY_ADDRESS).
+    The rows do not depend on the executor.
     """
     if not isinstance(method, str) or not method:
         raise CnvaeError(f"method is {method!r}; expected a non-empty name such as 'cnvae'")
     specs = _check_manifest(manifest)
     workers = default_workers() if workers is None else _check_workers(workers)
+    executor = check_executor(executor, ray_address)
     _check_store_matches_manifest(method, specs, store)
     done = store.done_keys()
     pending = [spec for spec in specs if (method, spec.trial_id) not in done]
     bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"{method} trials", unit="trial", disable=not progress)
     try:
-        if pending and workers == 1:
+        if pending and workers == 1 and executor == "process":
             _run_in_process(method, pending, trial_fn, store, worker_init, tuple(init_args), bar)
         elif pending:
-            _run_in_pool(method, pending, trial_fn, store, min(workers, len(pending)), worker_init, tuple(init_args), bar)
+            pool = _PoolSpec(executor, min(workers, len(pending)), ray_address)
+            _run_in_pool(method, pending, trial_fn, store, pool, worker_init, tuple(init_args), bar)
     finally:
         bar.close()
     by_id = {row["trial_id"]: row for row in store.rows(method)}
@@ -378,8 +385,17 @@ def _run_in_process(
         bar.update(1)
 
 
+@dataclasses.dataclass(frozen=True)
+class _PoolSpec:
+    """Which executor runs the trials, with how many workers."""
+
+    executor: str
+    n_workers: int
+    ray_address: str | None = None
+
+
 def _run_in_pool(
-    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore, n_processes: int,
+    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore, pool_spec: _PoolSpec,
     worker_init: Callable[..., Any] | None, init_args: tuple, bar: tqdm,
 ) -> None:
     for name, thing in (("trial_fn", trial_fn), ("worker_init", worker_init), ("init_args", init_args)):
@@ -390,9 +406,9 @@ def _run_in_pool(
                 f"{name} {thing!r:.80} cannot be sent to worker processes ({exc}); use a top-level "
                 f"function of an importable module, or workers=1"
             ) from None
-    context = multiprocessing.get_context("spawn")
     failure: TrialError | None = None
-    with cf.ProcessPoolExecutor(n_processes, mp_context=context, initializer=_init_worker, initargs=(worker_init, init_args)) as pool:
+    with make_executor(pool_spec.executor, pool_spec.n_workers, _init_worker, (worker_init, init_args),
+                       pool_spec.ray_address) as pool:
         futures = {pool.submit(_run_in_worker, trial_fn, spec): spec for spec in pending}
         collected: set[cf.Future] = set()
         try:
@@ -427,14 +443,14 @@ def _collect(
     """Record one finished future: (whether a row was appended, the TrialError to stop with)."""
     try:
         status, payload = future.result()
-    except BrokenProcessPool:
+    except BrokenProcessPool as exc:  # WorkerLost too: a Ray worker that died
         unfinished = [s.trial_id for s in pending if (method, s.trial_id) not in store.done_keys()]
         shown = ", ".join(unfinished[:4]) + (", ..." if len(unfinished) > 4 else "")
         return False, TrialError(
             f"a worker process died abruptly (killed, out of memory, or a crash in native code such "
             f"as MuJoCo/EGL) while running one of the trials {shown} of method {method!r}; "
             f"{_kept(method, store)}; rerun with workers=1 to see the crash"
-            + (_NO_START_HINT if len(unfinished) == len(pending) else ""),
+            + (_NO_START_HINT if len(unfinished) == len(pending) and not isinstance(exc, WorkerLost) else ""),
             trial_id=unfinished[0] if unfinished else None,
         )
     except Exception as exc:  # e.g. the result could not be pickled back

@@ -36,30 +36,28 @@ def error_plot(rows: Sequence[dict], path: str | Path, max_trials_per_method: in
     return Path(path)
 
 
-def _tile(image: np.ndarray) -> "Image.Image":
+def _tile(image: np.ndarray):
     from PIL import Image
 
     return Image.fromarray(np.asarray(image, dtype=np.uint8)).resize((TILE_PX, TILE_PX), Image.NEAREST)
 
 
-def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str | Path, seed: int = 0,
-                objects_file: Sequence[str] = (), ycb_root: str | None = None, max_steps: int = 40) -> Path:
+def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str | Path, env_meta: dict,
+                seed: int = 0, objects_file: Sequence[str] = (), ycb_root: str | None = None, max_steps: int = 40) -> Path:
     """GIF of one positioning trial: camera view | reconstruction | top view, per control step."""
     from PIL import Image
 
-    from cnvae_suite.envs import PreGraspPositioning
+    from cnvae_suite.envs.factory import make_env
     from cnvae_suite.envs.pregrasp_positioning import camera_image, eye_in_hand_image
-    from cnvae_suite.policies.latent_p import (
-        CNVAEPolicy,
-        ControllerSettings,
-        LatentPController,
-    )
+    from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
     from cnvae_suite.world_model.checkpoint import load_world_model
 
     world_model = load_world_model(checkpoint)
-    env = PreGraspPositioning(object=object_name, objects_file=list(objects_file) or None, ycb_root=ycb_root,
-                              seed=seed, camera_names=["robot0_eye_in_hand", "birdview"],
-                              camera_heights=[64, 128], camera_widths=[64, 128], ignore_done=True)
+    # The trial env, plus a bird's-eye camera for the third tile.
+    kwargs = env_meta["env_kwargs"]
+    env = make_env(env_meta, object=object_name, objects_file=list(objects_file) or None, ycb_root=ycb_root, seed=seed,
+                   camera_names=[*kwargs["camera_names"], "birdview"], camera_heights=[*kwargs["camera_heights"], 128],
+                   camera_widths=[*kwargs["camera_widths"], 128], ignore_done=True)
     core = LatentPController(world_model, object_name, ControllerSettings.kp, ControllerSettings.stop_tolerance)
     policy = CNVAEPolicy(core, name=method)
     obs = env.reset()

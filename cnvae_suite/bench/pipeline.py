@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Sequence
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import guard_results
 
 
 @dataclass(frozen=True)
@@ -29,10 +30,20 @@ class Profile:
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
 
 
+BUILTIN_METHODS = ("oracle", "nvae", "cnvae")  # run in this order
+RESULT_FILES = (
+    *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
+    "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
+    "trial_nvae.gif", "trial_cnvae.gif",
+)
+TABLE_METHODS = ("nvae", "cnvae", "oracle")  # the paper's column order, then the upper baseline
+
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
                      table1_epochs=30),
+    # Smoke: every stage wired end to end in about a minute (tests; numbers mean nothing).
+    "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2),
     "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60),
 }
 
@@ -50,6 +61,7 @@ class BenchmarkOptions:
     ycb_root: str | None = None
     epochs: int | None = None
     progress: bool = True
+    overwrite: bool = False  # replace result files that cnvae-suite did not write
     command: Sequence[str] = field(default_factory=list)
 
 
@@ -78,6 +90,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     started = time.perf_counter()
 
     data_path = run_dir / "data.hdf5"
+    guard_results(results_dir, RESULT_FILES, options.overwrite)
     timings["collect_s"] = _timed(lambda: _collect(data_path, known, profile, options))
     models: dict[str, Path] = {}
     t0 = time.perf_counter()
@@ -91,14 +104,17 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     table1_df = _table1(models, data_path, table1, results_dir, options)
     timings["table1_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    rows = _trials(run_dir, models, known, unseen, catalog, profile, options)
+    from cnvae_suite.data.dataset import load_dataset
+
+    env_meta = load_dataset(data_path).env_meta
+    rows = _trials(run_dir, models, known, unseen, catalog, profile, options, env_meta)
     timings["trials_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _media(rows, models, results_dir, known, options, env_meta)
+    timings["media_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     sidecar = _sidecar(options, profile, models, timings, known, unseen)
     _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
-    t0 = time.perf_counter()
-    _media(rows, models, results_dir, known, options)
-    timings["media_s"] = time.perf_counter() - t0
     return sidecar
 
 
@@ -167,53 +183,46 @@ def _table1(models, data_path, table1, results_dir, options):
     return table
 
 
-def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options) -> list[dict]:
-
-    from cnvae_suite.bench.harness import (
-        TrialStore,
-        load_manifest,
-        make_manifest,
-        run_trials,
-        save_manifest,
-    )
-    from cnvae_suite.bench.trial import (
-        TrialSettings,
-        init_worker,
-        run_trial,
-        settings_dict,
-    )
-    from cnvae_suite.data.collection import make_collection_env
+def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list:
+    """The run's frozen manifest (made once from the seed, then read back), with the env it runs in."""
+    from cnvae_suite.bench.harness import load_manifest, make_manifest, save_manifest
+    from cnvae_suite.envs.factory import make_env
 
     manifest_path = run_dir / "manifest.json"
     if manifest_path.exists():
-        manifest = load_manifest(manifest_path)
-    else:
-        samplers = {}
+        return load_manifest(manifest_path)
+    groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
+    groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
+    groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
+    manifest, samplers = [], {}
+    # The start distribution depends on the object (it must be fully in view), so draw per object.
+    for group in groups:
+        name = group[2]
+        if name not in samplers:
+            samplers[name] = make_env(env_meta, object=name, objects_file=list(options.objects_file) or None,
+                                      ycb_root=options.ycb_root, use_camera_obs=False, has_offscreen_renderer=False,
+                                      ignore_done=True)
+        env = samplers[name]
+        manifest += make_manifest([group], options.seed, lambda rng, env=env: tuple(env.sample_start_offset(rng)))
+    for env in samplers.values():
+        env.close()
+    save_manifest(manifest_path, manifest, {"seed": options.seed, "profile": profile.name, "env_meta": env_meta,
+                                           "max_steps": profile.max_steps})
+    return manifest
 
-        def sampler_for(name):
-            if name not in samplers:
-                from cnvae_suite.data.collection import CollectionConfig
 
-                env = make_collection_env(name, CollectionConfig(objects=(name,), objects_file=tuple(options.objects_file), ycb_root=options.ycb_root))
-                samplers[name] = env
-            return samplers[name]
+def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
+    from cnvae_suite.bench.harness import TrialStore, run_trials
+    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
 
-        groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
-        groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
-        groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
-        manifest = []
-        # The start distribution depends on the object (it must be fully in view), so draw per object.
-        for group in groups:
-            env = sampler_for(group[2])
-            manifest += make_manifest([group], options.seed, lambda rng, env=env: tuple(env.sample_start_offset(rng)))
-        for env in samplers.values():
-            env.close()
-        save_manifest(manifest_path, manifest, {"seed": options.seed, "profile": profile.name})
+    manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     store = TrialStore(run_dir / "trials.jsonl")
     rows: list[dict] = []
-    for method in ("oracle", "nvae", "cnvae"):
+    for method in BUILTIN_METHODS:
         settings = TrialSettings(
             method=method,
+            method_ref=method,
+            env_meta=env_meta,
             checkpoint=None if method == "oracle" else str(models[method]),
             max_steps=profile.max_steps,
             objects_file=tuple(options.objects_file),
@@ -248,8 +257,8 @@ def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
-    table2 = positioning_table(positioning, ("nvae", "cnvae", "oracle"), display, list(known))
-    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=("nvae", "cnvae", "oracle"))
+    table2 = positioning_table(positioning, TABLE_METHODS, display, list(known))
+    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS)
     write_table(table2, results_dir, "table2_positioning", sidecar)
     write_table(table3, results_dir, "table3_grasping", sidecar)
     write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)
@@ -257,10 +266,10 @@ def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
     print(table3.to_markdown(index=False))
 
 
-def _media(rows, models, results_dir, known, options) -> None:
+def _media(rows, models, results_dir, known, options, env_meta) -> None:
     from cnvae_suite.bench.media import error_plot, trial_video
 
     error_plot(rows, Path(results_dir) / "positioning_error_over_steps.png")
     for method in ("nvae", "cnvae"):
         trial_video(method, models[method], known[0], Path(results_dir) / f"trial_{method}.gif",
-                    seed=options.seed, objects_file=options.objects_file, ycb_root=options.ycb_root)
+                    env_meta, seed=options.seed, objects_file=options.objects_file, ycb_root=options.ycb_root)

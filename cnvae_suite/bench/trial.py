@@ -1,30 +1,33 @@
-"""One positioning or grasping trial in the simulator, for any method (nvae, cnvae, oracle).
+"""One positioning or grasping trial in the simulator, for any registered method.
 
-Worker processes call :func:`init_worker` once (it keeps envs and models in a module cache) and
-then :func:`run_trial` per TrialSpec. A trial is determined by its spec alone, so results do not
-depend on how many workers run them.
+Worker processes call :func:`init_worker` once (it keeps envs in a module cache and resolves the
+method) and then :func:`run_trial` per TrialSpec. A trial is determined by its spec alone, so
+results do not depend on how many workers run them. Every trial env is built by the env factory
+from the manifest's ``env_meta``, and a method's checkpoint must come from an env that renders the
+same (envs.factory.check_same_rendering).
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 
 from cnvae_suite.bench.harness import TrialSpec
-from cnvae_suite.policies.latent_p import ControllerSettings
+from cnvae_suite.bench.methods import MethodContext, resolve_method
+
+DEFAULT_MAX_STEPS = 40  # control steps before a positioning trial gives up (the learned ones stop in about 10)
 
 
 @dataclass(frozen=True)
 class TrialSettings:
-    """What every trial of one benchmark run shares."""
+    """What every trial of one method in one run shares."""
 
-    method: str  # "nvae" | "cnvae" | "oracle"
-    checkpoint: str | None  # world model for nvae / cnvae
-    max_steps: int = 60  # control steps before the positioning phase gives up
-    kp: float = ControllerSettings.kp
-    stop_tolerance: float = ControllerSettings.stop_tolerance  # |u| (action units) at which the learned controller stops
-    image_size: int = 64
+    method: str  # the name rows are stored under
+    method_ref: str  # how to find the method (a registered name, entry point or module:factory)
+    env_meta: dict = field(default_factory=dict)  # the manifest's {"env_name", "env_kwargs"}
+    checkpoint: str | None = None  # the method's artifact
+    max_steps: int = DEFAULT_MAX_STEPS
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None
     torch_threads: int = 1
@@ -34,7 +37,7 @@ _CACHE: dict[str, Any] = {}
 
 
 def init_worker(settings: dict) -> None:
-    """Build nothing yet; remember the settings and load the world model once per process."""
+    """Remember the settings, resolve the method and check its checkpoint once per process."""
     import torch
 
     from cnvae_suite.runtime import configure_headless_rendering
@@ -46,42 +49,45 @@ def init_worker(settings: dict) -> None:
     torch.set_num_threads(parsed.torch_threads)
     _CACHE.clear()
     _CACHE["settings"] = parsed
+    _CACHE["method"] = method = resolve_method(parsed.method_ref, parsed.method)
     _CACHE["envs"] = {}
-    if parsed.method != "oracle":
-        from cnvae_suite.world_model.checkpoint import load_world_model
+    if method.needs_artifact and parsed.checkpoint is None:
+        from cnvae_suite.errors import CnvaeError
 
-        _CACHE["world_model"] = load_world_model(parsed.checkpoint)
+        raise CnvaeError(f"method {method.name!r} needs a checkpoint; pass --checkpoint")
+    check_checkpoint_env(parsed.checkpoint, parsed.env_meta)
+
+
+def check_checkpoint_env(checkpoint: str | None, env_meta: dict) -> None:
+    """CnvaeError if a cnvae-suite checkpoint was trained on data from an env that renders differently."""
+    if checkpoint is None or not str(checkpoint).endswith(".pt"):
+        return
+    from cnvae_suite.envs.factory import check_same_rendering
+    from cnvae_suite.world_model.checkpoint import read_checkpoint
+
+    stored = read_checkpoint(checkpoint)
+    if stored.get("format") == "cnvae-suite-checkpoint":
+        check_same_rendering(stored.get("env_meta"), env_meta, f"checkpoint {checkpoint}")
 
 
 def _env(task: str, object_name: str):
-    from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning
+    from cnvae_suite.envs.factory import make_env
 
     settings: TrialSettings = _CACHE["settings"]
     key = (task, object_name)
     if key not in _CACHE["envs"]:
-        env_class = PreGraspGrasping if task == "grasping" else PreGraspPositioning
-        _CACHE["envs"][key] = env_class(
+        uses_camera = _CACHE["method"].uses_camera
+        _CACHE["envs"][key] = make_env(
+            settings.env_meta,
+            env_name="PreGraspGrasping" if task == "grasping" else "PreGraspPositioning",
             object=object_name,
             objects_file=list(settings.objects_file) or None,
             ycb_root=settings.ycb_root,
-            use_camera_obs=settings.method != "oracle",
-            has_offscreen_renderer=settings.method != "oracle",
-            camera_heights=settings.image_size,
-            camera_widths=settings.image_size,
+            use_camera_obs=uses_camera,
+            has_offscreen_renderer=uses_camera,
             ignore_done=True,
         )
     return _CACHE["envs"][key]
-
-
-def make_policy(settings: TrialSettings, condition: str, max_step_m: float, world_model=None):
-    """The method's obs -> action policy (with ``done(obs)``)."""
-    from cnvae_suite.policies.latent_p import CNVAEPolicy, LatentPController
-    from cnvae_suite.policies.oracle import OraclePolicy
-
-    if settings.method == "oracle":
-        return OraclePolicy(max_step_m)
-    core = LatentPController(world_model, condition, settings.kp, settings.stop_tolerance)
-    return CNVAEPolicy(core, name=settings.method)
 
 
 def run_positioning(env, policy, max_steps: int, start_offset_xy_m) -> tuple[dict, list[float]]:
@@ -109,7 +115,9 @@ def run_trial(spec: TrialSpec) -> dict:
     settings: TrialSettings = _CACHE["settings"]
     env = _env(spec.task, spec.object_name)
     env.rng = np.random.default_rng(spec.seed)
-    policy = make_policy(settings, spec.condition, env.controller.max_step_m, _CACHE.get("world_model"))
+    context = MethodContext(object_name=spec.object_name, condition=spec.condition,
+                            artifact=settings.checkpoint, max_step_m=env.controller.max_step_m)
+    policy = _CACHE["method"].factory(context)
     result, errors_m = run_positioning(env, policy, settings.max_steps, spec.start_offset_xy_m)
     result["error_trace_m"] = [round(e, 6) for e in errors_m]
     if spec.task == "grasping":

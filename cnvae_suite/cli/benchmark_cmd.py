@@ -21,6 +21,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--overwrite", action="store_true", help="replace result files that cnvae-suite did not write")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
 
@@ -37,7 +38,7 @@ def run(args: argparse.Namespace) -> int:
     sidecar = run_benchmark(BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,
         results_dir=args.results_dir, objects_file=tuple(args.objects_file), ycb_root=args.ycb_root,
-        epochs=args.epochs, progress=not args.no_progress, command=["cnvae-suite", *sys.argv[1:]],
+        epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0

@@ -22,6 +22,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     parser.add_argument("--workers", type=int, default=None,
                         help="processes collecting objects in parallel (default: the usable cores); the data set does not depend on it")
+    parser.add_argument("--executor", choices=("process", "ray"), default="process",
+                        help="what runs the workers: spawned processes (default) or Ray workers; the data set does not depend on it")
+    parser.add_argument("--ray-address", default=None,
+                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
+    parser.add_argument("--overwrite", action="store_true", help="replace --out even if cnvae-suite did not write it")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)
 
@@ -42,7 +47,7 @@ def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...
 
 def run(args: argparse.Namespace) -> int:
     from cnvae_suite.bench.harness import default_workers
-    from cnvae_suite.data.collection import CollectionConfig, collect
+    from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
     from cnvae_suite.runtime import configure_headless_rendering
 
     configure_headless_rendering()
@@ -55,8 +60,12 @@ def run(args: argparse.Namespace) -> int:
         objects_file=tuple(args.objects_file),
         ycb_root=args.ycb_root,
     )
+    if existing_collection(args.out, config, overwrite=args.overwrite):
+        print(f"{args.out} already holds this collection: nothing to do")
+        return 0
     workers = default_workers() if args.workers is None else args.workers
-    path = collect(args.out, config, progress=not args.no_progress, workers=workers)
+    path = collect(args.out, config, progress=not args.no_progress, workers=workers, executor=args.executor,
+                   ray_address=args.ray_address)
     print(f"wrote {path} ({len(config.objects)} objects x {config.episodes_per_object} episodes x "
           f"{config.steps_per_episode} images)")
     return 0

@@ -1,4 +1,4 @@
-"""`cnvae-suite evaluate`: Table I (correlation) and Fig. 3 (latent traversal) from trained checkpoints."""
+"""`cnvae-suite evaluate`: Table I and Fig. 3 from checkpoints; any method on a frozen trial manifest."""
 from __future__ import annotations
 
 import argparse
@@ -23,6 +23,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     correlation.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples of episodes")
     correlation.add_argument("--confidence", type=float, default=0.95, help="confidence level of the intervals")
     correlation.add_argument("--seed", type=int, default=0, help="bootstrap seed")
+    correlation.add_argument("--overwrite", action="store_true", help="replace output files that cnvae-suite did not write")
     correlation.set_defaults(func=correlation_handler)
 
     traversal = commands.add_parser(
@@ -34,7 +35,29 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     traversal.add_argument("--checkpoint", required=True, action="append", metavar="NAME=PATH", help="a model to draw (repeat)")
     traversal.add_argument("--out", required=True, type=Path, help="results folder")
     traversal.add_argument("--grid", type=int, default=25, help="grid cells per latent axis")
+    traversal.add_argument("--overwrite", action="store_true", help="replace output files that cnvae-suite did not write")
     traversal.set_defaults(func=traversal_handler)
+
+    trials = commands.add_parser(
+        "trials",
+        help="Tables II/III: run any registered method (yours too) on a frozen trial manifest",
+        description="Run the method's trials of the manifest that are not in the results file yet (resumable), "
+        "then write Tables II and III with every method that file holds. METHOD is a registered name "
+        "(oracle, nvae, cnvae), an entry point of the group cnvae_suite.methods, or package.module:factory.",
+    )
+    trials.add_argument("--manifest", required=True, help="trial manifest, e.g. runs/paper/manifest.json")
+    trials.add_argument("--method", required=True, help="method reference (see above)")
+    trials.add_argument("--name", default=None, help="store and show the method under this name")
+    trials.add_argument("--checkpoint", default=None, help="the method's artifact (a checkpoint for nvae/cnvae)")
+    trials.add_argument("--trials-file", default=None, help="results file (default: trials.jsonl beside the manifest)")
+    trials.add_argument("--results-dir", default=None, help="tables folder (default: results/ beside the manifest)")
+    trials.add_argument("--workers", type=int, default=None, help="trial processes (default: the usable cores)")
+    trials.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the manifest's)")
+    trials.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
+    trials.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
+    trials.add_argument("--no-progress", action="store_true", help="no progress bars")
+    trials.add_argument("--overwrite", action="store_true", help="replace table files that cnvae-suite did not write")
+    trials.set_defaults(func=trials_handler)
 
 
 def _load_models(values: list[str], require_fit: bool) -> dict:
@@ -51,14 +74,21 @@ def correlation_handler(args: argparse.Namespace) -> int:
         correlation_table,
         write_correlation_table,
     )
+    import sys
+
+    from cnvae_suite.bench.provenance import run_metadata
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.errors import CnvaeError
+    from cnvae_suite.io_utils import guard_results, write_json_atomic
 
     if args.bootstrap < 1:
         raise CnvaeError(f"--bootstrap must be at least 1, got {args.bootstrap}")
+    guard_results(args.out, [f"{args.stem}.{ext}" for ext in ("csv", "md", "json")], args.overwrite)
     models = _load_models(args.checkpoint, require_fit=False)
     table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence)
     csv_path, md_path = write_correlation_table(table, args.out, args.stem)
+    write_json_atomic(Path(args.out) / f"{args.stem}.json", run_metadata(
+        ["cnvae-suite", *sys.argv[1:]], {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.seed}))
     print(correlation_markdown(table))
     print(f"wrote {csv_path} and {md_path}")
     return 0
@@ -66,11 +96,36 @@ def correlation_handler(args: argparse.Namespace) -> int:
 
 def traversal_handler(args: argparse.Namespace) -> int:
     """Write one Fig. 3 PNG per checkpoint."""
-    from cnvae_suite.bench.fig3 import traversal_figures
+    from cnvae_suite.bench.fig3 import safe_name, traversal_figures
+    from cnvae_suite.bench.table1 import parse_named_checkpoints
     from cnvae_suite.errors import CnvaeError
+    from cnvae_suite.io_utils import guard_results
 
     if args.grid < 2:
         raise CnvaeError(f"--grid must be at least 2, got {args.grid}")
+    names = [f"fig3_traversal_{safe_name(name)}.png" for name in parse_named_checkpoints(args.checkpoint)]
+    guard_results(args.out, names, args.overwrite)
     for path in traversal_figures(_load_models(args.checkpoint, require_fit=True), args.out, grid_size=args.grid):
+        print(f"wrote {path}")
+    return 0
+
+
+def trials_handler(args: argparse.Namespace) -> int:
+    """Run a method on a manifest and write Tables II/III."""
+    import sys
+
+    from cnvae_suite.bench.method_trials import MethodTrialsOptions, evaluate_method
+    from cnvae_suite.errors import CnvaeError
+
+    for flag, value in (("--workers", args.workers), ("--max-steps", args.max_steps)):
+        if value is not None and value < 1:
+            raise CnvaeError(f"{flag} {value} must be >= 1")
+    paths = evaluate_method(MethodTrialsOptions(
+        manifest=args.manifest, method=args.method, name=args.name, checkpoint=args.checkpoint,
+        trials_file=args.trials_file, results_dir=args.results_dir, workers=args.workers, max_steps=args.max_steps,
+        objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, progress=not args.no_progress,
+        command=["cnvae-suite", *sys.argv[1:]], overwrite=args.overwrite,
+    ))
+    for path in paths.values():
         print(f"wrote {path}")
     return 0

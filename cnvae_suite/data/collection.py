@@ -22,6 +22,7 @@ from tqdm import tqdm
 from cnvae_suite.data.dataset import Episode, write_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path
+from cnvae_suite.parallel import check_executor, make_executor
 
 
 @dataclass(frozen=True)
@@ -56,19 +57,19 @@ def episode_seed(run_seed: int, object_name: str, episode_index: int) -> int:
     return int.from_bytes(digest[:4], "little")
 
 
-def make_collection_env(object_name: str, config: CollectionConfig):
-    """The positioning env that the collector (and the trials) use for one object."""
-    from cnvae_suite.envs import PreGraspPositioning
+def collection_env_meta(config: CollectionConfig) -> dict:
+    """The env_meta every episode of this collection is recorded in (the task's defaults, this image size)."""
+    from cnvae_suite.envs.factory import default_env_meta
 
-    return PreGraspPositioning(
-        object=object_name,
-        objects_file=list(config.objects_file) or None,
-        ycb_root=config.ycb_root,
-        camera_heights=config.image_size,
-        camera_widths=config.image_size,
-        start_offset_xy_m=(0.0, 0.0),
-        ignore_done=True,
-    )
+    return default_env_meta("PreGraspPositioning", camera_heights=config.image_size, camera_widths=config.image_size)
+
+
+def make_collection_env(object_name: str, config: CollectionConfig):
+    """The positioning env that the collector uses for one object, built by the env factory."""
+    from cnvae_suite.envs.factory import make_env
+
+    return make_env(collection_env_meta(config), object=object_name, objects_file=list(config.objects_file) or None,
+                    ycb_root=config.ycb_root, start_offset_xy_m=(0.0, 0.0), ignore_done=True)
 
 
 def random_walk_episode(env, rng: np.random.Generator, config: CollectionConfig) -> dict[str, np.ndarray]:
@@ -134,7 +135,7 @@ def collect_object_shards(object_name: str, shards: Path, config: CollectionConf
     A top-level function so that worker processes can run it; each episode is fixed by its own
     seed, so which process collects it changes nothing.
     """
-    from cnvae_suite.envs.pregrasp_positioning import env_args
+    from cnvae_suite.envs.factory import env_meta
     from cnvae_suite.runtime import configure_headless_rendering
 
     configure_headless_rendering()
@@ -152,35 +153,37 @@ def collect_object_shards(object_name: str, shards: Path, config: CollectionConf
         if on_episode is not None:
             on_episode()
     if env is not None:
-        meta = env_args(env)
+        meta = env_meta(env)
         env.close()
     return meta
 
 
-def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: bool = True, workers: int = 1) -> Path:
+def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: bool = True, workers: int = 1,
+            executor: str = "process", ray_address: str | None = None) -> Path:
     """Collect all episodes (resuming from shards) and write the HDF5 data set atomically.
 
     workers > 1 collects objects in that many spawned processes (MuJoCo/EGL does not survive
-    fork); the data set is the same for any number of workers.
+    fork); executor="ray" collects them on Ray workers instead (any workers; the shard folder
+    beside the output must then be on storage every Ray node shares). The data set is the same
+    for any number of workers and either executor.
     """
     config.validate()
     if not isinstance(workers, int) or workers < 1:
         raise CnvaeError(f"workers={workers!r} must be a whole number >= 1")
+    executor = check_executor(executor, ray_address)
     out = Path(out_path)
     shards = shard_dir_for(out)
     shards.mkdir(parents=True, exist_ok=True)
     bar = tqdm(total=len(config.objects) * config.episodes_per_object, desc="collect", unit="episode",
                disable=not progress)
     metas: list[dict | None] = []
-    if workers == 1 or len(config.objects) == 1:
+    if executor == "process" and (workers == 1 or len(config.objects) == 1):
         for object_name in config.objects:
             metas.append(collect_object_shards(object_name, shards, config, on_episode=lambda: bar.update(1)))
     else:
         import concurrent.futures as cf
-        import multiprocessing
 
-        context = multiprocessing.get_context("spawn")
-        with cf.ProcessPoolExecutor(min(workers, len(config.objects)), mp_context=context) as pool:
+        with make_executor(executor, min(workers, len(config.objects)), ray_address=ray_address) as pool:
             futures = [pool.submit(collect_object_shards, name, shards, config) for name in config.objects]
             for future in cf.as_completed(futures):
                 metas.append(future.result())
@@ -193,15 +196,13 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
             with np.load(shard_path(shards, object_name, index, seed)) as data:
                 arrays = {key: data[key] for key in data.files}
             episodes.append(Episode(object_id=object_id, episode_seed=seed, **arrays))
-    recorded = next((meta for meta in metas if meta is not None), None)
-    if recorded is None:  # every episode came from shards: build one env just to record its arguments
-        from cnvae_suite.envs.pregrasp_positioning import env_args
-
-        env = make_collection_env(config.objects[-1], config)
-        recorded = env_args(env)
-        env.close()
-    # The same for every object (and so for any order in which workers finish), less the object.
-    recorded["env_kwargs"] = {k: v for k, v in recorded["env_kwargs"].items() if k != "object"}
+    # The same for every object, and for any order in which workers finish: the recorded keywords
+    # leave out the object, seeds and paths. Every env that collected must agree with it.
+    recorded = collection_env_meta(config)
+    for meta in metas:
+        if meta is not None and meta != recorded:
+            raise CnvaeError(f"a collection env recorded {meta} instead of {recorded}; this is a bug, please report it")
+    recorded["type"] = 1  # robomimic's env type for robosuite envs
     recorded["collection"] = {
         "episodes_per_object": config.episodes_per_object,
         "steps_per_episode": config.steps_per_episode,
@@ -214,3 +215,32 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         shard.unlink()
     shards.rmdir()
     return out
+
+
+def existing_collection(out_path: str | os.PathLike, config: CollectionConfig, overwrite: bool = False) -> bool:
+    """Whether ``out_path`` already holds this very collection (nothing to do); CnvaeError if it holds
+    anything else, unless ``overwrite``: then it is replaced when the new data set is written."""
+    from cnvae_suite.data.dataset import load_dataset
+    from cnvae_suite.io_utils import refuse_foreign_output
+
+    out = Path(out_path)
+
+    def is_dataset(path: Path) -> bool:
+        try:
+            load_dataset(path)
+            return True
+        except CnvaeError:
+            return False
+
+    refuse_foreign_output(out, lambda p: p.is_file() and is_dataset(p), overwrite)
+    if not out.exists() or overwrite:
+        return False
+    dataset = load_dataset(out)
+    recorded = (dataset.attrs.get("env_args") or {}).get("collection", {})
+    same = (list(dataset.object_names) == list(config.objects) and dataset.attrs.get("seed") == config.seed
+            and recorded.get("episodes_per_object") == config.episodes_per_object
+            and recorded.get("steps_per_episode") == config.steps_per_episode and dataset.image_size[0] == config.image_size)
+    if not same:
+        raise CnvaeError(f"{out} holds another collection (objects {list(dataset.object_names)}, seed {dataset.attrs.get('seed')}, "
+                         f"{recorded.get('episodes_per_object')} episodes); pass --overwrite to replace it or choose another --out")
+    return True

@@ -22,7 +22,7 @@ File layout (format_version 1)::
                                                    point, metres (ground truth for Table I)
       actions                 (T, 2) float32       normalised xy action in [-1, 1]; the env sends
                                                    the gripper action * max_step_m from where it is
-                                                   (env_args["env_kwargs"]["max_step_m"])
+                                                   (the PLANAR_XY config in env_args)
       dones                   (T,) uint8           1 at the last step
 
 The writer builds the file under a temporary name and renames it, so a reader never sees a
@@ -97,13 +97,23 @@ class SequenceDataset:
 
     @property
     def max_step_m(self) -> float:
-        """Metres the gripper is sent per unit action (env_args["env_kwargs"]["max_step_m"])."""
-        try:
-            return float(self.attrs["env_args"]["env_kwargs"]["max_step_m"])
-        except (KeyError, TypeError, ValueError):
+        """Metres the gripper is sent per unit action, as the data set's env recorded it."""
+        from cnvae_suite.envs.factory import max_step_m_of
+
+        value = max_step_m_of(self.attrs.get("env_args") or {})
+        if value is None:
             raise CnvaeError(
-                f"data set {self.path} does not record env_args.env_kwargs.max_step_m; recollect it with `cnvae-suite collect`"
-            ) from None
+                f"data set {self.path} does not record the PLANAR_XY max_step_m in env_args; recollect it with `cnvae-suite collect`"
+            )
+        return value
+
+    @property
+    def env_meta(self) -> dict[str, Any] | None:
+        """{"env_name", "env_kwargs"} of the env the episodes were collected in (envs.factory.make_env)."""
+        meta = self.attrs.get("env_args")
+        if not isinstance(meta, dict) or "env_name" not in meta or not isinstance(meta.get("env_kwargs"), dict):
+            return None
+        return {"env_name": meta["env_name"], "env_kwargs": meta["env_kwargs"]}
 
     def object_id(self, object_name: str) -> int:
         """The data set's index of `object_name`; CnvaeError listing the known names otherwise."""

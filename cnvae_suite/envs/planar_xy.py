@@ -78,6 +78,14 @@ class PlanarXYController(CompositeController):
         self._action_split_indexes.clear()
         self._action_split_indexes[self.arm] = (0, 2)
 
+    # --- the task hook (envs.task_context) -------------------------------------------------------
+    def bind_task(self, context) -> None:
+        """Called by the task at every reset; PLANAR_XY needs nothing from it."""
+
+    def step_info(self) -> dict:
+        """What the task reports as ``info["controller"]`` after a step; nothing for PLANAR_XY."""
+        return {}
+
     # --- targets ---------------------------------------------------------------------------------
     def latch(self, pos_world: np.ndarray, ori_world: np.ndarray) -> None:
         """Hold this position (m) and orientation (3x3) as the absolute target."""

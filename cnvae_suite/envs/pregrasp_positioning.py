@@ -1,6 +1,7 @@
 """PreGraspPositioning: move the gripper in the table plane until it is above the object."""
 from __future__ import annotations
 
+import json
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
@@ -16,6 +17,7 @@ from robosuite.utils.observables import Observable, sensor
 
 from cnvae_suite.envs.kinematics import solve_site_pose, straight_down_rotation
 from cnvae_suite.envs.planar_xy import PlanarXYController
+from cnvae_suite.envs.task_context import TaskContext
 from cnvae_suite.envs.scene import (
     HIDDEN_FROM_EYE_IN_HAND_GROUP,
     GreenTableArena,
@@ -156,6 +158,15 @@ class PreGraspPositioning(ManipulationEnv):
         self.home_rot_world = np.eye(3)
         if controller_configs is None:
             controller_configs = default_controller_config()
+        # The keywords that fix what the camera sees and what an action does (envs.factory.env_meta).
+        self.recorded_kwargs = {
+            "robots": robot_names, "gripper_types": gripper_types, "controller_configs": controller_configs,
+            "working_height_m": self.working_height_m, "camera_fovy_deg": self.camera_fovy_deg,
+            "camera_names": camera_names, "camera_heights": camera_heights, "camera_widths": camera_widths,
+            "camera_supersample": self.camera_supersample, "control_freq": control_freq,
+            "model_timestep_s": self.model_timestep_s, "table_full_size": table_full_size,
+            "start_radius_m": self.start_radius_m, "success_threshold_m": self.success_threshold_m,
+        }
         super().__init__(
             robots=robot_names,
             env_configuration="default",
@@ -192,12 +203,6 @@ class PreGraspPositioning(ManipulationEnv):
 
     def _check_success(self) -> bool:
         return bool(self.pregrasp_error_m() < self.success_threshold_m)
-
-    def _eye_in_hand_size(self) -> tuple[int, int]:
-        if EYE_IN_HAND_CAMERA in self.camera_names:
-            index = self.camera_names.index(EYE_IN_HAND_CAMERA)
-            return int(self.camera_heights[index]), int(self.camera_widths[index])
-        return tuple(self.controller.world_model.image_size) if hasattr(self.controller, "world_model") else (64, 64)
 
     # --- model ---------------------------------------------------------------------------------------
     def _load_model(self) -> None:
@@ -272,6 +277,10 @@ class PreGraspPositioning(ManipulationEnv):
         context = getattr(self.sim, "_render_context_offscreen", None)
         if context is None:
             raise CnvaeError("the eye-in-hand image needs an offscreen renderer: make the env with has_offscreen_renderer=True")
+        # robosuite renders into whichever GL context is current: the one made or freed last. With
+        # two envs alive in one process (a trial worker's cache, a vector env) the older would draw
+        # garbage, so make ours current for every render.
+        context.gl_ctx.make_current()
         previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
         context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
         try:
@@ -362,7 +371,7 @@ class PreGraspPositioning(ManipulationEnv):
             "eef_xy": self.grip_site_pos()[:2],
             "object_name": self.object_name,
             "success": self._check_success(),
-            **({"cnvae": dict(self.controller.last_info)} if hasattr(self.controller, "last_info") else {}),
+            **({"controller": controller_info} if (controller_info := self.controller.step_info()) else {}),
         }
 
     @property
@@ -445,10 +454,16 @@ class PreGraspPositioning(ManipulationEnv):
         self._home_camera_pose = (np.array(data.cam_xpos[camera_id]), np.array(data.cam_xmat[camera_id]).reshape(3, 3))
         self.controller.reset()
         self.controller.latch(self.home_pos_world, self.home_rot_world)
-        if hasattr(self.controller, "set_task_object"):  # a learned controller (CNVAE): condition it
-            height, width = self._eye_in_hand_size()
-            self.controller.set_task_object(self.object_name, self.object_spec.similar_to, (height, width),
-                                            render=lambda: self.render_eye_in_hand(height, width))
+        self.controller.bind_task(self.task_context())
+
+    def task_context(self) -> TaskContext:
+        """What a composite controller attached to this task may use (see envs.task_context)."""
+        return TaskContext(object_name=self.object_name, condition=self.object_spec.similar_to or self.object_name,
+                           render_eye_in_hand=self.render_eye_in_hand, env_meta=self.env_meta())
+
+    def env_meta(self) -> dict[str, Any]:
+        """``{"env_name", "env_kwargs"}``: what envs.factory.make_env needs to rebuild this env."""
+        return {"env_name": type(self).__name__, "env_kwargs": normalised_env_kwargs(self.recorded_kwargs)}
 
     def place_object(self, xy_world: np.ndarray) -> None:
         """Stand the object upright on the table at ``xy_world`` (m), at rest."""
@@ -494,20 +509,14 @@ class PreGraspPositioning(ManipulationEnv):
             self.cur_time += self.control_timestep
         self.sim.forward()
 
-    def episode_meta(self) -> dict[str, Any]:
-        """The env arguments a data set or results file records."""
-        return {
-            "env_name": type(self).__name__,
-            "object": self.object_name,
-            "working_height_m": self.working_height_m,
-            "camera_fovy_deg": self.camera_fovy_deg,
-            "control_freq": self.control_freq,
-            "model_timestep_s": self.model_timestep_s,
-            "max_step_m": self.controller.max_step_m,
-            "gripper": self.robots[0].gripper_type["right"],
-            "camera_size": [int(self.camera_heights[0]), int(self.camera_widths[0])],
-            "camera_supersample": self.camera_supersample,
-        }
+
+def normalised_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
+    """Recorded keywords in one canonical, JSON-ready form: tuples as lists, per-camera values as lists."""
+    out = json.loads(json.dumps(dict(kwargs), default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
+    for key in ("camera_names", "camera_heights", "camera_widths", "robots"):
+        if key in out and not isinstance(out[key], list):
+            out[key] = [out[key]]
+    return out
 
 
 def camera_image(obs: dict, camera: str = EYE_IN_HAND_CAMERA) -> np.ndarray:
@@ -521,8 +530,3 @@ def camera_image(obs: dict, camera: str = EYE_IN_HAND_CAMERA) -> np.ndarray:
 def eye_in_hand_image(obs: dict) -> np.ndarray:
     """The eye-in-hand image of an observation, top row first."""
     return camera_image(obs, EYE_IN_HAND_CAMERA)
-
-
-def env_args(env: PreGraspPositioning) -> dict[str, Any]:
-    """The env's recorded arguments (robomimic's env_args attribute of a data set)."""
-    return {"env_name": type(env).__name__, "type": 1, "env_kwargs": env.episode_meta()}

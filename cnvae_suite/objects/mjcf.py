@@ -27,7 +27,7 @@ from robosuite.models.objects import MujocoXMLObject
 
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.objects.assets import FETCH_HINT, cache_root
-from cnvae_suite.objects.specs import YCB_PREFIX, CollisionShape, ObjectSpec
+from cnvae_suite.objects.specs import YCB_PREFIX, CollisionShape, ObjectPart, ObjectSpec
 
 BUILDER_VERSION = 1  # bump when the generated files change, so old cache entries are not reused
 TEXTURE_SIZE_PX = 256  # plenty for 64x64 camera images
@@ -36,6 +36,8 @@ COLLISION_FRICTION = (1.2, 0.005, 0.0001)  # sliding, torsional, rolling; slidin
 COLLISION_CONDIM = 4  # adds torsional friction, so a pinched object does not spin between the pads
 MATERIAL_SPECULAR = 0.05  # matte: no highlights, and reflectance 0 means no reflection pass
 FREE_JOINT_DAMPING = "0.0005"
+SEAM_SEGMENTS = 40  # capsules along a ball's seam curve
+SEAM_LOBE = 0.28  # b of the seam curve (a = 1 - b): larger b, deeper lobes (a tennis ball is about 0.25-0.3)
 
 
 @dataclass(frozen=True)
@@ -144,10 +146,10 @@ def _cache_key(spec: ObjectSpec, sources: dict[str, Path]) -> str:
     for unused in ("display_name", "similar_to", "ycb_id", "spec_file", "spec_dir", "mesh", "texture"):
         fields.pop(unused)
     files = {key: [str(path), path.stat().st_size, path.stat().st_mtime_ns] for key, path in sources.items()}
-    payload = json.dumps(
-        [BUILDER_VERSION, TEXTURE_SIZE_PX, MATERIAL_SPECULAR, COLLISION_FRICTION, COLLISION_CONDIM, fields, files],
-        sort_keys=True,
-    )
+    settings = [BUILDER_VERSION, TEXTURE_SIZE_PX, MATERIAL_SPECULAR, COLLISION_FRICTION, COLLISION_CONDIM]
+    if spec.kind == "composite":  # only composites depend on these (other kinds keep their cache keys)
+        settings += [SEAM_SEGMENTS, SEAM_LOBE]
+    payload = json.dumps([*settings, fields, files], sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
 
@@ -164,12 +166,23 @@ def _read_geometry(path: Path) -> ObjectGeometry:
 
 @dataclass(frozen=True)
 class _Geom:
-    """A collision geom in the object frame."""
+    """A geom in the object frame, turned by the object's yaw after its own `euler_rad` (composite parts)."""
 
     shape: str
     size_m: tuple[float, ...]
     pos_m: np.ndarray
     yaw_rad: float
+    euler_rad: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @property
+    def upright(self) -> bool:
+        """Only yawed: its axis (cylinder, capsule) stays vertical."""
+        return not any(self.euler_rad)
+
+    @property
+    def rotation(self) -> np.ndarray:
+        """Object-frame orientation of the geom (3x3)."""
+        return _yaw_matrix(self.yaw_rad) @ _rotation_from_euler_xyz(self.euler_rad)
 
 
 def _write_object_files(spec: ObjectSpec, sources: dict[str, Path], folder: Path) -> None:
@@ -184,6 +197,9 @@ def _write_object_files(spec: ObjectSpec, sources: dict[str, Path], folder: Path
             )
         source_vertices = _mesh_in_source_frame(spec, mesh.vertices)
         collision = spec.collision
+    elif spec.kind == "composite":
+        _write_composite_files(spec, folder)
+        return
     else:
         source_vertices = None
         # the primitive stands on the origin: its centre is half its height up
@@ -200,6 +216,47 @@ def _write_object_files(spec: ObjectSpec, sources: dict[str, Path], folder: Path
     (folder / "object.xml").write_text(xml_text)
     (folder / "geometry.json").write_text(json.dumps(dataclasses.asdict(geometry), indent=2) + "\n")
     _check_compiles(spec, folder)
+
+
+def _write_composite_files(spec: ObjectSpec, folder: Path) -> None:
+    """object.xml and geometry.json of a composite: its parts, origin at the bottom centre of the colliding ones."""
+    colliding = [part for part in spec.parts if part.collides]
+    lows, highs = zip(*(_part_bounds(part) for part in colliding))
+    low, high = np.min(lows, axis=0), np.max(highs, axis=0)
+    xy = np.asarray(spec.origin_xy_m) if spec.origin_xy_m is not None else (low[:2] + high[:2]) / 2
+    origin = np.array([xy[0], xy[1], low[2]])
+    geoms = [_part_geom(spec, part, origin) for part in spec.parts]
+    geometry = _geometry([g for g, part in zip(geoms, spec.parts) if part.collides], None, hull=False, face_count=0)
+    (folder / "object.xml").write_text(_composite_xml(spec, geoms, geometry))
+    (folder / "geometry.json").write_text(json.dumps(dataclasses.asdict(geometry), indent=2) + "\n")
+    _check_compiles(spec, folder)
+
+
+def _part_bounds(part: ObjectPart) -> tuple[np.ndarray, np.ndarray]:
+    """Axis-aligned bounds (source frame, m) of a turned part."""
+    half = _half_extents(part.shape, part.size_m, _rotation_from_euler_xyz(part.euler_rad))
+    pos = np.asarray(part.pos_m, dtype=float)
+    return pos - half, pos + half
+
+
+def _part_geom(spec: ObjectSpec, part: ObjectPart, origin: np.ndarray) -> _Geom:
+    """A part in the object frame: moved to the origin, scaled (uniformly), yawed."""
+    scale = spec.scale[0]
+    pos = _source_to_object(spec, origin)(np.asarray(part.pos_m, dtype=float))[0]
+    return _Geom(part.shape, tuple(s * scale for s in part.size_m), pos, spec.yaw_rad, part.euler_rad)
+
+
+def _half_extents(shape: str, size_m: tuple[float, ...], rotation: np.ndarray) -> np.ndarray:
+    """Half extents (m) along the frame's axes of a geom with this orientation (its axis is rotation[:, 2])."""
+    if shape == "box":
+        return np.abs(rotation) @ np.asarray(size_m, dtype=float)
+    if shape == "sphere":
+        return np.full(3, float(size_m[0]))
+    radius, half_length = size_m
+    axis = rotation[:, 2]
+    if shape == "cylinder":
+        return radius * np.sqrt(np.clip(1.0 - axis**2, 0.0, None)) + half_length * np.abs(axis)
+    return radius + half_length * np.abs(axis)  # capsule
 
 
 def _rotation_from_euler_xyz(euler_rad: tuple[float, float, float]) -> np.ndarray:
@@ -270,6 +327,8 @@ def _collision_geom(spec: ObjectSpec, shape: CollisionShape, origin: np.ndarray)
 
 def _geom_outline_xy(geom: _Geom) -> np.ndarray:
     """Points on the horizontal outline of a geom (box corners, or a circle for round shapes)."""
+    if not geom.upright:
+        return _turned_outline_xy(geom)
     if geom.shape == "box":
         hx, hy = geom.size_m[0], geom.size_m[1]
         corners = np.array([[hx, hy, 0], [hx, -hy, 0], [-hx, hy, 0], [-hx, -hy, 0]])
@@ -279,14 +338,33 @@ def _geom_outline_xy(geom: _Geom) -> np.ndarray:
     return np.stack([np.cos(angles), np.sin(angles)], axis=1) * radius + geom.pos_m[:2]
 
 
+def _turned_outline_xy(geom: _Geom) -> np.ndarray:
+    """Points whose convex hull is the horizontal projection of a turned geom."""
+    rotation = geom.rotation
+    angles = np.linspace(0, 2 * math.pi, 73)
+    circle = np.stack([np.cos(angles), np.sin(angles), np.zeros_like(angles)], axis=1)
+    if geom.shape == "box":
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * geom.size_m
+        points = corners @ rotation.T
+    elif geom.shape == "sphere":
+        points = circle * geom.size_m[0]
+    else:
+        radius, half_length = geom.size_m
+        ends = np.array([[0.0, 0.0, -half_length], [0.0, 0.0, half_length]]) @ rotation.T
+        # a cylinder's end circles turn with it; a capsule's end spheres project to flat circles
+        ring = circle * radius @ rotation.T if geom.shape == "cylinder" else circle * radius
+        points = np.concatenate([ring + end for end in ends])
+    return points[:, :2] + geom.pos_m[:2]
+
+
 def _geom_z_range(geom: _Geom) -> tuple[float, float]:
-    half = geom.size_m[2] if geom.shape == "box" else geom.size_m[1] if geom.shape == "cylinder" else geom.size_m[0]
+    half = _half_extents(geom.shape, geom.size_m, geom.rotation)[2]
     return geom.pos_m[2] - half, geom.pos_m[2] + half
 
 
 def _x_interval_on_axis(geom: _Geom) -> tuple[float, float] | None:
     """Where the line y = 0 crosses the geom's horizontal outline, or None."""
-    if geom.shape == "box":
+    if geom.shape == "box" or (not geom.upright and geom.shape != "sphere"):
         return _hull_x_interval_on_axis(_geom_outline_xy(geom))
     radius, dy = geom.size_m[0], geom.pos_m[1]
     if abs(dy) > radius:
@@ -397,12 +475,7 @@ def _object_xml(spec: ObjectSpec, geoms: list[_Geom], geometry: ObjectGeometry, 
         for index, geom in enumerate(geoms):
             ET.SubElement(body, "geom", name=f"visual{index}", type=geom.shape, size=_fmt(geom.size_m),
                           pos=_fmt(geom.pos_m), quat=_yaw_quat(geom.yaw_rad), **visual)
-    site = {"size": "0.002", "rgba": "0 0 0 0"}
-    ET.SubElement(outer, "site", name="bottom_site", pos=_fmt([0, 0, geometry.bottom_offset_m]), **site)
-    ET.SubElement(outer, "site", name="top_site", pos=_fmt([0, 0, geometry.top_offset_m]), **site)
-    radius = geometry.horizontal_radius_m
-    # robosuite reads the radius from x, and the bounding-box half size from the whole position
-    ET.SubElement(outer, "site", name="horizontal_radius_site", pos=_fmt([radius, radius, geometry.height_m / 2]), **site)
+    _add_sites(outer, geometry)
     ET.indent(root)
     return ET.tostring(root, encoding="unicode") + "\n"
 
@@ -413,7 +486,90 @@ def _volume(geom: _Geom) -> float:
         return 8 * size[0] * size[1] * size[2]
     if geom.shape == "cylinder":
         return 2 * math.pi * size[0] ** 2 * size[1]
+    if geom.shape == "capsule":
+        return 2 * math.pi * size[0] ** 2 * size[1] + 4 / 3 * math.pi * size[0] ** 3
     return 4 / 3 * math.pi * size[0] ** 3
+
+
+# ---- composites: parts with their own colours, balls with a seam
+
+
+def _geom_quat(geom: _Geom) -> str:
+    """MuJoCo quat (w x y z) of a geom's orientation."""
+    if geom.upright:
+        return _yaw_quat(geom.yaw_rad)
+    quat = np.zeros(4)
+    mujoco.mju_mat2Quat(quat, geom.rotation.flatten())
+    return _fmt(quat)
+
+
+def _composite_xml(spec: ObjectSpec, geoms: list[_Geom], geometry: ObjectGeometry) -> str:
+    """Like `_object_xml`, with one material per visible part and the seams of patterned spheres."""
+    root = ET.Element("mujoco", model=spec.name)
+    asset = ET.SubElement(root, "asset")
+    worldbody = ET.SubElement(root, "worldbody")
+    outer = ET.SubElement(worldbody, "body")
+    body = ET.SubElement(outer, "body", name="object")
+    contact = {"group": "0", "friction": _fmt(COLLISION_FRICTION), "condim": str(COLLISION_CONDIM),
+               "rgba": "0.5 0 0 0.5"}
+    total_volume = sum(_volume(g) for g, part in zip(geoms, spec.parts) if part.collides)
+    for index, (geom, part) in enumerate(zip(geoms, spec.parts)):
+        placement = {"type": geom.shape, "size": _fmt(geom.size_m), "pos": _fmt(geom.pos_m), "quat": _geom_quat(geom)}
+        if part.collides:  # the mass is split by volume, so the centre of mass sits where the material is
+            ET.SubElement(body, "geom", name=f"collision{index}", mass=_fmt(spec.mass_kg * _volume(geom) / total_volume),
+                          **placement, **contact)
+        if part.visible:
+            ET.SubElement(body, "geom", name=f"visual{index}", material=_material(asset, f"material{index}", part.rgba),
+                          **placement, **_VISUAL)
+        if part.visible and part.seam_rgba is not None:
+            _add_seam(body, _material(asset, f"seam{index}", part.seam_rgba), geom, part.seam_width_m * spec.scale[0],
+                      f"seam{index}_")
+    _add_sites(outer, geometry)
+    ET.indent(root)
+    return ET.tostring(root, encoding="unicode") + "\n"
+
+
+_VISUAL = {"group": "1", "contype": "0", "conaffinity": "0", "mass": "0"}
+
+
+def _material(asset: ET.Element, name: str, rgba) -> str:
+    """Add a matte material of colour `rgba`; returns its name."""
+    ET.SubElement(asset, "material", name=name, rgba=_fmt(rgba), specular=_fmt(MATERIAL_SPECULAR),
+                  shininess="0.05", reflectance="0")
+    return name
+
+
+def seam_curve(n_points: int, lobe: float = SEAM_LOBE) -> np.ndarray:
+    """(n, 3) points on the unit sphere along the closed curve that splits a tennis ball or baseball cover.
+
+    x = a cos t + b cos 3t, y = a sin t - b sin 3t, z = 2 sqrt(ab) sin 2t with a + b = 1 has |p| = 1.
+    """
+    t = np.linspace(0.0, 2 * math.pi, n_points, endpoint=False)
+    a, b = 1.0 - lobe, lobe
+    return np.stack([a * np.cos(t) + b * np.cos(3 * t), a * np.sin(t) - b * np.sin(3 * t),
+                     2 * math.sqrt(a * b) * np.sin(2 * t)], axis=1)
+
+
+def _add_seam(body: ET.Element, material: str, sphere: _Geom, width_m: float, prefix: str) -> None:
+    """A band of visual capsules along the seam curve on the sphere's surface, turned with the sphere."""
+    points = seam_curve(SEAM_SEGMENTS) * sphere.size_m[0] @ sphere.rotation.T + sphere.pos_m
+    for index, (start, end) in enumerate(zip(points, np.roll(points, -1, axis=0))):
+        chord = end - start
+        quat = np.zeros(4)
+        mujoco.mju_quatZ2Vec(quat, chord / np.linalg.norm(chord))
+        ET.SubElement(body, "geom", name=f"{prefix}{index}", type="capsule", material=material,
+                      size=_fmt([width_m / 2, np.linalg.norm(chord) / 2]), pos=_fmt((start + end) / 2),
+                      quat=_fmt(quat), **_VISUAL)
+
+
+def _add_sites(outer: ET.Element, geometry: ObjectGeometry) -> None:
+    """robosuite's bottom, top and horizontal-radius sites."""
+    site = {"size": "0.002", "rgba": "0 0 0 0"}
+    ET.SubElement(outer, "site", name="bottom_site", pos=_fmt([0, 0, geometry.bottom_offset_m]), **site)
+    ET.SubElement(outer, "site", name="top_site", pos=_fmt([0, 0, geometry.top_offset_m]), **site)
+    radius = geometry.horizontal_radius_m
+    # robosuite reads the radius from x, and the bounding-box half size from the whole position
+    ET.SubElement(outer, "site", name="horizontal_radius_site", pos=_fmt([radius, radius, geometry.height_m / 2]), **site)
 
 
 def _check_compiles(spec: ObjectSpec, folder: Path) -> None:

@@ -19,11 +19,16 @@ from typing import Any, Iterator, Mapping, Sequence
 from cnvae_suite.errors import CnvaeError
 
 PACKAGED_SPEC_NAME = "objects.toml"
+# Packaged object sets that replace the default one (`objects_file=object_set_file(name)`).
+OBJECT_SET_FILES = {"paper_real": "paper_real.toml"}  # the paper's real-robot objects (Table III)
 YCB_PREFIX = "ycb:"  # a path relative to the YCB_sim folder, resolved when the object is built
-KINDS = ("mesh", "primitive")
+KINDS = ("mesh", "primitive", "composite")
 PRIMITIVE_SHAPES = ("box", "cylinder", "sphere")
 COLLISION_SHAPES = PRIMITIVE_SHAPES + ("mesh_hull",)
-SIZE_LENGTHS = {"box": 3, "cylinder": 2, "sphere": 1}
+PART_SHAPES = PRIMITIVE_SHAPES + ("capsule",)
+PART_ROLES = ("solid", "visual", "collision")  # solid: collides and is seen; the others only one of both
+SIZE_LENGTHS = {"box": 3, "cylinder": 2, "sphere": 1, "capsule": 2}
+DEFAULT_SEAM_WIDTH_M = 0.004
 MESH_SUFFIXES = (".msh", ".obj")
 TEXTURE_SUFFIXES = (".png", ".jpg", ".jpeg")
 SET_NAMES = ("known", "unseen", "table1")
@@ -44,12 +49,39 @@ class CollisionShape:
 
 
 @dataclass(frozen=True)
+class ObjectPart:
+    """One primitive of a composite object, in its source frame (metres, radians, MuJoCo half sizes).
+
+    `euler_rad` is MuJoCo's default intrinsic x-y-z rotation of the primitive. A sphere may carry a
+    seam: a band of width `seam_width_m` in colour `seam_rgba` along the curve that splits a tennis
+    ball or baseball cover into its two halves, turned with the sphere by `euler_rad`.
+    """
+
+    shape: str  # box | cylinder | sphere | capsule
+    size_m: tuple[float, ...]
+    pos_m: Vec3 = (0.0, 0.0, 0.0)
+    euler_rad: Vec3 = (0.0, 0.0, 0.0)
+    rgba: Vec4 = (1.0, 1.0, 1.0, 1.0)
+    role: str = "solid"  # solid | visual | collision
+    seam_rgba: Vec4 | None = None
+    seam_width_m: float = DEFAULT_SEAM_WIDTH_M
+
+    @property
+    def collides(self) -> bool:
+        return self.role in ("solid", "collision")
+
+    @property
+    def visible(self) -> bool:
+        return self.role in ("solid", "visual")
+
+
+@dataclass(frozen=True)
 class ObjectSpec:
     """One object variant. Lengths in metres, angles in radians; see tasks/objects.toml for fields."""
 
     name: str
     display_name: str
-    kind: str  # "mesh" or "primitive"
+    kind: str  # "mesh", "primitive" or "composite"
     mass_kg: float
     similar_to: str | None = None
     ycb_id: str | None = None
@@ -67,6 +99,8 @@ class ObjectSpec:
     # kind = "primitive"
     shape: str | None = None
     size_m: tuple[float, ...] = ()
+    # kind = "composite" (origin_xy_m applies too)
+    parts: tuple[ObjectPart, ...] = ()
     # where the entry came from: relative asset paths resolve against spec_dir
     spec_file: str = ""
     spec_dir: str = ""
@@ -127,6 +161,16 @@ class ObjectCatalog(Mapping[str, ObjectSpec]):
                 f"({', '.join(order)})"
             )
         return order.index(conditioned_on)
+
+
+def object_set_file(name: str) -> Path:
+    """The packaged spec file of object set `name` (e.g. "paper_real"), to pass as an extra spec file."""
+    if name not in OBJECT_SET_FILES:
+        raise CnvaeError(f"unknown object set {name!r}; allowed: {', '.join(OBJECT_SET_FILES)}")
+    resource = importlib.resources.files("cnvae_suite.task_specs").joinpath(OBJECT_SET_FILES[name])
+    if not resource.is_file():
+        raise CnvaeError(f"object set {name!r}: packaged file {resource} is missing; reinstall cnvae-suite")
+    return Path(str(resource))
 
 
 def load_object_specs(extra_paths: Sequence[str | os.PathLike] = ()) -> ObjectCatalog:
@@ -236,11 +280,14 @@ _KIND_FIELDS = {
     "mesh": _COMMON_FIELDS
     | {"mesh", "texture", "mesh_pos_m", "mesh_euler_rad", "collision", "origin_xy_m", "hue_shift_deg"},
     "primitive": _COMMON_FIELDS | {"shape", "size_m"},
+    "composite": _COMMON_FIELDS | {"parts", "origin_xy_m"},
 }
 _REQUIRED = {
     "mesh": ("display_name", "kind", "mass_kg", "mesh", "texture", "collision"),
     "primitive": ("display_name", "kind", "mass_kg", "shape", "size_m"),
+    "composite": ("display_name", "kind", "mass_kg", "parts"),
 }
+_PART_FIELDS = {"shape", "size_m", "pos_m", "euler_rad", "rgba", "role", "seam_rgba", "seam_width_m"}
 
 
 class _Entry:
@@ -300,10 +347,7 @@ def _parse_entry(name: str, raw: Any, path: Path, *, packaged: bool) -> ObjectSp
 
     scale = entry.vector("scale", (1, 3), [1.0], positive=True)
     scale = scale * 3 if len(scale) == 1 else scale
-    rgba = entry.vector("rgba", (3, 4), [1.0, 1.0, 1.0, 1.0])
-    rgba = rgba + (1.0,) if len(rgba) == 3 else rgba
-    if not all(0.0 <= channel <= 1.0 for channel in rgba):
-        raise entry.fail("rgba", f"channels must lie in [0, 1], got {list(rgba)}")
+    rgba = _rgba(entry, "rgba", [1.0, 1.0, 1.0, 1.0])
     fields: dict[str, Any] = dict(
         name=name,
         display_name=entry.string("display_name"),
@@ -321,8 +365,10 @@ def _parse_entry(name: str, raw: Any, path: Path, *, packaged: bool) -> ObjectSp
         raise entry.fail("similar_to", "an object cannot be similar to itself; name a known object")
     if kind == "mesh":
         fields.update(_parse_mesh_fields(entry, scale))
-    else:
+    elif kind == "primitive":
         fields.update(_parse_primitive_fields(entry, scale))
+    else:
+        fields.update(_parse_composite_fields(entry, scale, rgba))
     spec = ObjectSpec(**fields)
     if kind == "mesh":
         _check_asset_files(entry, spec, packaged=packaged)
@@ -382,6 +428,67 @@ def _parse_primitive_fields(entry: _Entry, scale: Vec3) -> dict[str, Any]:
     size = entry.vector("size_m", (SIZE_LENGTHS[shape],), positive=True)
     _check_scale_fits(entry, shape, scale)
     return {"shape": shape, "size_m": size}
+
+
+def _parse_composite_fields(entry: _Entry, scale: Vec3, default_rgba: Vec4) -> dict[str, Any]:
+    """The parts of a composite: at least one that collides and one that is seen; scale is uniform."""
+    if len(set(scale)) != 1:
+        raise entry.fail("scale", f"a composite needs one uniform scale, got {list(scale)}")
+    raw = entry.raw["parts"]
+    if not isinstance(raw, list) or not raw:
+        raise entry.fail("parts", f"must be a non-empty list of {{shape, size_m, pos_m, ..}} tables, got {raw!r}")
+    parts = tuple(_parse_part(entry, index, item, default_rgba) for index, item in enumerate(raw))
+    if not any(part.collides for part in parts):
+        raise entry.fail("parts", "no part collides; give at least one part role 'solid' or 'collision'")
+    if not any(part.visible for part in parts):
+        raise entry.fail("parts", "no part is visible; give at least one part role 'solid' or 'visual'")
+    return {"parts": parts, "origin_xy_m": entry.vector("origin_xy_m", (2,))}
+
+
+def _parse_part(entry: _Entry, index: int, item: Any, default_rgba: Vec4) -> ObjectPart:
+    """One [[parts]] table; its rgba defaults to the entry's."""
+    field = f"parts[{index}]"
+    if not isinstance(item, dict):
+        raise entry.fail(field, f"must be a table like {{ shape = \"box\", size_m = [..], pos_m = [..] }}, got {item!r}")
+    sub = _Entry(entry.name, item, entry.path, field_prefix=f"{field}.")
+    unknown = sorted(set(item) - _PART_FIELDS)
+    if unknown:
+        raise sub.fail(unknown[0], f"unknown field; allowed: {', '.join(sorted(_PART_FIELDS))}")
+    shape = item.get("shape")
+    if shape not in PART_SHAPES:
+        raise sub.fail("shape", f"must be one of {', '.join(PART_SHAPES)}, got {shape!r}")
+    for key in ("size_m", "pos_m"):
+        if key not in item:
+            raise sub.fail(key, f"missing (required for shape '{shape}')")
+    role = item.get("role", "solid")
+    if role not in PART_ROLES:
+        raise sub.fail("role", f"must be one of {', '.join(PART_ROLES)}, got {role!r}")
+    seam_rgba = _rgba(sub, "seam_rgba", None)
+    if ("seam_rgba" in item or "seam_width_m" in item) and (shape != "sphere" or role == "collision"):
+        raise sub.fail("seam_rgba" if "seam_rgba" in item else "seam_width_m", "a seam needs a visible sphere part")
+    if "seam_width_m" in item and seam_rgba is None:
+        raise sub.fail("seam_rgba", "missing (required with seam_width_m)")
+    return ObjectPart(
+        shape=shape,
+        size_m=sub.vector("size_m", (SIZE_LENGTHS[shape],), positive=True),
+        pos_m=sub.vector("pos_m", (3,)),
+        euler_rad=sub.vector("euler_rad", (3,), [0.0, 0.0, 0.0]),
+        rgba=_rgba(sub, "rgba", list(default_rgba)),
+        role=role,
+        seam_rgba=seam_rgba,
+        seam_width_m=sub.number("seam_width_m", DEFAULT_SEAM_WIDTH_M, positive=True),
+    )
+
+
+def _rgba(entry: _Entry, field: str, default: list[float] | None) -> Vec4 | None:
+    """An rgb or rgba colour with channels in [0, 1] (alpha defaults to 1), or None when absent."""
+    rgba = entry.vector(field, (3, 4), default)
+    if rgba is None:
+        return None
+    rgba = rgba + (1.0,) if len(rgba) == 3 else rgba
+    if not all(0.0 <= channel <= 1.0 for channel in rgba):
+        raise entry.fail(field, f"channels must lie in [0, 1], got {list(rgba)}")
+    return rgba
 
 
 def _check_scale_fits(entry: _Entry, shape: str, scale: Vec3) -> None:

@@ -13,7 +13,9 @@ from robosuite.controllers.composite.composite_controller import (
     register_composite_controller,
 )
 
+from cnvae_suite.envs.factory import check_same_rendering
 from cnvae_suite.envs.planar_xy import PlanarXYController
+from cnvae_suite.envs.task_context import TaskContext
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.policies.latent_p import (
     ControllerSettings,
@@ -51,18 +53,18 @@ class CNVAEController(PlanarXYController):
         super().setup_action_split_idx()
         self._action_split_indexes[self.arm] = (0, 0)
 
-    def set_task_object(self, object_name: str, similar_to: str | None, image_size: tuple[int, int],
-                        render: Callable[[], np.ndarray]) -> None:
-        """Called by the task: condition on its object (or the override), check the camera size, and
-        take the task's eye-in-hand render (top row first, the same images the data set holds)."""
-        if tuple(image_size) != tuple(self.world_model.image_size):
-            raise CnvaeError(
-                f"camera image size {tuple(image_size)} does not match the checkpoint's "
-                f"{tuple(self.world_model.image_size)}; set camera_heights/camera_widths to match"
-            )
-        condition = self._condition_override or similar_to or object_name
-        self._render = render
+    def bind_task(self, context: TaskContext) -> None:
+        """At every reset: check that the task renders and acts like the checkpoint's training env,
+        condition on its object (or the override), and take its eye-in-hand render."""
+        check_same_rendering(self.world_model.env_meta, context.env_meta, f"CNVAE checkpoint {self.world_model.path}")
+        height, width = self.world_model.image_size
+        self._render = lambda: context.render_eye_in_hand(height, width)
+        condition = self._condition_override or context.condition
         self.core = LatentPController(self.world_model, condition, self.settings.kp, self.settings.stop_tolerance)
+
+    def step_info(self) -> dict[str, Any]:
+        """latent, goal_latent, u and stopped of the last policy step."""
+        return dict(self.last_info)
 
     def set_condition(self, condition: str) -> None:
         """Condition on another known object (e.g. for an unseen object)."""

@@ -1,9 +1,8 @@
-"""The CNVAE controller: image -> latent -> u = Kp W (x_goal - x), the paper's Eq. (5)-(6).
+"""Latent P control: image -> latent -> u = Kp W (x_goal - x), the paper's Eq. (5)-(6).
 
 Three ways in, one core (:class:`LatentPController`):
-- the robosuite composite controller ``CNVAE`` (select it with ``controllers/cnvae.json``): it
-  renders the eye-in-hand camera once per policy step itself, so the env then expects an
-  EMPTY action (``np.zeros(0)``) and reports ``info["cnvae"]`` (latent, goal_latent, u);
+- the robosuite composite controller ``CNVAE`` (policies/cnvae_controller.py, selected with
+  ``controllers/cnvae.json``), which renders and acts itself;
 - :class:`CNVAEPolicy`, a plain ``obs -> action`` policy for the default PLANAR_XY controller;
 - the core itself, ``LatentPController.act(image)``, for users with their own loop.
 

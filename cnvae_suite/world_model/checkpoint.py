@@ -96,6 +96,8 @@ class WorldModel:
         self.reference_colours: dict[str, np.ndarray] = {k: np.asarray(v, dtype=np.float32) for k, v in fit.get("reference_colours", {}).items()}
         self.object_areas: dict[str, float] = dict(fit.get("object_areas", {}))
         self.fit_stats: dict = dict(fit.get("stats", {}))
+        # The env the training data came from ({"env_name", "env_kwargs"}); None in older checkpoints.
+        self.env_meta: dict | None = checkpoint.get("env_meta")
 
     @property
     def is_conditional(self) -> bool:

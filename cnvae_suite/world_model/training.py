@@ -28,7 +28,7 @@ import numpy as np
 
 from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
+from cnvae_suite.io_utils import refuse_foreign_output, write_json_atomic, write_text_atomic
 from cnvae_suite.world_model.checkpoint import (
     CHECKPOINT_FORMAT,
     CHECKPOINT_NAME,
@@ -130,6 +130,17 @@ def _open_tensorboard(out_dir: Path) -> Any:
     return SummaryWriter(log_dir=str(out_dir / "tensorboard"))
 
 
+# What a training run writes into its --out folder (checkpoint temporaries included).
+TRAINING_OUTPUTS = (CHECKPOINT_NAME, LOG_NAME, "config.json", "tensorboard")
+
+
+def _is_training_folder(folder: Path) -> bool:
+    """A folder holding nothing but a training run's own outputs (so it may be resumed)."""
+    return folder.is_dir() and all(
+        entry.name in TRAINING_OUTPUTS or (entry.name.startswith(".") and entry.name.endswith(".tmp")) for entry in folder.iterdir()
+    )
+
+
 def _resume_config(stored: TrainConfig, requested: TrainConfig, overrides: set[str]) -> TrainConfig:
     """The stored config, with `epochs` taken from the request; CnvaeError on another changed field."""
     for name in sorted(overrides - {"epochs"}):
@@ -184,6 +195,7 @@ def _train(
     config.validate()
     out_dir = Path(out_dir)
     checkpoint_path = out_dir / CHECKPOINT_NAME
+    refuse_foreign_output(out_dir, _is_training_folder, overwrite=False, flag="another --out")
     dataset = dataset if dataset is not None else load_dataset(data_path)
     stored = None
     if checkpoint_path.exists():
@@ -247,6 +259,7 @@ def _train(
             "epoch": epoch,
             "history": history,
             "dataset": {"fingerprint": dataset.fingerprint, "path": str(dataset.path), "object_names": dataset.object_names},
+            "env_meta": dataset.env_meta,
             "object_names": object_names,
             "condition_size": condition_size,
             "image_size": list(dataset.image_size),

@@ -1,0 +1,107 @@
+"""Any registered method on a frozen trial manifest: resumable trials, then Tables II and III.
+
+This is how a user evaluates their own method on the benchmark's exact trials (the manifest a
+`cnvae-suite benchmark` run froze, e.g. runs/paper/manifest.json): the rows go into the same
+resumable results file as the built-in methods', and the tables are rebuilt with every method
+that file holds, in the paper's order first (NVAE, CNVAE, oracle), then the others.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from cnvae_suite.errors import CnvaeError
+
+
+TABLE_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_positioning", "table3_grasping") for ext in ("csv", "md", "json"))
+
+
+@dataclass(frozen=True)
+class MethodTrialsOptions:
+    """One `cnvae-suite evaluate trials` run."""
+
+    manifest: str
+    method: str  # a method reference (bench.methods.resolve_method)
+    name: str | None = None  # store the rows under this name (default: the method's own)
+    checkpoint: str | None = None
+    trials_file: str | None = None  # default: trials.jsonl beside the manifest
+    results_dir: str | None = None  # default: results/ beside the manifest
+    workers: int | None = None
+    max_steps: int | None = None  # default: the manifest's profile value, else 40
+    objects_file: tuple[str, ...] = ()
+    ycb_root: str | None = None
+    progress: bool = True
+    overwrite: bool = False  # replace table files that cnvae-suite did not write
+    command: Sequence[str] = field(default_factory=list)
+
+
+def evaluate_method(options: MethodTrialsOptions) -> dict[str, Path]:
+    """Run the method's missing trials of the manifest and write Tables II and III; returns the table paths."""
+    from cnvae_suite.bench.harness import TrialStore, load_manifest, load_manifest_meta, run_trials
+    from cnvae_suite.bench.methods import resolve_method
+    from cnvae_suite.bench.trial import DEFAULT_MAX_STEPS, TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.io_utils import guard_results
+
+    manifest_path = Path(options.manifest)
+    manifest, meta = load_manifest(manifest_path), load_manifest_meta(manifest_path)
+    env_meta = meta.get("env_meta")
+    if not isinstance(env_meta, dict):
+        raise CnvaeError(f"trial manifest {manifest_path} records no env_meta (made by an older version); "
+                         "delete it and rerun `cnvae-suite benchmark` to freeze a new one")
+    method = resolve_method(options.method, options.name)
+    if method.needs_artifact and options.checkpoint is None:
+        raise CnvaeError(f"method {method.name!r} needs a checkpoint; pass --checkpoint")
+    if options.checkpoint is not None and not Path(options.checkpoint).exists():
+        raise CnvaeError(f"checkpoint {options.checkpoint!r} does not exist")
+    max_steps = options.max_steps or int(meta.get("max_steps", DEFAULT_MAX_STEPS))
+    settings = TrialSettings(method=method.name, method_ref=method.ref, env_meta=env_meta, checkpoint=options.checkpoint,
+                             max_steps=max_steps, objects_file=tuple(options.objects_file), ycb_root=options.ycb_root)
+    results_dir = Path(options.results_dir or manifest_path.with_name("results"))
+    guard_results(results_dir, TABLE_FILES, options.overwrite)
+    store = TrialStore(options.trials_file or manifest_path.with_name("trials.jsonl"))
+    run_trials(method.name, manifest, run_trial, store, workers=options.workers, worker_init=init_worker,
+               init_args=(settings_dict(settings),), progress=options.progress)
+    return write_method_tables(store.rows(), manifest, results_dir, options, titles={method.name: method.title or method.name})
+
+
+def method_order(rows: list[dict]) -> list[str]:
+    """The methods of the rows: the paper's columns first (nvae, cnvae, oracle), then the others by first row."""
+    from cnvae_suite.bench.pipeline import TABLE_METHODS
+
+    present = list(dict.fromkeys(row["method"] for row in rows))
+    return [m for m in TABLE_METHODS if m in present] + [m for m in present if m not in TABLE_METHODS]
+
+
+def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: MethodTrialsOptions,
+                        titles: dict[str, str]) -> dict[str, Path]:
+    """Tables II and III over every method with rows for this manifest."""
+    from cnvae_suite.bench.provenance import run_metadata
+    from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
+    from cnvae_suite.objects.specs import load_object_specs
+
+    ids = {spec.trial_id for spec in manifest}
+    rows = [row for row in rows if row["trial_id"] in ids]
+    methods = method_order(rows)
+    catalog = load_object_specs(options.objects_file)
+    known = list(dict.fromkeys(s.object_name for s in manifest if s.object_set == "known"))
+    unseen = list(dict.fromkeys(s.object_name for s in manifest if s.object_set == "unseen"))
+    display = {name: catalog[name].display_name if name in catalog else name for name in known + unseen}
+    complete = [m for m in methods if {r["trial_id"] for r in rows if r["method"] == m} == ids]
+    sidecar = run_metadata(list(options.command), {"manifest": str(options.manifest), "methods": methods,
+                                                    "methods_complete": complete, "checkpoint": options.checkpoint})
+    paths = {}
+    positioning = [r for r in rows if r["task"] == "positioning"]
+    grasping = [r for r in rows if r["task"] == "grasping"]
+    if positioning:
+        table2 = positioning_table(positioning, [m for m in methods if any(r["method"] == m for r in positioning)],
+                                   display, known, method_titles=titles)
+        paths.update({f"table2_{k}": v for k, v in write_table(table2, results_dir, "table2_positioning", sidecar).items()})
+    if grasping:
+        on_unseen = [m for m in methods if any(r["method"] == m and r["object_set"] == "unseen" for r in grasping)]
+        table3 = grasping_table(grasping, display, known, unseen,
+                                methods=[m for m in methods if any(r["method"] == m for r in grasping)],
+                                methods_on_unseen=on_unseen, method_titles=titles)
+        paths.update({f"table3_{k}": v for k, v in write_table(table3, results_dir, "table3_grasping", sidecar).items()})
+    return paths
+

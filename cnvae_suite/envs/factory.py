@@ -1,0 +1,125 @@
+"""The one way to build a PreGrasp env: from recorded ``env_meta = {env_name, env_kwargs}``.
+
+Data sets, checkpoints and trial manifests record the env they were made with as robomimic does:
+``{"env_name": ..., "env_kwargs": {...}}`` where ``env_kwargs`` are the constructor's own keywords.
+:func:`make_env` rebuilds that env anywhere; :func:`env_meta` reads the record off a live env; and
+:func:`check_same_rendering` refuses to run a model in an env that renders or acts differently from
+the one its training data came from.
+"""
+from __future__ import annotations
+
+import copy
+import inspect
+from typing import Any, Mapping
+
+from cnvae_suite.errors import CnvaeError
+
+ENV_NAMES = ("PreGraspPositioning", "PreGraspGrasping")
+# Constructor keywords that fix what the camera sees and what an action does: recorded with every
+# data set, checkpoint and manifest. Object, seeds, paths and observation switches are per use.
+RECORDED_KWARGS = (
+    "robots",
+    "gripper_types",
+    "controller_configs",
+    "working_height_m",
+    "camera_fovy_deg",
+    "camera_names",
+    "camera_heights",
+    "camera_widths",
+    "camera_supersample",
+    "control_freq",
+    "model_timestep_s",
+    "table_full_size",
+    "start_radius_m",
+    "success_threshold_m",
+)
+
+
+def _env_class(env_name: str):
+    from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
+    from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
+
+    classes = {"PreGraspPositioning": PreGraspPositioning, "PreGraspGrasping": PreGraspGrasping}
+    if env_name not in classes:
+        raise CnvaeError(f"env_name {env_name!r} is not a cnvae-suite task; allowed: {', '.join(ENV_NAMES)}")
+    return classes[env_name]
+
+
+def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -> dict[str, Any]:
+    """The env_meta of ``env_name`` built with its defaults, updated by ``env_kwargs`` (recorded keys only)."""
+    from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning, default_controller_config, normalised_env_kwargs
+
+    unknown = sorted(set(env_kwargs) - set(RECORDED_KWARGS))
+    if unknown:
+        raise CnvaeError(f"env_kwargs {unknown} are not recorded keywords; allowed: {', '.join(RECORDED_KWARGS)}")
+    _env_class(env_name)
+    defaults = {name: p.default for name, p in inspect.signature(PreGraspPositioning.__init__).parameters.items()}
+    kwargs = {name: defaults[name] for name in RECORDED_KWARGS}
+    kwargs["controller_configs"] = default_controller_config()
+    kwargs.update(env_kwargs)
+    return {"env_name": env_name, "env_kwargs": normalised_env_kwargs(kwargs)}
+
+
+def env_meta(env) -> dict[str, Any]:
+    """The env_meta of a live PreGrasp env (what :func:`make_env` needs to rebuild it)."""
+    return env.env_meta()
+
+
+def make_env(meta: Mapping[str, Any], env_name: str | None = None, **overrides: Any):
+    """Build the env ``meta`` records, with ``overrides`` (object, seed, use_camera_obs, ...) on top.
+
+    ``env_name`` replaces the recorded task (a positioning record builds the grasping task).
+    """
+    if not isinstance(meta, Mapping) or "env_name" not in meta or not isinstance(meta.get("env_kwargs"), Mapping):
+        raise CnvaeError(f"env_meta must be {{'env_name': ..., 'env_kwargs': {{...}}}}, got {str(meta)[:120]}")
+    env_class = _env_class(env_name or meta["env_name"])
+    kwargs = copy.deepcopy(dict(meta["env_kwargs"]))
+    kwargs.update(overrides)
+    return env_class(**kwargs)
+
+
+def check_same_rendering(trained: Mapping[str, Any] | None, trial: Mapping[str, Any], what: str) -> None:
+    """CnvaeError naming the first recorded keyword in which ``trial`` differs from ``trained``.
+
+    ``trained`` is the env_meta of a model's training data (None: an old checkpoint without one).
+    The task (positioning or grasping) may differ; everything that shapes images and actions may not.
+    """
+    from cnvae_suite.envs.pregrasp_positioning import normalised_env_kwargs
+
+    if trained is None:
+        return
+    a, b = normalised_env_kwargs(trained["env_kwargs"]), normalised_env_kwargs(trial["env_kwargs"])
+    for key in RECORDED_KWARGS:
+        if key in ("start_radius_m", "success_threshold_m"):
+            continue  # the trial's start distribution and threshold are the benchmark's choice
+        if key == "controller_configs":
+            # The composite on top may differ (PLANAR_XY in the data, CNVAE in a trial); the arm's
+            # gains and the step size may not.
+            a_value, b_value = _arm_and_step(a.get(key)), _arm_and_step(b.get(key))
+        else:
+            a_value, b_value = a.get(key), b.get(key)
+        if a_value != b_value:
+            raise CnvaeError(
+                f"{what}: the trial env's {key} is {str(b_value)[:80]} but the model was trained on data with "
+                f"{str(a_value)[:80]}; build the trial env from the checkpoint's env_meta"
+            )
+
+
+def _arm_and_step(controller_configs: Mapping[str, Any] | None) -> tuple:
+    """What of a composite controller config shapes the motion: the part controllers and max_step_m."""
+    config = controller_configs or {}
+    specific = config.get("composite_controller_specific_configs") or {}
+    return config.get("body_parts"), specific.get("max_step_m")
+
+
+def max_step_m_of(meta: Mapping[str, Any]) -> float | None:
+    """Metres the gripper is sent per unit action in the env ``meta`` records (None if not recorded).
+
+    Read from the PLANAR_XY config (``controller_configs.composite_controller_specific_configs``);
+    older records kept it as ``env_kwargs.max_step_m``.
+    """
+    kwargs = meta.get("env_kwargs", {}) if isinstance(meta, Mapping) else {}
+    if "max_step_m" in kwargs:
+        return float(kwargs["max_step_m"])
+    specific = (kwargs.get("controller_configs") or {}).get("composite_controller_specific_configs") or {}
+    return float(specific["max_step_m"]) if "max_step_m" in specific else None

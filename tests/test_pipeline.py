@@ -1,0 +1,68 @@
+"""The whole pipeline with one command: every stage's output, its time in the sidecar, a clean log,
+resuming without redoing anything, and refusing to overwrite what it did not write."""
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from conftest import needs_ycb
+
+pytestmark = needs_ycb
+
+STAGES = ("collect_s", "train_s", "table1_s", "trials_s", "media_s", "total_s")
+
+
+def benchmark(tmp: Path, *extra: str) -> subprocess.CompletedProcess:
+    command = [sys.executable, "-m", "cnvae_suite", "benchmark", "--profile", "smoke", "--workers", "2",
+               "--runs-dir", str(tmp / "runs"), "--results-dir", str(tmp / "results"), "--no-progress", *extra]
+    return subprocess.run(command, capture_output=True, text=True, timeout=900, env={**os.environ})
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("smoke")
+    done = benchmark(tmp)
+    assert done.returncode == 0, done.stderr[-3000:]
+    return tmp, done
+
+
+def test_the_pipeline_writes_every_table_and_picture_with_each_stage_timed(smoke_run):
+    tmp, _ = smoke_run
+    results = tmp / "results"
+    for name in ("table1_correlation.csv", "table2_positioning.csv", "table3_grasping.md", "positioning_error_over_steps.png",
+                 "trial_cnvae.gif", "trial_nvae.gif", "fig3_traversal_cnvae_table1.png"):
+        assert (results / name).stat().st_size > 0, name
+    sidecar = json.loads((results / "table2_positioning.json").read_text())
+    assert set(STAGES) <= set(sidecar["wall_time_s"]), sidecar["wall_time_s"]
+    assert sidecar["command"][:3] == ["cnvae-suite", "benchmark", "--profile"] and sidecar["seed"] == 0
+    manifest = json.loads((tmp / "runs" / "smoke" / "manifest.json").read_text())
+    assert manifest["meta"]["env_meta"]["env_name"] == "PreGraspPositioning"
+
+
+def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):
+    _, done = smoke_run
+    log = done.stdout + done.stderr
+    assert "[robosuite WARNING]" not in log and "[robosuite INFO]" not in log, log[-2000:]
+
+
+def test_a_rerun_resumes_without_redoing_and_gives_the_same_tables(smoke_run):
+    tmp, _ = smoke_run
+    before = (tmp / "results" / "table2_positioning.csv").read_text()
+    again = benchmark(tmp)
+    assert again.returncode == 0, again.stderr[-3000:]
+    assert "exists: skipped" in again.stdout and "is finished: skipped" in again.stdout
+    assert (tmp / "results" / "table2_positioning.csv").read_text() == before
+
+
+def test_results_over_a_foreign_file_are_refused_unless_overwrite(tmp_path):
+    results = tmp_path / "results"
+    results.mkdir()
+    (results / "table2_positioning.csv").write_text("mine\n")
+    done = benchmark(tmp_path)
+    assert done.returncode == 2
+    assert "did not write" in done.stderr and "--overwrite" in done.stderr and len(done.stderr.strip().splitlines()) == 1
+    assert (results / "table2_positioning.csv").read_text() == "mine\n"
