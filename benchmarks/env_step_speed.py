@@ -1,22 +1,44 @@
 """Time env.step with the 64x64 eye-in-hand camera: PreGraspPositioning vs stock robosuite Lift (UR5e).
 
-Usage: python benchmarks/env_step_speed.py [--steps 200] [--object mustard_bottle]
-Prints ms per step for both, their ratio, and the random-walk collection rate in frames/s.
+Usage: python benchmarks/env_step_speed.py [--steps 200] [--repeats 3] [--object mustard_bottle]
+           [--whole-process] [--no-breakdown] [--no-collection]
+Prints, for both envs, what a user pays per step (wall and CPU ms), their ratio, the first-step and
+reset costs, a per-part breakdown (physics, control, render, observables, task, Python), and the
+random-walk collection rate in frames/s.
 With --vector [--num-envs 2]: only the gymnasium AsyncVectorEnv throughput in frames/s.
+
+How it measures (why an earlier version said 4.9x while whole-process timing said 7.6x):
+- Each env runs in a fresh process, as in a user's script or a worker: no process pays for another
+  env's leftovers. Processes alternate (stock, ours, ours, stock, ...) and each number is the median
+  over ``--repeats`` processes. The earlier version timed stock once and then ours once, in one
+  process, 15 s apart, on a 2-core machine shared with other jobs: there, wall time per step of the
+  same run varies by up to 1.7x from one minute to the next (stock: 159-272 ms), far more than any
+  effect of warm-up or observables. CPU time (``time.process_time``, all threads) varies by under 10%
+  and is printed next to wall time: under load it is the better estimate of an idle machine's cost.
+- Both envs are seeded (the stock Lift defaulted to an unseeded start) and get the same random actions.
+- The first step (numba JIT, lazy GL set-up) and resets are timed apart, not in the per-step mean;
+  ``--whole-process`` checks the mean against whole-process timing, (T(steps) - T(0)) / steps.
 """
 from __future__ import annotations
 
 import argparse
+import json
 import os
+import subprocess
+import sys
 import time
+from typing import Any, Callable
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
+KINDS = ("stock", "ours")
+PARTS = ("physics", "control", "render", "observables", "task", "python")
+
 
 def time_steps(env, steps: int, rng: np.random.Generator) -> float:
-    """Mean wall time of env.step in ms, after a warm-up."""
+    """Mean wall time of env.step in ms, after a warm-up (kept for scripts that import it)."""
     env.reset()
     low, high = env.action_spec
     for _ in range(10):
@@ -51,49 +73,228 @@ def vector_frames_per_s(object_name: str, num_envs: int, steps: int, seed: int) 
         vector.close()
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--object", default="mustard_bottle")
-    parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--vector", action="store_true", help="time gymnasium AsyncVectorEnv instead (--steps each env)")
-    parser.add_argument("--num-envs", type=int, default=2, help="workers for --vector")
-    args = parser.parse_args()
-    if args.vector:
-        fps = vector_frames_per_s(args.object, args.num_envs, args.steps, args.seed)
-        print(f"AsyncVectorEnv, {args.num_envs} spawned envs ({args.object}): {fps:.0f} frames/s over {args.steps} steps")
-        return
+# --- one env, in its own process ------------------------------------------------------------------
+def make_env(kind: str, object_name: str, seed: int):
+    """Stock Lift (UR5e) or PreGraspPositioning, both with the 64x64 eye-in-hand camera, seeded."""
     import robosuite
 
-    import cnvae_suite  # noqa: F401
-    from cnvae_suite.data.collection import (
-        CollectionConfig,
-        make_collection_env,
-        random_walk_episode,
-    )
+    import cnvae_suite  # noqa: F401  (registers the task)
 
     camera = dict(has_renderer=False, has_offscreen_renderer=True, use_camera_obs=True,
                   camera_names="robot0_eye_in_hand", camera_heights=64, camera_widths=64)
-    rng = np.random.default_rng(args.seed)
-    stock = robosuite.make("Lift", robots="UR5e", ignore_done=True, **camera)
-    stock_ms = time_steps(stock, args.steps, rng)
-    stock.close()
-    ours = robosuite.make("PreGraspPositioning", robots="UR5e", object=args.object, seed=args.seed, ignore_done=True, **camera)
-    ours_ms = time_steps(ours, args.steps, rng)
-    ours.close()
-    config = CollectionConfig(objects=(args.object,), seed=args.seed)
-    env = make_collection_env(args.object, config)
+    if kind == "stock":
+        return robosuite.make("Lift", robots="UR5e", ignore_done=True, seed=seed, **camera)
+    return robosuite.make("PreGraspPositioning", robots="UR5e", object=object_name, seed=seed, ignore_done=True, **camera)
+
+
+class PartTimers:
+    """Wall and CPU seconds spent in wrapped bound methods, per part (wrapping shadows them on the
+    instance). CPU is ``time.process_time``: all threads, so llvmpipe's render threads count."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {}
+        self.cpu_seconds: dict[str, float] = {}
+
+    def wrap(self, owner: Any, method: str, part: str) -> None:
+        inner: Callable = getattr(owner, method)
+        self.seconds.setdefault(part, 0.0)
+        self.cpu_seconds.setdefault(part, 0.0)
+
+        def timed(*args, **kwargs):
+            wall, cpu = time.perf_counter(), time.process_time()
+            try:
+                return inner(*args, **kwargs)
+            finally:
+                self.seconds[part] += time.perf_counter() - wall
+                self.cpu_seconds[part] += time.process_time() - cpu
+
+        setattr(owner, method, timed)
+
+
+def install_part_timers(env, kind: str) -> PartTimers:
+    """Time physics (mj_step1/2, forward), control (per-substep robot control), render, observables
+    (sampling and collecting, render excluded) and the task's own bookkeeping (reward, info).
+    ``render`` is nested in ``observables`` and ``observables`` in ``post_action``; see breakdown_ms."""
+    timers = PartTimers()
+    for method in ("step1", "step2", "forward", "step"):
+        timers.wrap(env.sim, method, "physics")
+    timers.wrap(env, "_pre_action", "control")
+    timers.wrap(env, "_get_observations", "collect")
+    timers.wrap(env, "_post_action", "post_action")
+    if kind == "stock":
+        timers.wrap(env.sim, "render", "render")
+        timers.wrap(env, "_update_observables", "sample")
+    else:
+        timers.wrap(env, "render_eye_in_hand", "render")
+        timers.wrap(env, "_sample_observables", "sample")
+    return timers
+
+
+def breakdown_ms(seconds: dict[str, float], total_s: float, steps: int, kind: str) -> dict[str, float]:
+    """Per-step ms of each part in PARTS from a PartTimers table; ``python`` is what is left of env.step."""
+    s = {k: v / steps * 1000 for k, v in seconds.items()}
+    render, sample, post = s["render"], s["sample"], s["post_action"]
+    inside_post = sample if kind == "ours" else 0.0  # ours samples in _post_action, stock at substeps
+    parts = {
+        "physics": s["physics"],
+        "control": s["control"],
+        "render": render,
+        "observables": sample + s["collect"] - render,
+        "task": post - inside_post,
+    }
+    parts["python"] = total_s / steps * 1000 - sum(parts.values())
+    return parts
+
+
+def run_steps(env, rng: np.random.Generator, steps: int) -> tuple[float, float]:
+    """Wall and CPU seconds of ``steps`` env.step calls with uniform random actions."""
+    low, high = env.action_spec
+    actions = rng.uniform(low, high, size=(steps, len(low)))
+    wall, cpu = time.perf_counter(), time.process_time()
+    for action in actions:
+        env.step(action)
+    return time.perf_counter() - wall, time.process_time() - cpu
+
+
+def measure(kind: str, object_name: str, seed: int, steps: int, breakdown_steps: int) -> dict[str, Any]:
+    """Everything one process of ``kind`` pays: make, first reset, first step, per step, per reset."""
+    start = time.perf_counter()
+    env = make_env(kind, object_name, seed)
+    out: dict[str, Any] = {"kind": kind, "make_s": time.perf_counter() - start}
+    rng = np.random.default_rng(seed)
+    t = time.perf_counter()
+    env.reset()
+    out["first_reset_ms"] = (time.perf_counter() - t) * 1000
+    out["first_step_ms"] = run_steps(env, rng, 1)[0] * 1000
+    if steps:
+        wall, cpu = run_steps(env, rng, steps)
+        out.update(step_ms=wall / steps * 1000, step_cpu_ms=cpu / steps * 1000)
+    t = time.perf_counter()
+    for _ in range(3):
+        env.reset()
+    out["reset_ms"] = (time.perf_counter() - t) / 3 * 1000
+    out["horizon"] = int(env.horizon)
+    if breakdown_steps:
+        env.reset()
+        run_steps(env, rng, 1)
+        timers = install_part_timers(env, kind)
+        wall, cpu = run_steps(env, rng, breakdown_steps)
+        out["breakdown_ms"] = breakdown_ms(timers.seconds, wall, breakdown_steps, kind)
+        out["breakdown_cpu_ms"] = breakdown_ms(timers.cpu_seconds, cpu, breakdown_steps, kind)
+    env.close()
+    return out
+
+
+def collection_frames_per_s(object_name: str, seed: int, episodes: int = 10) -> float:
+    """Frames/s of the data collection's random walks in one process (after one warm-up episode)."""
+    from cnvae_suite.data.collection import CollectionConfig, make_collection_env, random_walk_episode
+
+    config = CollectionConfig(objects=(object_name,), seed=seed)
+    env = make_collection_env(object_name, config)
     random_walk_episode(env, np.random.default_rng(0), config)
     start = time.perf_counter()
-    episodes = 10
     for i in range(episodes):
         random_walk_episode(env, np.random.default_rng(i), config)
     fps = episodes * config.steps_per_episode / (time.perf_counter() - start)
     env.close()
-    print(f"stock Lift UR5e, 64x64 eye-in-hand: {stock_ms:.1f} ms/step")
-    print(f"PreGraspPositioning ({args.object}):  {ours_ms:.1f} ms/step")
-    print(f"speed-up: {stock_ms / ours_ms:.1f}x")
-    print(f"collection: {fps:.0f} frames/s (random walks, one process)")
+    return fps
+
+
+# --- the driver: fresh processes, interleaved ----------------------------------------------------
+def run_worker(args: argparse.Namespace, kind: str, steps: int, breakdown_steps: int) -> dict[str, Any]:
+    """Run ``measure`` in a fresh Python process; adds ``process_s``, the process's whole wall time."""
+    command = [sys.executable, os.path.abspath(__file__), "--worker", kind, "--steps", str(steps),
+               "--breakdown-steps", str(breakdown_steps), "--object", args.object, "--seed", str(args.seed)]
+    start = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True)
+    process_s = time.perf_counter() - start
+    lines = [line for line in done.stdout.splitlines() if line.startswith("{")]
+    if done.returncode != 0 or not lines:
+        sys.exit(f"{kind} worker failed (exit {done.returncode}): {done.stderr.strip().splitlines()[-1:]}")
+    return {**json.loads(lines[-1]), "process_s": process_s}
+
+
+def interleaved(args: argparse.Namespace) -> dict[str, list[dict[str, Any]]]:
+    """``repeats`` processes of each kind, alternating; the first of each also times the parts."""
+    runs: dict[str, list[dict[str, Any]]] = {kind: [] for kind in KINDS}
+    for repeat in range(args.repeats):
+        order = KINDS if repeat % 2 == 0 else KINDS[::-1]
+        for kind in order:
+            breakdown = args.breakdown_steps if (repeat == 0 and args.breakdown) else 0
+            runs[kind].append(run_worker(args, kind, args.steps, breakdown))
+    return runs
+
+
+def whole_process_ms(args: argparse.Namespace) -> dict[str, float]:
+    """(T(steps) - T(0)) / steps over whole processes, interleaved, medians of ``repeats`` pairs."""
+    result = {}
+    for kind in KINDS:
+        diffs = []
+        for _ in range(args.repeats):
+            long = run_worker(args, kind, args.steps, 0)["process_s"]
+            short = run_worker(args, kind, 0, 0)["process_s"]
+            diffs.append((long - short) / args.steps * 1000)
+        result[kind] = float(np.median(diffs))
+    return result
+
+
+def report(args: argparse.Namespace, runs: dict[str, list[dict[str, Any]]]) -> None:
+    """Print medians, ratios, one-off costs and the breakdown."""
+    med = {kind: {key: float(np.median([r[key] for r in runs[kind]]))
+                  for key in ("step_ms", "step_cpu_ms", "first_step_ms", "reset_ms", "first_reset_ms", "make_s")}
+           for kind in KINDS}
+    names = {"stock": "stock Lift UR5e, 64x64 eye-in-hand", "ours": f"PreGraspPositioning ({args.object})"}
+    for kind in KINDS:
+        m = med[kind]
+        per_step = ", ".join(f"{r['step_ms']:.1f}" for r in runs[kind])
+        print(f"{names[kind]}: {m['step_ms']:.1f} ms/step wall ({per_step}), {m['step_cpu_ms']:.1f} ms CPU")
+    print(f"speed-up: {med['stock']['step_ms'] / med['ours']['step_ms']:.1f}x wall, "
+          f"{med['stock']['step_cpu_ms'] / med['ours']['step_cpu_ms']:.1f}x CPU "
+          f"(medians of {args.repeats} fresh processes each, alternating)")
+    for kind in KINDS:
+        m, horizon = med[kind], runs[kind][0]["horizon"]
+        print(f"  {kind}: make {m['make_s']:.1f} s, first reset {m['first_reset_ms']:.0f} ms, first step "
+              f"{m['first_step_ms']:.0f} ms, reset {m['reset_ms']:.0f} ms (per step with a reset every "
+              f"{horizon} steps: {m['step_ms'] + m['reset_ms'] / horizon:.1f} ms)")
+    if args.breakdown:
+        print(f"per step, ms ({args.breakdown_steps} steps, first process of each): "
+              + " ".join(f"{p:>11s}" for p in PARTS) + "        total")
+        for kind in KINDS:
+            for clock, key in (("wall", "breakdown_ms"), ("CPU", "breakdown_cpu_ms")):
+                parts = runs[kind][0][key]
+                print(f"  {kind:>5s} {clock:>4s}" + " " * 31 + " ".join(f"{parts[p]:11.2f}" for p in PARTS)
+                      + f"  {sum(parts.values()):11.2f}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=200)
+    parser.add_argument("--repeats", type=int, default=3, help="fresh processes per env (medians)")
+    parser.add_argument("--object", default="mustard_bottle")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--breakdown-steps", type=int, default=100)
+    parser.add_argument("--no-breakdown", dest="breakdown", action="store_false")
+    parser.add_argument("--no-collection", dest="collection", action="store_false")
+    parser.add_argument("--whole-process", action="store_true", help="also check against whole-process timing")
+    parser.add_argument("--worker", choices=KINDS, help=argparse.SUPPRESS)
+    parser.add_argument("--vector", action="store_true", help="time gymnasium AsyncVectorEnv instead (--steps each env)")
+    parser.add_argument("--num-envs", type=int, default=2, help="workers for --vector")
+    args = parser.parse_args()
+    if args.worker:
+        print(json.dumps(measure(args.worker, args.object, args.seed, args.steps, args.breakdown_steps)))
+        return
+    if args.vector:
+        fps = vector_frames_per_s(args.object, args.num_envs, args.steps, args.seed)
+        print(f"AsyncVectorEnv, {args.num_envs} spawned envs ({args.object}): {fps:.0f} frames/s over {args.steps} steps")
+        return
+    report(args, interleaved(args))
+    if args.whole_process:
+        whole = whole_process_ms(args)
+        print("whole-process timing, (T(steps) - T(0)) / steps: "
+              + ", ".join(f"{kind} {ms:.1f} ms" for kind, ms in whole.items())
+              + f" ({whole['stock'] / whole['ours']:.1f}x)")
+    if args.collection:
+        print(f"collection: {collection_frames_per_s(args.object, args.seed):.0f} frames/s (random walks, one process)")
 
 
 if __name__ == "__main__":

@@ -24,6 +24,7 @@ import sys
 import threading
 import time
 from concurrent.futures.process import BrokenProcessPool
+from types import ModuleType
 from typing import Any, Callable, Sequence
 
 from cnvae_suite.errors import CnvaeError
@@ -147,7 +148,7 @@ def _parent_alive(parent_pid: int, original_ppid: int) -> bool:
 # Ray
 
 
-def import_ray():
+def import_ray() -> ModuleType:
     """The ray module, or a one-line CnvaeError saying how to install it."""
     try:
         import ray
@@ -156,7 +157,7 @@ def import_ray():
     return ray
 
 
-def ensure_ray(n_workers: int, address: str | None = None):
+def ensure_ray(n_workers: int, address: str | None = None) -> ModuleType:
     """Ray, initialised: as it is if already, else at `address` (or $RAY_ADDRESS), else locally.
 
     A local instance gets num_cpus=n_workers and no dashboard; it lives until this process exits.
@@ -197,6 +198,7 @@ class RayWorker:
             return _pickled_outcome("error", exc)
 
     def pid(self) -> int:
+        """This worker's process id."""
         return os.getpid()
 
 
@@ -210,7 +212,9 @@ def _pickled_outcome(status: str, value: Any) -> bytes:
 class RayExecutor(cf.Executor):
     """A concurrent.futures Executor over `n_workers` Ray actors; each call goes to an idle actor.
 
-    Returns plain concurrent.futures Futures: cancel() works until a call is sent to an actor.
+    At most one actor per CPU of the Ray cluster (more would wait forever for a CPU). Returns
+    plain concurrent.futures Futures: cancel() works until a call is sent to an actor. The
+    actors are killed once the executor is shut down and its calls are done.
     """
 
     def __init__(self, n_workers: int, initializer: Callable[..., Any] | None = None,

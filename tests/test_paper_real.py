@@ -47,7 +47,7 @@ BALLS = ["baseball", "tennis_ball"]
 
 def test_the_set_is_table_iii_with_the_papers_conditions():
     assert list(CATALOG.known) == [name for name, _, _ in TABLE_III_KNOWN]
-    assert dict((name, CATALOG[name].similar_to) for name in CATALOG.unseen) == TABLE_III_UNSEEN
+    assert {name: CATALOG[name].similar_to for name in CATALOG.unseen} == TABLE_III_UNSEEN
     for index, (name, display_name, ycb_id) in enumerate(TABLE_III_KNOWN):
         spec = CATALOG[name]
         assert (spec.display_name, spec.ycb_id, spec.similar_to) == (display_name, ycb_id, None)

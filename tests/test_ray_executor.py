@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import os
 import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -82,6 +83,18 @@ def test_a_ray_worker_that_dies_stops_the_run_without_hanging(tmp_path):
                    executor="ray", worker_init=trial_fns.configure, init_args=(None, manifest[2].trial_id),
                    progress=False)
     assert "__main__" not in str(info.value)  # the spawn-only hint is left out
+
+
+def test_ray_workers_end_with_their_executor():
+    from test_parallel import alive
+
+    with RayExecutor(2) as pool:
+        pids = pool.worker_pids()
+        assert len(set(pids)) == 2 and os.getpid() not in pids
+    deadline = time.monotonic() + 10
+    while time.monotonic() < deadline and any(alive(pid) for pid in pids):
+        time.sleep(0.05)
+    assert not any(alive(pid) for pid in pids)
 
 
 def test_a_failing_worker_init_on_ray_is_reported():

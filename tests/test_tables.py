@@ -9,7 +9,7 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cnvae_suite.bench import provenance
+from cnvae_suite.bench import provenance, table1, tables
 from cnvae_suite.bench.provenance import run_metadata
 from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
 from cnvae_suite.errors import CnvaeError
@@ -242,3 +242,108 @@ def test_git_state_reports_commit_and_dirty_flag(monkeypatch, tmp_path):
 
 def test_git_state_outside_a_checkout_is_unknown(tmp_path):
     assert provenance._git_state(Path(tmp_path)) == ("unknown", None)
+
+
+# --- beside the paper's columns: tighter thresholds, several training seeds, the paper's own numbers
+
+
+def test_tighter_thresholds_and_the_papers_numbers_follow_the_papers_columns():
+    df = positioning_table(positioning_rows(), ["nvae", "cnvae"], DISPLAY, list(TABLE_II), thresholds_mm=(1, 20), paper=True)
+    plain = positioning_table(positioning_rows(), ["nvae", "cnvae"], DISPLAY, list(TABLE_II))
+    assert list(df.columns)[:len(plain.columns)] == list(plain.columns)  # old readers find every column where it was
+    pd.testing.assert_frame_equal(df[plain.columns], plain)
+    by_object = df.set_index("Object")
+    assert by_object.loc["Mustard bottle", f"{CNVAE}: Successes < 1 mm"] == "0/50"  # its errors are 1.30 mm
+    assert by_object.loc["Cracker box", f"{CNVAE}: Successes < 1 mm"] == "50/50"
+    assert by_object.loc["Total", f"{CNVAE}: Successes < 20 mm"] == "495/500"
+    assert by_object.loc["Total", f"{NVAE}: Successes < 20 mm"] == "0/500"
+    assert by_object.loc["Mustard bottle", f"Paper {NVAE}: Successes"] == "3/50"
+    assert by_object.loc["Mustard bottle", f"Paper {NVAE}: Error (x10^-3 m)"] == "53.85 ± 12.76"
+    assert by_object.loc["Potted meat can", f"Paper {CNVAE}: Successes"] == "45/50"
+    assert by_object.loc["Total", f"Paper {CNVAE}: Successes"] == "495/500"
+    # Our rows that the paper has no number for read "-"
+    other = positioning_table([r for r in positioning_rows() if r["object_name"] == "sugar_box"], ["cnvae"],
+                              {"sugar_box": "Tea box"}, ["sugar_box"], paper=True)
+    assert other.iloc[0][f"Paper {CNVAE}: Successes"] == "-"
+
+
+def test_the_papers_table_iii_sits_beside_ours_with_its_conditions():
+    df = grasping_table(grasping_rows(), GRASP_DISPLAY, list(KNOWN), list(UNSEEN), methods_on_unseen=("cnvae", "oracle"),
+                        thresholds_mm=(5,), paper=True).set_index("Object")
+    assert df.loc["Baseball", f"Paper {CNVAE}: Successes"] == "6/20"
+    assert df.loc["Tennis ball", "Paper Condition"] == "Baseball"
+    assert df.loc["Tennis ball", f"Paper {NVAE}: Successes"] == "-"
+    assert df.loc["Known total", f"Paper {CNVAE}: Successes"] == "166/200 (83.0%)"
+    assert df.loc["Unseen total", f"Paper {CNVAE}: Successes"] == "78/100 (78.0%)"
+    assert df.loc["Total", f"Paper {NVAE}: Successes"] == "0/200 (0.0%)"
+    assert df.loc["Known total", f"{CNVAE}: Positioned < 5 mm"] == "200/200"  # the positioning error before the grasp
+    assert df.loc["Tennis ball", f"{NVAE}: Positioned < 5 mm"] == "-"
+
+
+def test_several_training_seeds_pool_the_counts_and_report_the_spread():
+    rows = []
+    for seed, drop in ((0, 0), (1, 5), (2, 10)):  # CNVAE fails `drop` more mustard-bottle trials per seed
+        for r in positioning_rows():
+            fail = r["method"] == "cnvae" and r["object_name"] == "mustard_bottle" and int(r["trial_id"][-3:]) < drop
+            rows.append({**r, "train_seed": seed, **({"success": False, "final_error_m": 0.09} if fail else {})})
+    df = positioning_table(rows, ["nvae", "cnvae"], DISPLAY, list(TABLE_II)).set_index("Object")
+    assert df.loc["Mustard bottle", f"{CNVAE}: Successes"] == "135/150"
+    assert df.loc["Mustard bottle", f"{CNVAE}: Success over seeds"] == "90.0 ± 10.0% (3 seeds)"
+    assert df.loc["Total", f"{NVAE}: Success over seeds"] == "1.0 ± 0.0% (3 seeds)"
+    assert df.loc["Cracker box", f"{CNVAE}: Error over seeds (x10^-3 m)"] == "0.25 ± 0.00 (3 seeds)"
+    summary = tables.seed_summary(rows, ["cnvae"], thresholds_mm=(5,))
+    assert summary["cnvae"]["positioning"]["1"]["successes"] == 490
+    assert summary["cnvae"]["positioning"]["2"]["below_5_mm"] == 485
+
+
+def test_a_seed_missing_trials_is_refused():
+    rows = [{**r, "train_seed": s} for s in (0, 1) for r in positioning_rows()]
+    rows = [r for r in rows if not (r["train_seed"] == 1 and r["method"] == "cnvae" and r["trial_id"].endswith("sugar_box/007"))]
+    with pytest.raises(CnvaeError, match="training seed 1 of 'cnvae' ran 49 of the 50 positioning trials of 'sugar_box'"):
+        positioning_table(rows, ["nvae", "cnvae"], DISPLAY, list(TABLE_II))
+
+
+def test_table_one_carries_the_papers_rows_and_the_mean_over_seeds(tmp_path):
+    table = pd.DataFrame([
+        {"model": "cnvae_table1", "train_seed": seed, "condition_size": 2, "objects": 2, "episodes": 6, "frames": 90,
+         "split": "held-out", **{f"{p}_{a}{s}": v + d for p in ("corr", "abs_corr") for a in ("x", "y")
+                                 for s, d in (("", 0.0), ("_low", -0.01), ("_high", 0.01))}}
+        for seed, v in ((0, 0.99), (1, 0.97))
+    ])
+    summary = table1.seed_summary_rows(table)
+    mean = summary.iloc[-1]
+    assert mean["train_seed"] == "mean of 2" and mean["abs_corr_x"] == pytest.approx(0.98)
+    assert mean["abs_corr_x_seed_std"] == pytest.approx(0.02 / math.sqrt(2))
+    _, md_path = table1.write_correlation_table(summary, tmp_path, paper=True)
+    markdown = md_path.read_text()
+    assert "0.980 ± 0.014 (mean of 2 seeds)" in markdown
+    assert "| Paper NewtonianVAE" in markdown and "0.829" in markdown and "0.722" in markdown
+    written = pd.read_csv(tmp_path / "table1_correlation.csv")
+    paper = written.set_index("model").loc["Paper Conditional NewtonianVAE (Proposed)"]
+    assert (paper["abs_corr_x"], paper["abs_corr_y"], paper["objects"]) == (0.897, 0.722, 2)
+
+
+def test_the_ablation_ladder_table_has_every_rung_model_and_goal_and_the_papers_rows(tmp_path):
+    from cnvae_suite.bench import ablation
+
+    rows, correlations = [], {}
+    for i, rung in enumerate(ablation.RUNGS):
+        for model in ablation.MODELS:
+            correlations[rung.train_key, model] = {"abs_corr_x": 0.9, "abs_corr_x_low": 0.85, "abs_corr_x_high": 0.95,
+                                                   "abs_corr_y": 0.8, "abs_corr_y_low": 0.7, "abs_corr_y_high": 0.9}
+            for goal in ablation.GOALS:
+                rows += [{"rung": rung.name, "model": model, "goal": goal, "final_error_m": e / 1000}
+                         for e in (1.0 + i, 8.0, 90.0)]
+    table = ablation.ablation_table(rows, correlations)
+    assert len(table) == len(ablation.RUNGS) * 4 + 2
+    first = table.iloc[0]
+    assert (first["rung"], first["control"], first["successes"], first["below_5_mm"], first["below_10_mm"]) == \
+        ("paper", "latent_units", 2, 1, 2)
+    assert first["error_mm_median"] == pytest.approx(8.0) and first["error_mm_mean"] == pytest.approx(4.5)
+    published = table[table["rung"] == "published"].set_index("model")
+    assert (published.loc["cnvae", "successes"], published.loc["nvae", "abs_corr_y"]) == (495, 0.5)
+    assert ablation.method_name("cnvae", "one_goal", "latent_units") == "cnvae.latent_units.one_goal"
+    paths = ablation.write_ablation(table, tmp_path, {"command": ["cnvae-suite", "ablation"]})
+    markdown = paths["md"].read_text()
+    assert "| 0. paper" in markdown and "0.900 [0.850, 0.950]" in markdown and "495/500" in markdown
+    assert paths["png"].stat().st_size > 0 and json.loads(paths["json"].read_text())["rows"][0]["rung"] == "paper"

@@ -236,3 +236,14 @@ def test_train_cli_trains_and_reports_errors_on_one_line(tiny_data, tmp_path, ca
     code = main(["train", "--data", str(tmp_path / "missing.hdf5"), "--out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "missing.hdf5" in err
+
+
+def test_one_goal_is_the_mean_of_the_per_object_goals_and_is_stored(cnvae_path):
+    """The one_goal protocol's x_goal: every training object's start-frame goal, weighted equally."""
+    model = load_world_model(cnvae_path)
+    stored = read_checkpoint(cnvae_path)["fit"]["one_goal_latent"]
+    np.testing.assert_allclose(stored, np.mean([model.goal_latent(n) for n in model.object_names], axis=0), rtol=1e-6)
+    for name in model.object_names:
+        np.testing.assert_allclose(model.goal_latent(name, "one_goal"), stored, rtol=1e-6)
+    with pytest.raises(CnvaeError, match="goal protocol must be one of per_object, one_goal"):
+        model.goal_latent("red_disc", "nearest")

@@ -28,6 +28,8 @@ class MethodTrialsOptions:
     trials_file: str | None = None  # default: trials.jsonl beside the manifest
     results_dir: str | None = None  # default: results/ beside the manifest
     workers: int | None = None
+    executor: str = "process"  # or "ray" (cnvae_suite.parallel): the same rows either way
+    ray_address: str | None = None  # a Ray cluster to join (else $RAY_ADDRESS, else a local Ray)
     max_steps: int | None = None  # default: the manifest's profile value, else 40
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None
@@ -61,6 +63,7 @@ def evaluate_method(options: MethodTrialsOptions) -> dict[str, Path]:
     guard_results(results_dir, TABLE_FILES, options.overwrite)
     store = TrialStore(options.trials_file or manifest_path.with_name("trials.jsonl"))
     run_trials(method.name, manifest, run_trial, store, workers=options.workers, worker_init=init_worker,
+               executor=options.executor, ray_address=options.ray_address,
                init_args=(settings_dict(settings),), progress=options.progress)
     return write_method_tables(store.rows(), manifest, results_dir, options, titles={method.name: method.title or method.name})
 
@@ -77,7 +80,7 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
                         titles: dict[str, str]) -> dict[str, Path]:
     """Tables II and III over every method with rows for this manifest."""
     from cnvae_suite.bench.provenance import run_metadata
-    from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
+    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, write_table
     from cnvae_suite.objects.specs import load_object_specs
 
     ids = {spec.trial_id for spec in manifest}
@@ -95,13 +98,14 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     grasping = [r for r in rows if r["task"] == "grasping"]
     if positioning:
         table2 = positioning_table(positioning, [m for m in methods if any(r["method"] == m for r in positioning)],
-                                   display, known, method_titles=titles)
+                                   display, known, method_titles=titles, thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
         paths.update({f"table2_{k}": v for k, v in write_table(table2, results_dir, "table2_positioning", sidecar).items()})
     if grasping:
         on_unseen = [m for m in methods if any(r["method"] == m and r["object_set"] == "unseen" for r in grasping)]
         table3 = grasping_table(grasping, display, known, unseen,
                                 methods=[m for m in methods if any(r["method"] == m for r in grasping)],
-                                methods_on_unseen=on_unseen, method_titles=titles)
+                                methods_on_unseen=on_unseen, method_titles=titles, thresholds_mm=TIGHT_THRESHOLDS_MM,
+                                paper=True)
         paths.update({f"table3_{k}": v for k, v in write_table(table3, results_dir, "table3_grasping", sidecar).items()})
     return paths
 

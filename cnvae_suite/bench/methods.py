@@ -7,7 +7,9 @@ condition to use (the object itself, or an unseen object's ``similar_to``), the 
 (a checkpoint path or None) and the env's ``max_step_m``.
 
 Three ways to name a method (``resolve_method``):
-- a registered name: ``oracle``, ``nvae``, ``cnvae``, and anything :func:`register_method` added;
+- a registered name: ``oracle``, the latent P controllers of :data:`LATENT_METHODS` (``nvae``,
+  ``cnvae``, ``nvae.one_goal``, ``cnvae.one_goal``, ``*.latent_units*``), ``cnvae.auto`` (the
+  condition inferred from the image), and anything :func:`register_method` added;
 - an entry point of the group ``cnvae_suite.methods`` in an installed package (name -> factory or
   :class:`Method`);
 - ``package.module:attribute``, an importable factory or :class:`Method`.
@@ -140,20 +142,57 @@ def _world_model(path: str):
     return load_checked_world_model(path)
 
 
-def latent_p_factory(context: MethodContext) -> Policy:
-    """Latent P control (Eq. 5-6) with the checkpoint's world model, conditioned as the trial says."""
+def latent_p_factory(context: MethodContext, goal: str = "per_object", control: str = "ls_map") -> Policy:
+    """Latent P control (Eq. 5-6) with the checkpoint's world model, conditioned as the trial says.
+
+    goal: "per_object" (x_goal of the condition: the object itself, an unseen object's similar_to)
+    or "one_goal" (one x_goal for every object); control: "ls_map" (u = Kp W dx) or "latent_units"
+    (Eq. 6 with only a signed axis permutation); see policies/latent_p.py.
+    """
     from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
 
     if context.artifact is None:
         raise CnvaeError("a latent-space method needs a checkpoint; pass --checkpoint")
     world_model = _world_model(str(context.artifact))
-    core = LatentPController(world_model, context.condition, ControllerSettings.kp, ControllerSettings.stop_tolerance)
+    core = LatentPController(world_model, context.condition, ControllerSettings.kp, ControllerSettings.stop_tolerance,
+                             control=control, goal=goal)
     return CNVAEPolicy(core)
+
+
+def auto_condition_factory(context: MethodContext) -> Policy:
+    """CNVAE latent P control with the condition inferred from each trial's first image, ignoring
+    the trial's hand-picked condition (policies/auto_condition.py)."""
+    return latent_p_factory(replace(context, condition="auto"))
+
+
+MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)"}
+# Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
+# The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
+# controls by the paper's Eq. (6) in latent units.
+LATENT_METHODS: dict[str, tuple[str, str, str]] = {
+    f"{model}{'.latent_units' if control == 'latent_units' else ''}{'.one_goal' if goal == 'one_goal' else ''}": (model, goal, control)
+    for control in ("ls_map", "latent_units") for goal in ("per_object", "one_goal") for model in MODEL_TITLES
+}
+
+
+def latent_method_title(name: str) -> str:
+    """Column title of a built-in latent method, e.g. "NewtonianVAE, one goal"."""
+    model, goal, control = LATENT_METHODS[name]
+    extras = [text for text, on in (("Eq. 6 latent units", control == "latent_units"), ("one goal", goal == "one_goal")) if on]
+    return ", ".join([MODEL_TITLES[model], *extras])
+
+
+def method_model(name: str) -> str | None:
+    """The model ("nvae" or "cnvae") whose checkpoint built-in method `name` runs; None if it needs none."""
+    return LATENT_METHODS[name][0] if name in LATENT_METHODS else None
 
 
 def _register_builtins() -> None:
     if "oracle" in _REGISTRY:
         return
     register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)")
-    register_method("nvae", latent_p_factory, needs_artifact=True, title="NewtonianVAE")
-    register_method("cnvae", latent_p_factory, needs_artifact=True, title="Conditional NewtonianVAE (Proposed)")
+    for name, (_, goal, control) in LATENT_METHODS.items():
+        register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
+                        title=latent_method_title(name))
+    register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
+                    title="Conditional NewtonianVAE, automatic condition")

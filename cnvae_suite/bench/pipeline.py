@@ -2,6 +2,14 @@
 
 Every stage skips what is already done (data set, finished checkpoints, finished trials), so a
 killed run resumes by rerunning the same command.
+
+Several training seeds (`train_seeds`): the same data set (collected with `seed`) and the same
+frozen trial manifest; NVAE and CNVAE are trained and run once per training seed. The models and
+trials of training seed == `seed` keep the single-seed paths (runs/<profile>/models/<model>,
+trials.jsonl), so a single-seed run resumes into a multi-seed one; the others live under
+runs/<profile>/models/seed<k>/<model> and trials_seed<k>.jsonl. The oracle learns nothing and
+runs once. Tables pool every seed's trials (counts, Wilson CI) and add the mean and spread over
+seeds; the sidecars hold the per-seed values.
 """
 from __future__ import annotations
 
@@ -30,13 +38,14 @@ class Profile:
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
 
 
-BUILTIN_METHODS = ("oracle", "nvae", "cnvae")  # run in this order
+# Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
+BUILTIN_METHODS = ("oracle", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal")  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
 )
-TABLE_METHODS = ("nvae", "cnvae", "oracle")  # the paper's column order, then the upper baseline
+TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "oracle")  # the paper's columns first
 
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
@@ -54,10 +63,14 @@ class BenchmarkOptions:
 
     profile: str = "quick"
     seed: int = 0
+    train_seeds: tuple[int, ...] = ()  # training seeds of NVAE/CNVAE (empty: `seed` alone, the single-seed run)
     workers: int | None = None
+    executor: str = "process"  # or "ray" (cnvae_suite.parallel): the same rows either way
+    ray_address: str | None = None  # a Ray cluster to join (else $RAY_ADDRESS, else a local Ray)
     runs_dir: str = "runs"
     results_dir: str | None = None  # default: results/ for the paper profile, runs/<profile>/results otherwise
     objects_file: tuple[str, ...] = ()
+    object_set: str | None = None  # a packaged object set (e.g. "paper_real"): its own runs/ and results/ folders
     ycb_root: str | None = None
     epochs: int | None = None
     progress: bool = True
@@ -78,44 +91,75 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     profile = get_profile(options.profile)
     if options.epochs is not None:
         profile = replace(profile, epochs=options.epochs)
+    if options.object_set is not None:
+        from cnvae_suite.objects.specs import object_set_file
+
+        options = replace(options, objects_file=(str(object_set_file(options.object_set)), *options.objects_file))
     catalog = load_object_specs(options.objects_file)
     known = tuple(profile.known or catalog.known)
     for name in known:
         catalog.get(name)
     unseen = tuple(n for n in catalog.unseen if catalog[n].similar_to in known)
     table1 = tuple(profile.table1_objects or catalog.table1)
-    run_dir = Path(options.runs_dir) / profile.name
-    results_dir = Path(options.results_dir or ("results" if profile.name == "paper" else run_dir / "results"))
+    run_name = profile.name if options.object_set is None else f"{profile.name}_{options.object_set}"
+    run_dir = Path(options.runs_dir) / run_name
+    default_results = Path("results") if profile.name == "paper" else run_dir / "results"
+    if options.object_set is not None and profile.name == "paper":
+        default_results = default_results / options.object_set
+    results_dir = Path(options.results_dir or default_results)
     timings: dict[str, float] = {}
     started = time.perf_counter()
 
     data_path = run_dir / "data.hdf5"
     guard_results(results_dir, RESULT_FILES, options.overwrite)
     timings["collect_s"] = _timed(lambda: _collect(data_path, known, profile, options))
-    models: dict[str, Path] = {}
+    seeds = training_seeds(options)
+    models_by_seed: dict[int, dict[str, Path]] = {}
     t0 = time.perf_counter()
-    for model_name in ("nvae", "cnvae"):
-        models[model_name] = _train(run_dir / "models" / model_name, data_path, model_name, (), profile, options)
-        models[f"{model_name}_table1"] = _train(
-            run_dir / "models" / f"{model_name}_table1", data_path, model_name, table1, profile, options
-        )
+    for seed in seeds:
+        models = models_by_seed[seed] = {}
+        for model_name in ("nvae", "cnvae"):
+            folder = model_folder(run_dir, seed, options)
+            models[model_name] = _train(folder / model_name, data_path, model_name, (), profile, options, seed=seed)
+            models[f"{model_name}_table1"] = _train(
+                folder / f"{model_name}_table1", data_path, model_name, table1, profile, options, seed=seed
+            )
+    models = models_by_seed[seeds[0]]
     timings["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    table1_df = _table1(models, data_path, table1, results_dir, options)
+    table1_df = _table1(models_by_seed, data_path, table1, results_dir, options)
     timings["table1_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     from cnvae_suite.data.dataset import load_dataset
 
     env_meta = load_dataset(data_path).env_meta
-    rows = _trials(run_dir, models, known, unseen, catalog, profile, options, env_meta)
+    rows = _trials(run_dir, models_by_seed, known, unseen, catalog, profile, options, env_meta)
     timings["trials_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _media(rows, models, results_dir, known, options, env_meta)
+    _media([r for r in rows if r.get("train_seed") in (None, seeds[0])], models, results_dir, known, options, env_meta)
     timings["media_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = _sidecar(options, profile, models, timings, known, unseen)
+    sidecar = _sidecar(options, profile, models_by_seed, timings, known, unseen)
     _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
     return sidecar
+
+
+def training_seeds(options: BenchmarkOptions) -> tuple[int, ...]:
+    """The run's training seeds: `train_seeds`, or the `seed` alone; CnvaeError on a repeated one."""
+    seeds = tuple(int(seed) for seed in options.train_seeds) or (options.seed,)
+    if len(set(seeds)) != len(seeds):
+        raise CnvaeError(f"--train-seeds lists a seed twice: {','.join(map(str, seeds))}")
+    return seeds
+
+
+def model_folder(run_dir: Path, seed: int, options: BenchmarkOptions) -> Path:
+    """Folder of the models of training seed `seed` (the single-seed path for seed == options.seed)."""
+    return run_dir / "models" if seed == options.seed else run_dir / "models" / f"seed{seed}"
+
+
+def trials_file(run_dir: Path, seed: int | None, options: BenchmarkOptions) -> Path:
+    """Trial rows of training seed `seed` (None: methods that learn nothing, i.e. the oracle)."""
+    return run_dir / "trials.jsonl" if seed in (None, options.seed) else run_dir / f"trials_seed{seed}.jsonl"
 
 
 def _timed(fn) -> float:
@@ -144,10 +188,13 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
         objects_file=tuple(options.objects_file),
         ycb_root=options.ycb_root,
     )
-    collect(data_path, config, progress=options.progress, workers=options.workers or default_workers())
+    collect(data_path, config, progress=options.progress, workers=options.workers or default_workers(),
+            executor=options.executor, ray_address=options.ray_address)
 
 
-def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options) -> Path:
+def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options, seed: int | None = None,
+           variant: str = "default", fields: dict | None = None) -> Path:
+    """Train (or resume, or skip when finished) one model; `variant` and `fields` set the TrainConfig."""
     from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
     from cnvae_suite.world_model.config import TrainConfig
     from cnvae_suite.world_model.training import train
@@ -163,22 +210,33 @@ def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile
         except CnvaeError:
             pass  # unfinished: resume below
     print(f"[train] {model} on {list(objects) or 'all objects'} -> {checkpoint}")
-    config = TrainConfig(model=model, seed=options.seed, epochs=epochs, objects=list(objects))
+    config = TrainConfig.for_variant(variant, model=model, seed=options.seed if seed is None else seed, epochs=epochs,
+                                     objects=list(objects), **(fields or {}))
     return train(config, data_path, out_dir, resume=checkpoint.exists(), progress=options.progress,
                  overrides={"epochs"})
 
 
-def _table1(models, data_path, table1, results_dir, options):
+def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, results_dir, options):
     from cnvae_suite.bench.fig3 import traversal_figures
-    from cnvae_suite.bench.table1 import correlation_table, write_correlation_table
+    from cnvae_suite.bench.table1 import correlation_table, seed_summary_rows, write_correlation_table
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.world_model.checkpoint import load_world_model
 
     dataset = load_dataset(data_path)
-    loaded = {name: load_world_model(path) for name, path in models.items()}
-    table = correlation_table(loaded, dataset, seed=options.seed)
-    write_correlation_table(table, results_dir)
-    traversal_figures({k: v for k, v in loaded.items() if k.endswith("_table1")}, results_dir)
+    seeds = list(models_by_seed)
+    if len(seeds) == 1:
+        loaded = {name: load_world_model(path) for name, path in models_by_seed[seeds[0]].items()}
+        table = correlation_table(loaded, dataset, seed=options.seed)
+    else:  # one row per model and training seed, then each model's mean over seeds
+        keys = [(name, seed) for name in models_by_seed[seeds[0]] for seed in seeds]
+        loaded = {f"{name}@seed{seed}": load_world_model(models_by_seed[seed][name]) for name, seed in keys}
+        table = correlation_table(loaded, dataset, seed=options.seed)
+        table["model"] = [name for name, _ in keys]
+        table.insert(1, "train_seed", [seed for _, seed in keys])
+        table = seed_summary_rows(table)
+    write_correlation_table(table, results_dir, paper=True)
+    first = {name: loaded[name if len(seeds) == 1 else f"{name}@seed{seeds[0]}"] for name in models_by_seed[seeds[0]]}
+    traversal_figures({k: v for k, v in first.items() if k.endswith("_table1")}, results_dir)
     print(table.to_string(index=False))
     return table
 
@@ -194,6 +252,7 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
     groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
     groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
     groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
+    groups = [group for group in groups if group[4] > 0]  # e.g. the ablation runs no grasping trials
     manifest, samplers = [], {}
     # The start distribution depends on the object (it must be fully in view), so draw per object.
     for group in groups:
@@ -211,30 +270,46 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
     return manifest
 
 
-def _trials(run_dir, models, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
-    from cnvae_suite.bench.harness import TrialStore, run_trials
-    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
+    """Every built-in method on the frozen manifest, once per training seed (the oracle once);
+    rows of the learned methods carry their `train_seed`."""
+    from cnvae_suite.bench.methods import method_model
 
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
-    store = TrialStore(run_dir / "trials.jsonl")
     rows: list[dict] = []
-    for method in BUILTIN_METHODS:
-        settings = TrialSettings(
-            method=method,
-            method_ref=method,
-            env_meta=env_meta,
-            checkpoint=None if method == "oracle" else str(models[method]),
-            max_steps=profile.max_steps,
-            objects_file=tuple(options.objects_file),
-            ycb_root=options.ycb_root,
-        )
-        print(f"[trials] {method}: {len(manifest)} trials")
-        rows += run_trials(method, manifest, run_trial, store, workers=options.workers,
-                           worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress)
+    runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
+    for method, seed in runs:
+        checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
+        label = "" if seed is None else f" (training seed {seed})"
+        rows += [row if seed is None else {**row, "train_seed": seed} for row in
+                 run_method_trials(method, checkpoint, manifest, trials_file(run_dir, seed, options), profile, options,
+                                   env_meta, label)]
     return rows
 
 
-def _sidecar(options, profile, models, timings, known, unseen) -> dict:
+def run_method_trials(method: str, checkpoint: Path | None, manifest: list, store_path: Path, profile: Profile, options,
+                      env_meta: dict, label: str = "") -> list[dict]:
+    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order."""
+    from cnvae_suite.bench.harness import TrialStore, run_trials
+    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+
+    store = TrialStore(store_path)
+    settings = TrialSettings(
+        method=method,
+        method_ref=method,
+        env_meta=env_meta,
+        checkpoint=None if checkpoint is None else str(checkpoint),
+        max_steps=profile.max_steps,
+        objects_file=tuple(options.objects_file),
+        ycb_root=options.ycb_root,
+    )
+    print(f"[trials] {method}{label}: {len(manifest)} trials")
+    return run_trials(method, manifest, run_trial, store, workers=options.workers,
+                      executor=options.executor, ray_address=options.ray_address,
+                      worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress)
+
+
+def _sidecar(options, profile, models_by_seed, timings, known, unseen) -> dict:
     from dataclasses import asdict
 
     from cnvae_suite.bench.provenance import run_metadata
@@ -242,8 +317,10 @@ def _sidecar(options, profile, models, timings, known, unseen) -> dict:
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
         "seed": options.seed,
+        "train_seeds": list(models_by_seed),
         "workers": options.workers,
-        "checkpoints": {k: str(v) for k, v in models.items()},
+        "checkpoints": {(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
+                        for seed, models in models_by_seed.items() for k, v in models.items()},
         "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
         "objects_known": list(known),
         "objects_unseen": list(unseen),
@@ -251,14 +328,20 @@ def _sidecar(options, profile, models, timings, known, unseen) -> dict:
 
 
 def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df) -> None:
-    from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
+    """Tables I-III's files: tighter thresholds, the spread over seeds and the paper's numbers beside ours;
+    per-seed values in every sidecar."""
+    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, seed_summary, write_table
     from cnvae_suite.io_utils import write_json_atomic
 
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
-    table2 = positioning_table(positioning, TABLE_METHODS, display, list(known))
-    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS)
+    table2 = positioning_table(positioning, TABLE_METHODS, display, list(known), thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS,
+                            thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+    columns = [c for c in ("model", "train_seed", "abs_corr_x", "abs_corr_y", "abs_corr_x_seed_std", "abs_corr_y_seed_std") if c in table1_df]
+    sidecar = {**sidecar, "per_seed": seed_summary(rows, TABLE_METHODS),
+               "table1_per_seed": table1_df[columns].astype(object).where(table1_df[columns].notna(), None).to_dict("records")}
     write_table(table2, results_dir, "table2_positioning", sidecar)
     write_table(table3, results_dir, "table3_grasping", sidecar)
     write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)

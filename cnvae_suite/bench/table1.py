@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench import paper_numbers
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_text_atomic
 from cnvae_suite.world_model.metrics import bootstrap_correlation, matched_correlation
@@ -102,29 +103,83 @@ def correlation_table(
     return table
 
 
+def seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
+    """`table` (with a `train_seed` column) plus one "mean" row per model trained with several seeds:
+    the mean of |r| per axis over the seeds and its sample std (`abs_corr_<axis>_seed_std`)."""
+    if "train_seed" not in table:
+        return table
+    summaries = []
+    for model, group in table.groupby("model", sort=False):
+        if len(group) < 2:
+            continue
+        row = {key: group[key].iloc[0] for key in ("model", "condition_size", "objects", "episodes", "frames", "split")}
+        row["train_seed"] = f"mean of {len(group)}"
+        for axis in TRUE_AXES:
+            if f"abs_corr_{axis}" in group:
+                row[f"abs_corr_{axis}"] = float(group[f"abs_corr_{axis}"].mean())
+                row[f"abs_corr_{axis}_seed_std"] = float(group[f"abs_corr_{axis}"].std(ddof=1))
+        summaries.append(row)
+    out = pd.concat([table, pd.DataFrame(summaries)], ignore_index=True) if summaries else table.copy()
+    out.attrs = dict(table.attrs)
+    return out
+
+
+def paper_rows() -> pd.DataFrame:
+    """The paper's Table I (simulation, two objects) as rows of our table: |r| per axis, no intervals."""
+    rows = []
+    for model, (x, y) in paper_numbers.TABLE1_ABS_CORR.items():
+        rows.append({"model": paper_numbers.PAPER_TITLES[model], "objects": len(paper_numbers.TABLE1_OBJECTS),
+                     "split": "paper (simulation: " + ", ".join(paper_numbers.TABLE1_OBJECTS) + ")",
+                     "abs_corr_x": x, "abs_corr_y": y})
+    return pd.DataFrame(rows)
+
+
+def _interval_cell(row: pd.Series, prefix: str, axis: str) -> str:
+    """"v [low, high]"; a seed summary "mean ± std (k seeds)"; a bare value where no interval exists."""
+    value = row.get(f"{prefix}_{axis}")
+    if value is None or pd.isna(value):
+        return "-"
+    spread = row.get(f"{prefix}_{axis}_seed_std")
+    if spread is not None and not pd.isna(spread):
+        return f"{value:.3f} ± {spread:.3f} ({row['train_seed']} seeds)"
+    low, high = row.get(f"{prefix}_{axis}_low"), row.get(f"{prefix}_{axis}_high")
+    if low is None or pd.isna(low):
+        return f"{value:.3f}"
+    return f"{value:.3f} [{low:.3f}, {high:.3f}]"
+
+
 def correlation_markdown(table: pd.DataFrame) -> str:
     """Table I in the paper's layout (X, Y), signed and absolute, with the CI in brackets."""
     confidence = int(round(100 * table.attrs.get("confidence", 0.95)))
     view = pd.DataFrame({"Model": table["model"]})
+    if "train_seed" in table:
+        view["Training seed"] = ["" if pd.isna(v) else str(v) for v in table["train_seed"]]
     for axis in TRUE_AXES:
         if f"corr_{axis}" not in table:
             continue
         # "|X|" would break the Markdown table's columns
         for prefix, label in (("corr", axis.upper()), ("abs_corr", f"abs {axis.upper()}")):
-            view[label] = [
-                f"{r[f'{prefix}_{axis}']:.3f} [{r[f'{prefix}_{axis}_low']:.3f}, {r[f'{prefix}_{axis}_high']:.3f}]"
-                for _, r in table.iterrows()
-            ]
-    view["Episodes"] = [f"{r['episodes']} ({r['split']})" for _, r in table.iterrows()]
+            view[label] = [_interval_cell(r, prefix, axis) for _, r in table.iterrows()]
+    view["Episodes"] = [r["split"] if pd.isna(r.get("episodes")) else f"{int(r['episodes'])} ({r['split']})"
+                        for _, r in table.iterrows()]
     note = (
         f"\n\nPearson r between the encoder-mean latent and the true object position per axis, latent axes "
         f"matched to true axes by maximum |r|; [{confidence}% bootstrap CI over episodes].\n"
     )
+    if "train_seed" in table:
+        note += "Rows \"mean of k\": mean ± sample std of |r| over k training seeds (each seed's CI in its own row).\n"
+    if table["model"].isin(paper_numbers.PAPER_TITLES.values()).any():
+        note += "Paper rows: the published Table I (single run, no interval reported).\n"
     return view.to_markdown(index=False) + note
 
 
-def write_correlation_table(table: pd.DataFrame, out_dir: str | os.PathLike, stem: str = "table1_correlation") -> tuple[Path, Path]:
-    """Write Table I as `stem`.csv and `stem`.md in `out_dir`, atomically."""
+def write_correlation_table(table: pd.DataFrame, out_dir: str | os.PathLike, stem: str = "table1_correlation",
+                            paper: bool = False) -> tuple[Path, Path]:
+    """Write Table I as `stem`.csv and `stem`.md in `out_dir`, atomically; `paper` appends the paper's rows."""
+    if paper:
+        attrs = dict(table.attrs)
+        table = pd.concat([table, paper_rows()], ignore_index=True)
+        table.attrs = attrs
     out_dir = Path(out_dir)
     csv_path, md_path = out_dir / f"{stem}.csv", out_dir / f"{stem}.md"
     write_text_atomic(csv_path, table.to_csv(index=False))

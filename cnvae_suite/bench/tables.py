@@ -3,7 +3,11 @@
 Input rows are those of `trials.run_trials` / `TrialStore.rows()`: each has at least method,
 trial_id, task, object_name, object_set, condition, success (bool) and final_error_m (metres).
 Cells are strings laid out as in the paper ("50/50", "1.30 ± 0.00"); Wilson 95% intervals of the
-success rates follow the paper's columns.
+success rates follow the paper's columns. Optional columns follow those, so the paper's columns keep
+their names and places: success at tighter thresholds (`thresholds_mm`; Table III: positioned
+before the grasp), the mean and spread over training seeds (rows with a `train_seed` field, when a
+method has several; counts and CIs then pool every seed's trials), and the paper's own numbers
+(`paper=True`, from bench/paper_numbers.py).
 """
 from __future__ import annotations
 
@@ -17,20 +21,25 @@ from typing import Any, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench import paper_numbers
+from cnvae_suite.bench.methods import LATENT_METHODS, latent_method_title
 from cnvae_suite.bench.provenance import utc_now
 from cnvae_suite.bench.stats import wilson_interval
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
 
 DEFAULT_METHOD_TITLES = {
-    "nvae": "NewtonianVAE",
-    "cnvae": "Conditional NewtonianVAE (Proposed)",
+    **{name: latent_method_title(name) for name in LATENT_METHODS},
     "oracle": "Oracle (true state)",
 }
 REQUIRED_ROW_FIELDS = ("method", "trial_id", "task", "object_name", "object_set", "condition", "success", "final_error_m")
 SUCCESSES = "Successes"
 ERROR_MM = "Error (x10^-3 m)"
 CI95 = "Success 95% CI"
+SEED_SPREAD = "Success over seeds"
+SEED_ERROR = "Error over seeds (x10^-3 m)"
+# Tighter success thresholds beside the paper's 70 mm: the methods differ at 3-48 mm (docs/findings.md).
+TIGHT_THRESHOLDS_MM = (5.0, 10.0, 20.0)
 
 Rows = Iterable[Mapping[str, Any]]
 Cell = list[Mapping[str, Any]]
@@ -42,11 +51,16 @@ def positioning_table(
     display_names: Mapping[str, str],
     object_order: Sequence[str],
     method_titles: Mapping[str, str] | None = None,
+    *,
+    thresholds_mm: Sequence[float] = (),
+    paper: bool = False,
 ) -> pd.DataFrame:
     """Table II: one row per object, then "Total".
 
     Per method, "<title>: Successes" ("#/50") and "<title>: Error (x10^-3 m)" (mean ± std in mm over
-    successful trials, population std, "-" without successes); then "<title>: Success 95% CI".
+    successful trials, population std, "-" without successes); then "<title>: Success 95% CI"; then
+    the optional columns of the module docstring ("<title>: Successes < 5 mm", "<title>: Success over
+    seeds", "Paper NewtonianVAE: Successes", ...).
     """
     rows = _valid(rows)
     titles = _titles(methods, method_titles)
@@ -64,9 +78,14 @@ def positioning_table(
         total[f"{titles[method]}: {SUCCESSES}"] = _count(pooled)
         total[f"{titles[method]}: {ERROR_MM}"] = _error_mm(pooled)
     table.append(total)
-    for line, names in zip(table, [[n] for n in object_order] + [list(object_order)]):
+    groups = [[n] for n in object_order] + [list(object_order)]
+    for line, names in zip(table, groups):
         for method in methods:
             line[f"{titles[method]}: {CI95}"] = _ci([r for n in names for r in cells[method, n]])
+    _add_optional_columns(table, groups, cells, methods, titles, thresholds_mm, "Successes")
+    if paper:
+        for line in table:
+            line.update(_paper_positioning(line["Object"]))
     return pd.DataFrame(table)
 
 
@@ -78,6 +97,9 @@ def grasping_table(
     methods: Sequence[str] = ("nvae", "cnvae", "oracle"),
     methods_on_unseen: Sequence[str] | None = None,
     method_titles: Mapping[str, str] | None = None,
+    *,
+    thresholds_mm: Sequence[float] = (),
+    paper: bool = False,
 ) -> pd.DataFrame:
     """Table III: known objects, "Known total", unseen objects, "Unseen total", "Total".
 
@@ -86,6 +108,8 @@ def grasping_table(
     Object if cnvae is not shown), then "<title>: Success 95% CI" per method.
     methods_on_unseen: the methods run on unseen objects (default: all). The paper ran NewtonianVAE
     on known objects only; its unseen cells are then "-" and its Total counts the known trials.
+    After those, the optional columns of the module docstring ("<title>: Positioned < 5 mm": the
+    positioning error before the grasp; "Paper ...": the paper's real-robot numbers).
     """
     rows = _valid(rows)
     titles = _titles(methods, method_titles)
@@ -117,14 +141,20 @@ def grasping_table(
     if object_order_unseen:
         table.append(line("Unseen total", object_order_unseen, total=True) | {"Condition": ""})
     table.append(line("Total", [*object_order_known, *object_order_unseen], total=True) | {"Condition": ""})
-    for out, names in zip(table, _row_objects(object_order_known, object_order_unseen)):
+    groups = _row_objects(object_order_known, object_order_unseen)
+    for out, names in zip(table, groups):
         for method in methods:
             group = [r for n in names for r in cells.get((method, n), [])]
             out[f"{titles[method]}: {CI95}"] = _ci(group) if group else "-"
+    extra = _add_optional_columns(table, groups, cells, methods, titles, thresholds_mm, "Positioned")
+    if paper:
+        for out in table:
+            out.update(_paper_grasping(out["Object"]))
+        extra += list(_paper_grasping(""))
 
     columns = ["Object", *[f"{titles[m]}: {SUCCESSES}" for m in methods], *[f"{titles[m]}: {CI95}" for m in methods]]
     columns.insert(1 + (list(methods).index("cnvae") if "cnvae" in methods else 0), "Condition")
-    return pd.DataFrame(table, columns=columns)
+    return pd.DataFrame(table, columns=columns + extra)
 
 
 def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar: Mapping[str, Any]) -> dict[str, Path]:
@@ -157,9 +187,9 @@ def _valid(rows: Rows) -> list[Mapping[str, Any]]:
         if missing:
             raise CnvaeError(f"trial row {row.get('trial_id', '?')!r} lacks the fields {missing}; tables need {list(REQUIRED_ROW_FIELDS)}")
         key = (row["method"], row["trial_id"])
-        if key in seen:
+        if (*key, row.get("train_seed")) in seen:
             raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} appears twice in the rows; each trial counts once")
-        seen.add(key)
+        seen.add((*key, row.get("train_seed")))
         if not isinstance(row["success"], (bool, np.bool_)):
             raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} has success={row['success']!r}; expected true or false")
         error_m = row["final_error_m"]
@@ -203,6 +233,10 @@ def _cells(
                     f"methods ran different {task} trials of {name!r}: {methods[0]!r} has {len(reference)}, "
                     f"{method!r} has {len(ids)} ({len(ids ^ reference)} differ); finish or rerun the unfinished method"
                 )
+            for seed, seed_rows in _by_seed(cells[method, name]).items():
+                if len(seed_rows) != len(ids):
+                    raise CnvaeError(f"training seed {seed} of {method!r} ran {len(seed_rows)} of the {len(ids)} {task} "
+                                     f"trials of {name!r}; finish or rerun that seed")
     return dict(cells)
 
 
@@ -219,6 +253,120 @@ def _row_objects(known: Sequence[str], unseen: Sequence[str]) -> list[list[str]]
     if unseen:
         groups.append(list(unseen))
     return groups + [[*known, *unseen]]
+
+
+# ----------------------------------------------------------------------------------------------
+# Optional columns: tighter thresholds, spread over training seeds, the paper's numbers
+
+
+def _by_seed(rows: Cell) -> dict[Any, Cell]:
+    """Rows grouped by their `train_seed` (None for rows without one), in first-seen order."""
+    groups: dict[Any, Cell] = {}
+    for row in rows:
+        groups.setdefault(row.get("train_seed"), []).append(row)
+    return groups
+
+
+def _add_optional_columns(table: list[dict[str, str]], groups: Sequence[Sequence[str]], cells: Mapping[tuple[str, str], Cell],
+                          methods: Sequence[str], titles: Mapping[str, str], thresholds_mm: Sequence[float], word: str) -> list[str]:
+    """Add the threshold and seed-spread columns to each line (line i covers objects groups[i]); return their names."""
+    seeded = [m for m in methods if any(len(_by_seed(rows)) > 1 for (method, _), rows in cells.items() if method == m)]
+    names: list[str] = []
+    for line, objects in zip(table, groups):
+        for method in methods:
+            group = [r for n in objects for r in cells.get((method, n), [])]
+            for threshold in thresholds_mm:
+                column = f"{titles[method]}: {word} < {threshold:g} mm"
+                line[column] = _count_below(group, threshold) if group else "-"
+                names.append(column)
+            if method in seeded:
+                for column, value in ((SEED_SPREAD, _seed_spread(group)), (SEED_ERROR, _seed_error(group))):
+                    line[f"{titles[method]}: {column}"] = value if group else "-"
+                    names.append(f"{titles[method]}: {column}")
+    return list(dict.fromkeys(names))
+
+
+def _below(rows: Cell, threshold_mm: float) -> int:
+    return sum(_finite(r["final_error_m"]) and 1000.0 * float(r["final_error_m"]) < threshold_mm for r in rows)
+
+
+def _finite(value: Any) -> bool:
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
+
+
+def _count_below(rows: Cell, threshold_mm: float) -> str:
+    return f"{_below(rows, threshold_mm)}/{len(rows)}"
+
+
+def _seed_spread(rows: Cell) -> str:
+    """Success rate over training seeds: "mean ± sample std% (k seeds)"."""
+    rates = [100.0 * sum(bool(r["success"]) for r in group) / len(group) for group in _by_seed(rows).values()]
+    spread = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
+    return f"{np.mean(rates):.1f} ± {spread:.1f}% ({len(rates)} seeds)"
+
+
+def _seed_error(rows: Cell) -> str:
+    """Mean error over successes per training seed, then "mean ± sample std (k seeds)" over the seeds
+    with a success (mm)."""
+    means = [1000.0 * np.mean([float(r["final_error_m"]) for r in group if r["success"]])
+             for group in _by_seed(rows).values() if any(r["success"] for r in group)]
+    if not means:
+        return "-"
+    spread = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
+    return f"{np.mean(means):.2f} ± {spread:.2f} ({len(means)} seed{'s' if len(means) > 1 else ''})"
+
+
+def seed_summary(rows: Rows, methods: Sequence[str], thresholds_mm: Sequence[float] = TIGHT_THRESHOLDS_MM) -> dict[str, Any]:
+    """Per method and training seed, per task: trials, successes, success rate, mean error (mm) and
+    counts below each threshold; for the JSON sidecars (keys are strings: JSON has no int keys)."""
+    summary: dict[str, Any] = {}
+    for method in methods:
+        for task in ("positioning", "grasping"):
+            own = [r for r in rows if r["method"] == method and r["task"] == task]
+            for seed, group in _by_seed(own).items():
+                errors = [1000.0 * float(r["final_error_m"]) for r in group if r["success"]]
+                summary.setdefault(method, {}).setdefault(task, {})[str(seed)] = {
+                    "trials": len(group),
+                    "successes": sum(bool(r["success"]) for r in group),
+                    "success_rate": sum(bool(r["success"]) for r in group) / len(group),
+                    "mean_error_mm": float(np.mean(errors)) if errors else None,
+                    **{f"below_{t:g}_mm": _below(group, t) for t in thresholds_mm},
+                }
+    return summary
+
+
+def _paper_count(cell: paper_numbers.PaperCell | None, with_percent: bool = False) -> str:
+    if cell is None:
+        return "-"
+    text = f"{cell.successes}/{cell.trials}"
+    return text + f" ({100 * cell.successes / cell.trials:.1f}%)" if with_percent else text
+
+
+def _paper_error(cell: paper_numbers.PaperCell | None) -> str:
+    if cell is None or cell.error_mm is None:
+        return "-"
+    return f"{cell.error_mm:.2f} ± {cell.error_std_mm:.2f}"
+
+
+def _paper_positioning(label: str) -> dict[str, str]:
+    """The paper's Table II cells (simulation) for one of our rows."""
+    out = {}
+    for model, title in paper_numbers.PAPER_TITLES.items():
+        cell = paper_numbers.table2_cell(label, model)
+        out[f"{title}: {SUCCESSES}"] = _paper_count(cell)
+        out[f"{title}: {ERROR_MM}"] = _paper_error(cell)
+    return out
+
+
+def _paper_grasping(label: str) -> dict[str, str]:
+    """The paper's Table III cells (real robot) for one of our rows."""
+    total = label in paper_numbers.TABLE3_TOTALS
+    nvae, cnvae = (paper_numbers.PAPER_TITLES[m] for m in ("nvae", "cnvae"))
+    return {
+        f"{nvae}: {SUCCESSES}": _paper_count(paper_numbers.table3_cell(label, "nvae"), total),
+        "Paper Condition": paper_numbers.table3_condition(label) or ("" if total else "-"),
+        f"{cnvae}: {SUCCESSES}": _paper_count(paper_numbers.table3_cell(label, "cnvae"), total),
+    }
 
 
 # ----------------------------------------------------------------------------------------------

@@ -31,9 +31,13 @@ class TrialSettings:
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None
     torch_threads: int = 1
+    perturbation: dict | None = None  # {"factor", "level", "seed"} for every trial (envs.perturbations); None: none
 
 
 _CACHE: dict[str, Any] = {}
+# Envs kept per worker (each holds about 90 MB): the least recently used one is closed beyond this.
+MAX_CACHED_ENVS = 8
+_UNSET: Any = object()
 
 
 def init_worker(settings: dict) -> None:
@@ -70,24 +74,33 @@ def check_checkpoint_env(checkpoint: str | None, env_meta: dict) -> None:
         check_same_rendering(stored.get("env_meta"), env_meta, f"checkpoint {checkpoint}")
 
 
-def _env(task: str, object_name: str):
+def _env(task: str, object_name: str, perturbation: dict | None = None):
+    """The worker's env for this task and object, switched to ``perturbation`` (built if none suits)."""
     from cnvae_suite.envs.factory import make_env
+    from cnvae_suite.envs.perturbations import model_key, set_perturbation
 
     settings: TrialSettings = _CACHE["settings"]
-    key = (task, object_name)
-    if key not in _CACHE["envs"]:
-        uses_camera = _CACHE["method"].uses_camera
-        _CACHE["envs"][key] = make_env(
-            settings.env_meta,
-            env_name="PreGraspGrasping" if task == "grasping" else "PreGraspPositioning",
-            object=object_name,
-            objects_file=list(settings.objects_file) or None,
-            ycb_root=settings.ycb_root,
-            use_camera_obs=uses_camera,
-            has_offscreen_renderer=uses_camera,
-            ignore_done=True,
-        )
-    return _CACHE["envs"][key]
+    envs: dict = _CACHE["envs"]
+    key = (task, object_name, model_key(perturbation))
+    if key in envs:
+        envs[key] = env = envs.pop(key)  # most recently used last
+        set_perturbation(env, perturbation)
+        return env
+    while len(envs) >= MAX_CACHED_ENVS:
+        envs.pop(next(iter(envs))).close()
+    uses_camera = _CACHE["method"].uses_camera
+    envs[key] = make_env(
+        settings.env_meta,
+        env_name="PreGraspGrasping" if task == "grasping" else "PreGraspPositioning",
+        object=object_name,
+        objects_file=list(settings.objects_file) or None,
+        ycb_root=settings.ycb_root,
+        use_camera_obs=uses_camera,
+        has_offscreen_renderer=uses_camera,
+        ignore_done=True,
+        perturbation=perturbation,
+    )
+    return envs[key]
 
 
 def run_positioning(env, policy, max_steps: int, start_offset_xy_m) -> tuple[dict, list[float]]:
@@ -110,10 +123,13 @@ def run_positioning(env, policy, max_steps: int, start_offset_xy_m) -> tuple[dic
     }, errors_m
 
 
-def run_trial(spec: TrialSpec) -> dict:
-    """Run one trial; the returned dict becomes one row of the results file."""
+def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
+    """Run one trial; the returned dict becomes one row of the results file.
+
+    ``perturbation`` replaces the settings' one for this trial (the stress runs pass one per trial).
+    """
     settings: TrialSettings = _CACHE["settings"]
-    env = _env(spec.task, spec.object_name)
+    env = _env(spec.task, spec.object_name, settings.perturbation if perturbation is _UNSET else perturbation)
     env.rng = np.random.default_rng(spec.seed)
     context = MethodContext(object_name=spec.object_name, condition=spec.condition,
                             artifact=settings.checkpoint, max_step_m=env.controller.max_step_m)

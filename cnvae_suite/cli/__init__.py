@@ -14,6 +14,8 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.train_cmd",
     "cnvae_suite.cli.evaluate_cmd",
     "cnvae_suite.cli.benchmark_cmd",
+    "cnvae_suite.cli.ablation_cmd",
+    "cnvae_suite.cli.stress_cmd",
 )
 
 

@@ -14,13 +14,23 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--profile", default="quick", help="quick (a smoke run of a few minutes) or paper (the paper's sizes)")
     parser.add_argument("--seed", type=int, default=0, help="seed of collection, training and trial manifest (default 0)")
+    parser.add_argument("--train-seeds", type=_seed_list, default=(), metavar="K,K,...",
+                        help="train NVAE/CNVAE once per seed and run the same trials with each; tables report the mean "
+                        "and spread over seeds (default: --seed alone; seed --seed keeps the single-seed paths)")
     parser.add_argument("--workers", type=int, default=None, help="trial processes (default: the number of cores)")
     parser.add_argument("--runs-dir", default="runs", help="data sets, checkpoints and trial files (default runs/)")
     parser.add_argument("--results-dir", default=None,
                         help="tables and pictures (default results/ for paper, runs/<profile>/results otherwise)")
     parser.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
+    parser.add_argument("--object-set", default=None,
+                        help="a packaged object set instead of the Table II objects: paper_real (the paper's Table III "
+                        "objects, primitive proxies where YCB_sim has no mesh); runs go to runs/<profile>_<set>/")
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--executor", choices=("process", "ray"), default="process",
+                        help="what runs the workers: spawned processes (default) or Ray; the results do not depend on it")
+    parser.add_argument("--ray-address", default=None,
+                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
     parser.add_argument("--overwrite", action="store_true", help="replace result files that cnvae-suite did not write")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -37,11 +47,24 @@ def run(args: argparse.Namespace) -> int:
     _ensure_assets(args.ycb_root)
     sidecar = run_benchmark(BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,
-        results_dir=args.results_dir, objects_file=tuple(args.objects_file), ycb_root=args.ycb_root,
-        epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
+        results_dir=args.results_dir, objects_file=tuple(args.objects_file), object_set=args.object_set, ycb_root=args.ycb_root,
+        train_seeds=args.train_seeds,
+        epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, executor=args.executor,
+        ray_address=args.ray_address, command=["cnvae-suite", *sys.argv[1:]],
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0
+
+
+def _seed_list(value: str) -> tuple[int, ...]:
+    """"0,1,2" -> (0, 1, 2)."""
+    try:
+        seeds = tuple(int(part) for part in value.split(",") if part.strip())
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers such as 0,1,2, got {value!r}") from None
+    if not seeds or len(set(seeds)) != len(seeds):
+        raise argparse.ArgumentTypeError(f"expected distinct comma-separated seeds such as 0,1,2, got {value!r}")
+    return seeds
 
 
 def _ensure_assets(ycb_root: str | None) -> None:

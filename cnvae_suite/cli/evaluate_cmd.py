@@ -6,7 +6,7 @@ from pathlib import Path
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `evaluate correlation` and `evaluate traversal`."""
+    """Add `evaluate correlation`, `evaluate traversal`, `evaluate auto-condition` and `evaluate trials`."""
     parser = subparsers.add_parser("evaluate", help="Table I and Fig. 3 of the paper from checkpoints")
     commands = parser.add_subparsers(dest="evaluation", metavar="EVALUATION", required=True)
 
@@ -38,6 +38,19 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     traversal.add_argument("--overwrite", action="store_true", help="replace output files that cnvae-suite did not write")
     traversal.set_defaults(func=traversal_handler)
 
+    auto = commands.add_parser(
+        "auto-condition",
+        help="the condition inferred from the image: confusion on held-out images, unseen objects vs similar_to",
+        description="Pick each held-out image's condition by reconstruction likelihood (the default of "
+        "\"condition\": \"auto\") and by a feature classifier; writes OUT/auto_condition.{csv,md,json}.",
+    )
+    auto.add_argument("--checkpoint", required=True, type=Path, help="a CNVAE checkpoint")
+    auto.add_argument("--data", required=True, type=Path, help="the data set it was trained on (its held-out episodes are scored)")
+    auto.add_argument("--unseen-data", default=None, type=Path, help="a data set of unseen objects (`cnvae-suite collect --objects unseen`)")
+    auto.add_argument("--out", default=Path("results"), type=Path, help="results folder (default: results)")
+    auto.add_argument("--overwrite", action="store_true", help="replace output files that cnvae-suite did not write")
+    auto.set_defaults(func=auto_condition_handler)
+
     trials = commands.add_parser(
         "trials",
         help="Tables II/III: run any registered method (yours too) on a frozen trial manifest",
@@ -56,6 +69,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     trials.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
     trials.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     trials.add_argument("--no-progress", action="store_true", help="no progress bars")
+    trials.add_argument("--executor", choices=("process", "ray"), default="process",
+                        help="what runs the workers: spawned processes (default) or Ray; the results do not depend on it")
+    trials.add_argument("--ray-address", default=None,
+                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
     trials.add_argument("--overwrite", action="store_true", help="replace table files that cnvae-suite did not write")
     trials.set_defaults(func=trials_handler)
 
@@ -110,6 +127,30 @@ def traversal_handler(args: argparse.Namespace) -> int:
     return 0
 
 
+def auto_condition_handler(args: argparse.Namespace) -> int:
+    """Write results/auto_condition.{csv,md,json} and print the summary."""
+    import sys
+
+    from cnvae_suite.bench.auto_condition import RESULT_STEM, auto_condition_report, write_auto_condition
+    from cnvae_suite.bench.provenance import run_metadata
+    from cnvae_suite.data.dataset import load_dataset
+    from cnvae_suite.io_utils import guard_results, write_json_atomic
+    from cnvae_suite.world_model.checkpoint import load_world_model
+
+    guard_results(args.out, [f"{RESULT_STEM}.{ext}" for ext in ("csv", "md", "json")], args.overwrite)
+    world_model = load_world_model(args.checkpoint)
+    unseen = load_dataset(args.unseen_data) if args.unseen_data else None
+    report = auto_condition_report(world_model, load_dataset(args.data), unseen)
+    csv_path, md_path = write_auto_condition(report, world_model, args.out)
+    write_json_atomic(Path(args.out) / f"{RESULT_STEM}.json", run_metadata(["cnvae-suite", *sys.argv[1:]], {
+        "checkpoint": str(args.checkpoint), "data": str(args.data),
+        "unseen_data": str(args.unseen_data) if args.unseen_data else None, "epoch": world_model.epoch,
+        "summary": report["summary"].to_dict(orient="records")}))
+    print(report["summary"].to_string(index=False))
+    print(f"wrote {csv_path} and {md_path}")
+    return 0
+
+
 def trials_handler(args: argparse.Namespace) -> int:
     """Run a method on a manifest and write Tables II/III."""
     import sys
@@ -124,7 +165,7 @@ def trials_handler(args: argparse.Namespace) -> int:
         manifest=args.manifest, method=args.method, name=args.name, checkpoint=args.checkpoint,
         trials_file=args.trials_file, results_dir=args.results_dir, workers=args.workers, max_steps=args.max_steps,
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, progress=not args.no_progress,
-        command=["cnvae-suite", *sys.argv[1:]], overwrite=args.overwrite,
+        command=["cnvae-suite", *sys.argv[1:]], overwrite=args.overwrite, executor=args.executor, ray_address=args.ray_address,
     ))
     for path in paths.values():
         print(f"wrote {path}")

@@ -10,6 +10,7 @@ from cnvae_suite.world_model.config import (  # torch-free: --help stays fast
     MODELS,
     PRECISIONS,
     TRANSITIONS,
+    VARIANTS,
     TrainConfig,
 )
 
@@ -31,7 +32,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description=(
             "Train a world model on a random-walk data set. Writes OUT/checkpoint.pt (replaced after every "
             "epoch), OUT/log.csv and OUT/config.json. Every config field is an option; unset ones keep "
-            "their default, or with --resume the stored run's value."
+            "their default (or the --variant preset's value), or with --resume the stored run's value. "
+            "--variant paper trains the paper's Eq. (1)-(4) as written (docs/paper_variant.md)."
         ),
     )
     parser.add_argument("--data", required=True, type=Path, help="HDF5 data set written by `cnvae-suite collect`")
@@ -49,6 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             kwargs["choices"] = PRECISIONS
         elif f.name == "transition":
             kwargs["choices"] = TRANSITIONS
+        elif f.name == "variant":
+            kwargs["choices"] = tuple(VARIANTS)
         elif f.name == "objects":
             kwargs.update(type=_object_list, metavar="A,B")
         else:
@@ -63,9 +67,12 @@ def handler(args: argparse.Namespace) -> int:
 
     names = {f.name for f in dataclasses.fields(TrainConfig)}
     given = {name: getattr(args, name) for name in names if hasattr(args, name)}
-    config = TrainConfig(**given)
+    variant = given.pop("variant", "default")
+    config = TrainConfig.for_variant(variant, **given)
+    # A preset's fields count as set by the user: --resume checks them against the stored run.
+    overrides = set(given) | set(VARIANTS[variant]) | ({"variant"} if hasattr(args, "variant") else set())
     if not args.data.exists():
         raise CnvaeError(f"data set {args.data} does not exist; create it with `cnvae-suite collect`")
-    path = train(config, args.data, args.out, resume=args.resume, progress=not args.quiet, overrides=set(given))
+    path = train(config, args.data, args.out, resume=args.resume, progress=not args.quiet, overrides=overrides)
     print(path)
     return 0

@@ -47,6 +47,8 @@ class PlanarXYController(CompositeController):
         # While holding, a policy step keeps the current targets: scripted phases (the grasp)
         # move the targets themselves, whatever controller runs underneath.
         self.holding = False
+        # Whether set_goal refreshes robosuite's part controller state (see measured_pos_world).
+        self.refresh_part_state = True
 
     # --- configuration -------------------------------------------------------------------------
     def _validate_composite_controller_specific_config(self) -> None:
@@ -109,15 +111,37 @@ class PlanarXYController(CompositeController):
         if self.target_pos_world is None:
             self._latch_current_pose()
         if not self.holding:  # scripted phases keep the targets they set
-            controller = self.part_controllers[self.arm]
-            controller.update(force=True)
             step_xy = np.clip(np.asarray(all_action, dtype=float)[:2], -1.0, 1.0) * self.max_step_m
-            self.target_pos_world[:2] = np.asarray(controller.ref_pos)[:2] + step_xy
+            self.target_pos_world[:2] = self.measured_pos_world()[:2] + step_xy
         self._push_goals()
 
+    def measured_pos_world(self) -> np.ndarray:
+        """World position (m) of the arm controller's reference site (the grip site).
+
+        With ``refresh_part_state`` (the default) robosuite's part controller is updated first
+        (``update(force=True)``: an mj_forward, Jacobians, mass matrix), which robosuite's own
+        run_controller relies on in the substep that follows. envs.fast_osc.RobotControl reads
+        MuJoCo directly and turns it off: set_goal runs after mj_step1 (or mj_forward), so the site
+        pose is already current and the value is the same.
+        """
+        controller = self.part_controllers[self.arm]
+        if self.refresh_part_state:
+            controller.update(force=True)
+            return np.array(controller.ref_pos)
+        if getattr(self, "_site_sim", None) is not self.sim:
+            self._site_id, self._site_sim = self.sim.model.site_name2id(controller.ref_name), self.sim
+        return np.array(self.sim.data.site_xpos[self._site_id])
+
     def _push_goals(self) -> None:
-        rotvec = Rotation.from_matrix(self.target_ori_world).as_rotvec()
-        self.part_controllers[self.arm].set_goal(np.concatenate([self.target_pos_world, rotvec]))
+        self.part_controllers[self.arm].set_goal(np.concatenate([self.target_pos_world, self._target_rotvec()]))
         for part_name, gripper in self.grippers.items():
             if part_name in self.part_controllers:
                 self.part_controllers[part_name].set_goal(gripper.format_action(np.array([self.gripper_command])))
+
+    def _target_rotvec(self) -> np.ndarray:
+        """The latched orientation as a rotation vector (rad), converted once per latched matrix
+        (scipy's from_matrix costs 40-100 us, and the orientation stays latched for an episode)."""
+        key = self.target_ori_world.tobytes()
+        if getattr(self, "_rotvec_key", None) != key:
+            self._rotvec_key, self._rotvec = key, Rotation.from_matrix(self.target_ori_world).as_rotvec()
+        return self._rotvec

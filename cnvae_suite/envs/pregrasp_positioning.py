@@ -15,6 +15,7 @@ from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 from robosuite.utils.observables import Observable, sensor
 
+from cnvae_suite.envs.fast_osc import RobotControl, robot_unsupported_reason
 from cnvae_suite.envs.kinematics import solve_site_pose, straight_down_rotation
 from cnvae_suite.envs.planar_xy import PlanarXYController
 from cnvae_suite.envs.task_context import TaskContext
@@ -76,6 +77,9 @@ class PreGraspPositioning(ManipulationEnv):
             error 0.85 mm at 1, 0.59 mm at 2, 0.39 mm at 4; a render costs 3.7, 4.4 and 5.1 ms.
         use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
         seed: seeds the start positions (``env.rng``).
+        perturbation: a stress-test perturbation ``{"factor": name, "level": 0-4, "seed": int}``
+            (envs.perturbations: lighting, table, camera, image, object pose and appearance,
+            distractor, dynamics, action); None or level 0: none. Not a recorded keyword.
         The remaining arguments are robosuite's (camera_names, camera_heights, horizon, ...).
     """
 
@@ -117,8 +121,12 @@ class PreGraspPositioning(ManipulationEnv):
         renderer_config: dict | None = None,
         seed: int | None = None,
         initialization_noise=None,
+        perturbation: dict | None = None,
     ) -> None:
+        from cnvae_suite.envs.perturbations import Perturber
         from cnvae_suite.objects.specs import load_object_specs
+
+        self.perturber = Perturber(perturbation, type(self).__name__)  # validates; _load_model needs it
 
         robot_names = [robots] if isinstance(robots, str) else list(robots)
         if robot_names != ["UR5e"]:
@@ -226,6 +234,7 @@ class PreGraspPositioning(ManipulationEnv):
             mujoco_robots=[robot.robot_model],
             mujoco_objects=[self.object_model],
         )
+        self.perturber.edit_model(self)  # a distractor object or a table texture, for those factors only
         configure_fast_rendering(self.model)
         option = self.model.root.find("option")
         option.set("timestep", f"{self.model_timestep_s:g}")
@@ -269,7 +278,7 @@ class PreGraspPositioning(ManipulationEnv):
                 for col in range(factor):
                     blocks += image[row::factor, col::factor]
             image = ((blocks + factor * factor // 2) // (factor * factor)).astype(np.uint8)
-        return np.ascontiguousarray(image)
+        return np.ascontiguousarray(self.perturber.on_image(image))
 
     @contextmanager
     def _hidden_group_off(self) -> Iterator[None]:
@@ -341,10 +350,14 @@ class PreGraspPositioning(ManipulationEnv):
 
     def _post_action(self, action):
         mujoco.mj_kinematics(self.sim.model._model, self.sim.data._data)
-        super()._update_observables(force=True)
+        self._sample_observables()
         reward, done, info = super()._post_action(action)
         info.update(self.task_info())
         return reward, done, info
+
+    def _sample_observables(self) -> None:
+        """Sample every observable once, at the end of the control step (the image: one render)."""
+        super()._update_observables(force=True)
 
     # --- state queries ------------------------------------------------------------------------------
     def grip_site_pos(self) -> np.ndarray:
@@ -432,6 +445,10 @@ class PreGraspPositioning(ManipulationEnv):
             offset = self.sample_start_offset(self.rng)
         self.start_offset_xy_m = np.asarray(offset, float).copy()
         self.place_object(self.home_pos_world[:2] + self.start_offset_xy_m)
+        self.perturber.on_reset(self)
+
+    def _pre_action(self, action, policy_step=False):
+        self._control_robot(self.perturber.on_action(action, policy_step), policy_step)
 
     def _go_home(self) -> None:
         """Put the arm at the home pose and latch it as the controller's target."""
@@ -503,11 +520,47 @@ class PreGraspPositioning(ManipulationEnv):
             policy_step = True
             for _ in range(int(round(self.control_timestep / self.model_timestep))):
                 self.sim.step1() if self.lite_physics else self.sim.forward()
-                self.robots[0].control(zero, policy_step=policy_step)
+                self._control_robot(zero, policy_step=policy_step)
                 self.sim.step2() if self.lite_physics else self.sim.step()
                 policy_step = False
             self.cur_time += self.control_timestep
         self.sim.forward()
+
+    # --- per-substep robot control -------------------------------------------------------------------
+    # robosuite's Robot.control at each of the 20 substeps of a step cost 10.8 ms of a 16.7 ms step
+    # (cProfile, shared/docs/findings.md); envs.fast_osc.RobotControl computes the same torques
+    # (measured: within 6e-14 N m) in numpy and MuJoCo's mju_* routines. False: robosuite's path.
+    fast_control = True
+
+    def _control_robot(self, action, policy_step: bool = False) -> None:
+        """Robot control for one physics substep (after mj_step1): robosuite's, or its fast equivalent."""
+        control = self._robot_control(policy_step)
+        if control is None:
+            super()._pre_action(action, policy_step)
+            return
+        if policy_step:
+            if len(action) != self.action_dim:
+                raise CnvaeError(f"action has {len(action)} values; this env takes {self.action_dim}")
+            self.controller.set_goal(action)
+            control.take_goals()
+        control.apply()
+
+    def _robot_control(self, policy_step: bool) -> RobotControl | None:
+        """The fast control of the current robot and sim (rebuilt when a reset made new ones), or
+        None where robosuite's path runs (fast_control off, or a controller it does not cover)."""
+        control = getattr(self, "_fast_robot_control", None)
+        if not policy_step:
+            return control
+        if not self.fast_control:
+            control = None
+            if hasattr(self.controller, "refresh_part_state"):
+                self.controller.refresh_part_state = True  # robosuite's run_controller reads it
+        else:
+            model, data, robot = self.sim.model._model, self.sim.data._data, self.robots[0]
+            if control is None or not control.drives(model, data, robot):
+                control = RobotControl(model, data, robot) if robot_unsupported_reason(robot) is None else None
+        self._fast_robot_control = control
+        return control
 
 
 def normalised_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:

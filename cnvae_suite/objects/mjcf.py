@@ -36,7 +36,8 @@ COLLISION_FRICTION = (1.2, 0.005, 0.0001)  # sliding, torsional, rolling; slidin
 COLLISION_CONDIM = 4  # adds torsional friction, so a pinched object does not spin between the pads
 MATERIAL_SPECULAR = 0.05  # matte: no highlights, and reflectance 0 means no reflection pass
 FREE_JOINT_DAMPING = "0.0005"
-SEAM_SEGMENTS = 40  # capsules along a ball's seam curve
+SEAM_SEGMENTS = 32  # straight pieces along a ball's seam curve
+SEAM_THICKNESS_M = 0.001  # a seam band stands half of this proud of the ball
 SEAM_LOBE = 0.28  # b of the seam curve (a = 1 - b): larger b, deeper lobes (a tennis ball is about 0.25-0.3)
 
 
@@ -148,7 +149,7 @@ def _cache_key(spec: ObjectSpec, sources: dict[str, Path]) -> str:
     files = {key: [str(path), path.stat().st_size, path.stat().st_mtime_ns] for key, path in sources.items()}
     settings = [BUILDER_VERSION, TEXTURE_SIZE_PX, MATERIAL_SPECULAR, COLLISION_FRICTION, COLLISION_CONDIM]
     if spec.kind == "composite":  # only composites depend on these (other kinds keep their cache keys)
-        settings += [SEAM_SEGMENTS, SEAM_LOBE]
+        settings += [SEAM_SEGMENTS, SEAM_LOBE, SEAM_THICKNESS_M]
     payload = json.dumps([*settings, fields, files], sort_keys=True)
     return hashlib.sha256(payload.encode()).hexdigest()[:16]
 
@@ -493,6 +494,8 @@ def _volume(geom: _Geom) -> float:
 
 # ---- composites: parts with their own colours, balls with a seam
 
+_VISUAL = {"group": "1", "contype": "0", "conaffinity": "0", "mass": "0"}
+
 
 def _geom_quat(geom: _Geom) -> str:
     """MuJoCo quat (w x y z) of a geom's orientation."""
@@ -516,8 +519,8 @@ def _composite_xml(spec: ObjectSpec, geoms: list[_Geom], geometry: ObjectGeometr
     for index, (geom, part) in enumerate(zip(geoms, spec.parts)):
         placement = {"type": geom.shape, "size": _fmt(geom.size_m), "pos": _fmt(geom.pos_m), "quat": _geom_quat(geom)}
         if part.collides:  # the mass is split by volume, so the centre of mass sits where the material is
-            ET.SubElement(body, "geom", name=f"collision{index}", mass=_fmt(spec.mass_kg * _volume(geom) / total_volume),
-                          **placement, **contact)
+            mass = spec.mass_kg * _volume(geom) / total_volume
+            ET.SubElement(body, "geom", name=f"collision{index}", mass=_fmt(mass), **placement, **contact)
         if part.visible:
             ET.SubElement(body, "geom", name=f"visual{index}", material=_material(asset, f"material{index}", part.rgba),
                           **placement, **_VISUAL)
@@ -529,9 +532,6 @@ def _composite_xml(spec: ObjectSpec, geoms: list[_Geom], geometry: ObjectGeometr
     return ET.tostring(root, encoding="unicode") + "\n"
 
 
-_VISUAL = {"group": "1", "contype": "0", "conaffinity": "0", "mass": "0"}
-
-
 def _material(asset: ET.Element, name: str, rgba) -> str:
     """Add a matte material of colour `rgba`; returns its name."""
     ET.SubElement(asset, "material", name=name, rgba=_fmt(rgba), specular=_fmt(MATERIAL_SPECULAR),
@@ -539,7 +539,7 @@ def _material(asset: ET.Element, name: str, rgba) -> str:
     return name
 
 
-def seam_curve(n_points: int, lobe: float = SEAM_LOBE) -> np.ndarray:
+def _seam_curve(n_points: int, lobe: float = SEAM_LOBE) -> np.ndarray:
     """(n, 3) points on the unit sphere along the closed curve that splits a tennis ball or baseball cover.
 
     x = a cos t + b cos 3t, y = a sin t - b sin 3t, z = 2 sqrt(ab) sin 2t with a + b = 1 has |p| = 1.
@@ -551,14 +551,20 @@ def seam_curve(n_points: int, lobe: float = SEAM_LOBE) -> np.ndarray:
 
 
 def _add_seam(body: ET.Element, material: str, sphere: _Geom, width_m: float, prefix: str) -> None:
-    """A band of visual capsules along the seam curve on the sphere's surface, turned with the sphere."""
-    points = seam_curve(SEAM_SEGMENTS) * sphere.size_m[0] @ sphere.rotation.T + sphere.pos_m
+    """A band along the seam curve on the sphere's surface, turned with the sphere: thin boxes tangent
+    to the surface, half sunk into it. Boxes have 12 triangles; a chain of capsules (about 900 each)
+    made the ball's eye-in-hand render about 1.5 times as slow as a plain proxy's."""
+    radius, centre = sphere.size_m[0], sphere.pos_m
+    points = _seam_curve(SEAM_SEGMENTS) @ sphere.rotation.T  # on the unit sphere
     for index, (start, end) in enumerate(zip(points, np.roll(points, -1, axis=0))):
-        chord = end - start
+        normal = (start + end) / np.linalg.norm(start + end)
+        along = (end - start) - np.dot(end - start, normal) * normal
+        along /= np.linalg.norm(along)
         quat = np.zeros(4)
-        mujoco.mju_quatZ2Vec(quat, chord / np.linalg.norm(chord))
-        ET.SubElement(body, "geom", name=f"{prefix}{index}", type="capsule", material=material,
-                      size=_fmt([width_m / 2, np.linalg.norm(chord) / 2]), pos=_fmt((start + end) / 2),
+        mujoco.mju_mat2Quat(quat, np.column_stack([along, np.cross(normal, along), normal]).flatten())
+        half_length = 0.55 * radius * np.linalg.norm(end - start)  # 10 % overlap closes the joints
+        ET.SubElement(body, "geom", name=f"{prefix}{index}", type="box", material=material,
+                      size=_fmt([half_length, width_m / 2, SEAM_THICKNESS_M / 2]), pos=_fmt(centre + radius * normal),
                       quat=_fmt(quat), **_VISUAL)
 
 

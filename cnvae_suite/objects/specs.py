@@ -68,16 +68,19 @@ class ObjectPart:
 
     @property
     def collides(self) -> bool:
+        """Whether the part has a collision geom (and so a share of the mass)."""
         return self.role in ("solid", "collision")
 
     @property
     def visible(self) -> bool:
+        """Whether the part has a visual geom."""
         return self.role in ("solid", "visual")
 
 
 @dataclass(frozen=True)
 class ObjectSpec:
-    """One object variant. Lengths in metres, angles in radians; see tasks/objects.toml for fields."""
+    """One object variant. Lengths in metres, angles in radians; see tasks/objects.toml for fields
+    (and tasks/paper_real.toml for kind = "composite")."""
 
     name: str
     display_name: str
@@ -449,7 +452,8 @@ def _parse_part(entry: _Entry, index: int, item: Any, default_rgba: Vec4) -> Obj
     """One [[parts]] table; its rgba defaults to the entry's."""
     field = f"parts[{index}]"
     if not isinstance(item, dict):
-        raise entry.fail(field, f"must be a table like {{ shape = \"box\", size_m = [..], pos_m = [..] }}, got {item!r}")
+        example = '{ shape = "box", size_m = [..], pos_m = [..] }'
+        raise entry.fail(field, f"must be a table like {example}, got {item!r}")
     sub = _Entry(entry.name, item, entry.path, field_prefix=f"{field}.")
     unknown = sorted(set(item) - _PART_FIELDS)
     if unknown:

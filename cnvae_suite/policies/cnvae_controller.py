@@ -60,7 +60,8 @@ class CNVAEController(PlanarXYController):
         height, width = self.world_model.image_size
         self._render = lambda: context.render_eye_in_hand(height, width)
         condition = self._condition_override or context.condition
-        self.core = LatentPController(self.world_model, condition, self.settings.kp, self.settings.stop_tolerance)
+        self.core = LatentPController(self.world_model, condition, self.settings.kp, self.settings.stop_tolerance,
+                                      control=self.settings.control, goal=self.settings.goal)
 
     def step_info(self) -> dict[str, Any]:
         """latent, goal_latent, u and stopped of the last policy step."""

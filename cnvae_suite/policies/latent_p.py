@@ -10,9 +10,20 @@ W (action x latent) is the least-squares map from latent displacement to gripper
 action units) stored in the checkpoint: the ELBO fixes neither the latent axes' order nor their
 signs, so no hand-set flips. PLANAR_XY sends the gripper ``action * max_step_m`` from where it is,
 so with kp = 1 each step aims at the estimated goal (at most one max_step_m away, direction kept).
+
+Two controls (``ControllerSettings.control``):
+- ``"ls_map"`` (default): u = Kp W (x_goal - x), W the full least-squares map above (order, signs,
+  scale and mixing of the latent axes);
+- ``"latent_units"``: the paper's Eq. (6), u = Kp P (x_goal - x) in latent units, where P is only
+  the signed permutation nearest to W (see :func:`axis_alignment`).
+Two goal protocols (``ControllerSettings.goal``, world_model.checkpoint.GOAL_PROTOCOLS):
+``"per_object"`` (the condition's own start-frame goal) and ``"one_goal"`` (one goal for all objects).
+Condition ``"auto"``: the CNVAE picks the condition from the trial's first image
+(policies/auto_condition.py; :meth:`LatentPController.reset` starts a trial).
 """
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,6 +32,31 @@ import numpy as np
 
 from cnvae_suite.envs.planar_xy import scale_into_action_box
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.policies.auto_condition import AUTO_CONDITION, infer_condition, require_conditional
+from cnvae_suite.world_model.checkpoint import GOAL_PROTOCOLS
+
+CONTROLS = ("ls_map", "latent_units")
+
+
+def axis_alignment(latent_to_action: np.ndarray) -> np.ndarray:
+    """P (action x latent): the signed permutation nearest to W, for Eq. (6) in latent units.
+
+    The paper's u = Kp (x_goal - x) presumes latent axis i moves action axis i with a positive sign;
+    the ELBO fixes neither (the first author flipped an axis by hand). P keeps only what a person
+    could set by looking: which latent axis drives each action axis, the one with the largest |W_ij|
+    over all one-to-one assignments, and the sign of that W_ij. It carries no scale and no mixing,
+    so Kp acts in latent units as in the paper; W itself is fitted from the training data (fit.py).
+    """
+    w = np.asarray(latent_to_action, dtype=float)
+    n_action, n_latent = w.shape
+    if n_latent < n_action:
+        raise CnvaeError(f"latent_units control needs at least as many latent axes ({n_latent}) as action axes ({n_action})")
+    best = max(itertools.permutations(range(n_latent), n_action),
+               key=lambda axes: sum(abs(w[i, j]) for i, j in enumerate(axes)))
+    alignment = np.zeros_like(w)
+    for i, j in enumerate(best):
+        alignment[i, j] = 1.0 if w[i, j] >= 0 else -1.0
+    return alignment
 
 
 @dataclass
@@ -30,7 +66,9 @@ class ControllerSettings:
     checkpoint: str
     kp: float = 1.0  # proportional gain on W (x_goal - x); 1 aims at the estimated goal each step
     stop_tolerance: float = 0.025  # stop when |u| (action units; x max_step_m = metres) falls below this
-    condition: str | None = None  # None: the task's object (an unseen object's similar_to)
+    condition: str | None = None  # None: the task's object (an unseen object's similar_to) | "auto": from the first image
+    control: str = "ls_map"  # ls_map: u = kp W dx | latent_units: Eq. (6), u = kp P dx (axis_alignment)
+    goal: str = "per_object"  # per_object: the condition's own goal | one_goal: one goal for every object
 
     @classmethod
     def from_dict(cls, raw: dict[str, Any]) -> "ControllerSettings":
@@ -45,31 +83,70 @@ class ControllerSettings:
             raise CnvaeError(f"CNVAE kp={settings.kp} must be > 0")
         if not settings.stop_tolerance >= 0:
             raise CnvaeError(f"CNVAE stop_tolerance={settings.stop_tolerance} must be >= 0")
+        _check_choice("control", settings.control, CONTROLS)
+        _check_choice("goal", settings.goal, GOAL_PROTOCOLS)
         return settings
 
 
-class LatentPController:
-    """Proportional control in the learned latent space for one condition."""
+def _check_choice(what: str, value: str, allowed: tuple[str, ...]) -> None:
+    if value not in allowed:
+        raise CnvaeError(f"CNVAE {what}={value!r} must be one of {', '.join(allowed)}")
 
-    def __init__(self, world_model, condition: str, kp: float, stop_tolerance: float) -> None:
+
+class LatentPController:
+    """Proportional control in the learned latent space for one condition (a known object, or "auto")."""
+
+    def __init__(self, world_model, condition: str, kp: float, stop_tolerance: float, *,
+                 control: str = "ls_map", goal: str = "per_object") -> None:
+        _check_choice("control", control, CONTROLS)
+        _check_choice("goal", goal, GOAL_PROTOCOLS)
         self.world_model = world_model
         self.kp = float(kp)
         self.stop_tolerance = float(stop_tolerance)
+        self.control, self.goal = control, goal
+        w = np.asarray(world_model.latent_to_action)
+        self.gain_matrix = w if control == "ls_map" else axis_alignment(w)  # action x latent, times kp
         self.condition = condition
         self.set_condition(condition)
 
     def set_condition(self, condition: str) -> None:
-        """Use this known object's condition (and its goal latent)."""
-        self.goal_latent = np.asarray(self.world_model.goal_latent(condition), dtype=float)
+        """Use this known object's condition (and its goal latent under the goal protocol), or "auto"."""
+        self.auto = condition == AUTO_CONDITION
+        self.condition_scores: dict[str, float] | None = None
+        if self.auto:
+            require_conditional(self.world_model)
+            self.condition, self.goal_latent = None, None
+            return
+        self.goal_latent = np.asarray(self.world_model.goal_latent(condition, self.goal), dtype=float)
         self.condition = condition
+
+    def reset(self) -> None:
+        """Start a trial: with condition "auto", pick the condition again from the next image.
+
+        Picked once per trial, not every step: the object does not change during a trial, and
+        re-picking while the view changes can flip between similar objects and so move the goal
+        latent under the controller (cnvae_suite/bench/auto_condition.py measures the flip rate).
+        """
+        if self.auto:
+            self.condition, self.goal_latent, self.condition_scores = None, None, None
+
+    def _pick_condition(self, image_uint8: np.ndarray) -> None:
+        name, self.condition_scores = infer_condition(self.world_model, image_uint8)
+        self.goal_latent = np.asarray(self.world_model.goal_latent(name, self.goal), dtype=float)
+        self.condition = name
 
     def act(self, image_uint8: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
         """One control step: action in [-1, 1]^2 and what it was computed from."""
+        if self.auto and self.condition is None:
+            self._pick_condition(image_uint8)
         latent = self.world_model.encode_mean(image_uint8[None], [self.condition])[0]
-        u = self.kp * (np.asarray(self.world_model.latent_to_action) @ (self.goal_latent - latent))
+        u = self.kp * (self.gain_matrix @ (self.goal_latent - latent))
         stopped = bool(np.linalg.norm(u) < self.stop_tolerance)
         action = np.zeros_like(u) if stopped else scale_into_action_box(u)
-        return action, {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped}
+        info = {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped, "condition": self.condition}
+        if self.auto:
+            info["condition_scores"] = dict(self.condition_scores)  # nats per known condition, lowest picked
+        return action, info
 
 
 def load_checked_world_model(checkpoint: str | Path):
@@ -95,6 +172,7 @@ class CNVAEPolicy:
 
     def reset(self) -> None:
         self.last_info = {}
+        self.core.reset()
 
     def __call__(self, obs: dict) -> np.ndarray:
         from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image

@@ -25,6 +25,11 @@ if TYPE_CHECKING:
 CHECKPOINT_NAME = "checkpoint.pt"
 CHECKPOINT_FORMAT = "cnvae-suite-checkpoint"
 CHECKPOINT_VERSION = 1
+# Where x_goal comes from (WorldModel.goal_latent): "per_object", the encoding of that object's own
+# start frames (an unseen object: its condition's); "one_goal", one goal for every object, the mean
+# over the training objects of their start-frame encodings (docs/findings.md: per-object goals hand
+# the NewtonianVAE the object's identity).
+GOAL_PROTOCOLS = ("per_object", "one_goal")
 
 
 def read_checkpoint(path: str | os.PathLike) -> dict:
@@ -90,6 +95,11 @@ class WorldModel:
         fit = checkpoint.get("fit") or {}
         self.fitted = bool(fit)
         self.goal_latents: dict[str, np.ndarray] = {k: np.asarray(v, dtype=np.float32) for k, v in fit.get("goal_latents", {}).items()}
+        # Checkpoints from before one_goal was stored: the same equal-weight mean of the goals.
+        one_goal = fit.get("one_goal_latent")
+        if one_goal is None and self.goal_latents:
+            one_goal = np.mean(list(self.goal_latents.values()), axis=0)
+        self.one_goal_latent: np.ndarray | None = None if one_goal is None else np.asarray(one_goal, dtype=np.float32)
         self.latent_to_action: np.ndarray | None = np.asarray(fit["latent_to_action"], dtype=np.float32) if fit else None
         self.latent_range: np.ndarray | None = np.asarray(fit["latent_range"], dtype=np.float32) if fit else None
         self.background: np.ndarray | None = fit["background"].numpy() if fit else None
@@ -134,10 +144,15 @@ class WorldModel:
             return torch.zeros(count, 0)
         return one_hot_conditions(np.array([self.object_names.index(n) for n in object_names]), self.object_names, self.object_names, self.condition_size)
 
-    def goal_latent(self, object_name: str) -> np.ndarray:
-        """x_goal (latent,) of the target view of `object_name`."""
+    def goal_latent(self, object_name: str, protocol: str = "per_object") -> np.ndarray:
+        """x_goal (latent,) of the target view of `object_name` under goal `protocol` (GOAL_PROTOCOLS)."""
         self._require_fit()
-        return self.goal_latents[self._check_object(object_name)].copy()
+        name = self._check_object(object_name)
+        if protocol == "per_object":
+            return self.goal_latents[name].copy()
+        if protocol == "one_goal":
+            return self.one_goal_latent.copy()
+        raise CnvaeError(f"goal protocol must be one of {', '.join(GOAL_PROTOCOLS)}, got {protocol!r}")
 
     def _require_fit(self) -> None:
         if not self.fitted:

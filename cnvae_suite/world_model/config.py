@@ -4,6 +4,8 @@ Defaults (measured with benchmarks/train_throughput.py on a 2-core CPU; see its 
 cnvae_suite/world_model/model.py): Adam at lr 1e-3 (3e-4, the paper's, needs 2-3x the epochs),
 batch 8 sequences, 40 epochs, the damped transition with dt = 1, a N(0, 0.3^2) prior on x_0, bf16
 autocast where the CPU has native bf16 (1.5x the fp32 speed, same learning curve).
+`TrainConfig.for_variant("paper")` is the paper's Eq. (1)-(4) as written (docs/paper_variant.md:
+the author's A = B = 0, C_u = I transition, no x_0 prior, the full-resolution decoder, the plain ELBO).
 On a machine shared with other jobs, set num_threads=1: two OpenMP threads competing with another
 process ran 20x slower than one thread here (51 vs 770 transitions/s).
 """
@@ -23,7 +25,21 @@ if TYPE_CHECKING:
 
 MODELS = ("cnvae", "nvae")
 PRECISIONS = ("auto", "fp32", "bf16")
-TRANSITIONS = ("fixed", "damped", "learned")  # the forms cnvae_suite.world_model.model implements
+TRANSITIONS = ("fixed", "damped", "learned", "acceleration")  # the forms cnvae_suite.world_model.model implements
+
+# Named presets: the fields each fixes (docs/paper_variant.md explains "paper" line by line against
+# the paper's Eq. 1-6). "default" fixes nothing: every field keeps its default above.
+VARIANTS: dict[str, dict[str, Any]] = {
+    "default": {},
+    "paper": {
+        "transition": "acceleration",  # Eq. (3) as the author's code ran it: A = B = 0, C_u = I
+        "initial_prior_std": 0.0,  # Eq. (4) alone: no prior on x_0
+        "decoder_downsample": 1,  # Eq. (2): the reference broadcast decoder at full resolution
+        "kl_weight": 1.0,  # Eq. (4) as written: the plain ELBO, no KL weight ...
+        "kl_weight_start": 1.0,
+        "kl_anneal_epochs": 0,  # ... and no annealing
+    },
+}
 
 
 def _help(text: str, **kwargs: Any) -> Any:
@@ -57,6 +73,14 @@ class TrainConfig:
     precision: str = _help("auto (bf16 autocast where the CPU has native bf16) | fp32 | bf16", default="auto")
     num_threads: int = _help("torch CPU threads (0 = torch's default)", default=0)
     eval_every: int = _help("log held-out |correlation| every this many epochs (0 = never)", default=1)
+    variant: str = _help(f"named preset the run started from: {' | '.join(VARIANTS)} (paper = Eq. 1-6 as written)", default="default")
+
+    @classmethod
+    def for_variant(cls, variant: str, **fields: Any) -> "TrainConfig":
+        """The config of preset `variant`, with `fields` set on top (a field the preset fixes must agree)."""
+        if variant not in VARIANTS:
+            raise CnvaeError(f"variant must be one of {', '.join(VARIANTS)}, got {variant!r}")
+        return cls(**{**VARIANTS[variant], **fields, "variant": variant})
 
     def validate(self) -> None:
         """CnvaeError naming the first bad field."""
@@ -77,6 +101,12 @@ class TrainConfig:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise CnvaeError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
+        if self.variant not in VARIANTS:
+            raise CnvaeError(f"variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}")
+        for name, value in VARIANTS[self.variant].items():
+            if getattr(self, name) != value:
+                raise CnvaeError(f"variant {self.variant!r} fixes {name} = {value!r}, got {getattr(self, name)!r}; "
+                                 "drop the option or the variant")
 
     def kl_weight_at(self, epoch: int) -> float:
         """KL weight during `epoch` (0-based)."""

@@ -1,7 +1,10 @@
 """What the controller needs, fitted after training from the training episodes.
 
 - `goal_latents[object]`: the mean encoding of the t = 0 frames of that object's training episodes
-  (all walks start from the target view); for the NewtonianVAE encoded without a condition;
+  (all walks start from the target view); for the NewtonianVAE encoded without a condition
+  (the "per_object" goal protocol);
+- `one_goal_latent`: the mean of those per-object goals, each object weighted equally (the
+  "one_goal" protocol: one goal for every object, known or unseen; bench/methods.py);
 - `latent_to_action` W (action x latent): the action that moves the gripper by a latent
   displacement, u ~ W dx, by least squares over every frame of the training episodes
   (dx = x_t - x_0 of encoder means, u = (eef_t - eef_0) / max_step_m, the achieved gripper
@@ -128,6 +131,7 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
     for name in object_names:
         own = dataset.object_ids[index] == dataset.object_id(name)
         goal_latents[name] = latents[own, 0].mean(0).tolist()
+    one_goal = np.mean([goal_latents[name] for name in object_names], axis=0)
     w, r2 = fit_latent_to_action(latents, dataset.eef_xy[index], dataset.max_step_m)
     flat = latents.reshape(-1, latents.shape[-1])
     latent_range = np.stack([np.percentile(flat, 1, axis=0), np.percentile(flat, 99, axis=0)], axis=1)
@@ -138,6 +142,7 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
     model.train(was_training)
     return {
         "goal_latents": goal_latents,
+        "one_goal_latent": one_goal.tolist(),
         "latent_to_action": w.tolist(),
         "latent_range": latent_range.tolist(),
         "background": torch.from_numpy(background),

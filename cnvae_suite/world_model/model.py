@@ -27,6 +27,10 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   0.006 u_t + 0.76 v_t (R^2 0.99) while u_t alone explains R^2 0.44 of it.
   "learned": [A, log(-B), log C_u] = diag f(x_t, v_t, u_t), f a small MLP (original NewtonianVAE);
   a latent larger than the action first maps u_t through a learned linear layer.
+  "acceleration": the first author's conditional experiments, A = 0, B = 0, C_u = I:
+  v_{t+1} = v_t + dt u_t, x_{t+1} = x_t + dt v_{t+1}, i.e. u_t is an acceleration (the paper's
+  Eq. (3) as its code ran it; docs/paper_variant.md). Note "fixed" is NOT that form: it is B = -1/dt,
+  C_u = 1/dt, which makes u_t the displacement per step.
   Measured (held-out min-axis |corr|, 30 epochs, with the x_0 prior below): simulated data damped
   0.983, fixed 0.961; without the prior damped 0.927, fixed 0.905, learned 0.861. Synthetic data
   (persistence 0 by construction): damped and fixed both reach 0.99 in 5 epochs and 0.996; learned
@@ -60,7 +64,7 @@ from torch.nn import functional as F
 
 from cnvae_suite.errors import CnvaeError
 
-TRANSITIONS = ("fixed", "damped", "learned")
+TRANSITIONS = ("fixed", "damped", "learned", "acceleration")
 ENCODER_CHANNELS = (32, 64, 128, 256)
 
 
@@ -198,6 +202,8 @@ class NewtonianTransition(nn.Module):
         """Mean and std of x_{t+1}, any leading batch shape."""
         if self.form == "fixed":
             v_next = u_t  # v_t + dt (-v_t / dt + u_t / dt)
+        elif self.form == "acceleration":
+            v_next = v_t + self.dt * u_t  # A = B = 0, C_u = I
         elif self.form == "damped":
             v_next = self.persistence * v_t + u_t  # v_t + dt (B v_t + u_t / dt)
         else:

@@ -1,0 +1,213 @@
+"""How well the condition is inferred from the image (issue 11): `cnvae-suite evaluate auto-condition`.
+
+Two scorers pick a known condition per image (policies/auto_condition.py):
+- ``likelihood`` (the default, what ``"condition": "auto"`` runs): the condition under which the
+  CNVAE reconstructs the image best;
+- ``feature_classifier``: logistic regression on the encoder's conv features, fitted here on the
+  checkpoint's training episodes (a post-hoc head; nothing is stored in the checkpoint).
+Both are scored on every frame of the checkpoint's held-out episodes (the object anywhere in the
+walk, not only the target view), giving a confusion matrix, the accuracy per object and per start
+offset band, and the step flip rate: the share of consecutive frames of one walk whose pick
+differs, i.e. how often re-picking every step would change the condition (and move the goal).
+With an unseen-object data set, each unseen object's picks are counted against its ``similar_to``.
+
+Measured (held-out frames, 1 thread; likelihood vs feature classifier):
+- 10 YCB objects (`collect` defaults: 30 x 15 per object, seed 0; CNVAE 40 epochs): 97.8 % vs
+  98.0 % of 450 frames; 93.3 % vs 83.3 % of the 30 frames >= 70 mm out, where trials start
+  (71-119 mm in the quick manifest); step flips 0.7 % vs 1.4 %; the majority pick of an unseen
+  object (10 walks each) is its similar_to for 2 of 5 objects vs 1 of 5. The likelihood's one
+  weak pair: tomato soup can read as tuna fish can (10 of 45 frames).
+- quick profile (3 objects, 20 epochs): 94.4 % vs 86.7 % of 90 frames (>= 70 mm: 83.3 % vs 63.3 %).
+- the synthetic test model (2 objects): 100 % vs 96.7 %.
+- adding KL(q || N(0, s^2)) to the likelihood did not help (10 objects, 15 epochs: 83.6 / 90.0 /
+  89.8 % for s = 0.3 / 1 / 3 against 90.2 % without), so the default scores reconstruction only.
+So the likelihood is the default: as good overall, better where trials start, steadier, and it
+needs nothing beyond the checkpoint.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+import pandas as pd
+
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import write_text_atomic
+from cnvae_suite.policies.auto_condition import (
+    condition_scores,
+    encoder_features,
+    fit_feature_classifier,
+    require_conditional,
+)
+
+if TYPE_CHECKING:
+    from cnvae_suite.data.dataset import SequenceDataset
+    from cnvae_suite.world_model.checkpoint import WorldModel
+
+SCORERS = ("likelihood", "feature_classifier")
+DEFAULT_SCORER = "likelihood"
+# Offset bands (mm, object from the target view) for accuracy by distance; trials start 70-120 mm out.
+OFFSET_BANDS_MM = ((0.0, 35.0), (35.0, 70.0), (70.0, float("inf")))
+RESULT_STEM = "auto_condition"
+
+
+@dataclass
+class Picks:
+    """Per-frame picks (episodes, T) as indices into the model's object_names, with the walk's offsets."""
+
+    episode_objects: list[str]  # (episodes,) the object each episode shows
+    picks: dict[str, np.ndarray]  # scorer -> (episodes, T) int
+    offsets_mm: np.ndarray  # (episodes, T) distance of the object from the target view, mm
+
+
+def _flat(images: np.ndarray) -> np.ndarray:
+    return images.reshape(-1, *images.shape[2:])
+
+
+def training_classifier(world_model: "WorldModel", dataset: "SequenceDataset"):
+    """The feature classifier fitted on every frame of the checkpoint's training episodes."""
+    index = dataset.episode_indices(world_model.train_keys)
+    names = world_model.object_names
+    labels = np.repeat([names.index(dataset.object_names[dataset.object_ids[i]]) for i in index], dataset.steps)
+    return fit_feature_classifier(encoder_features(world_model, _flat(dataset.images[index])), labels, names)
+
+
+def pick_conditions(world_model: "WorldModel", dataset: "SequenceDataset", index: np.ndarray, classifier) -> Picks:
+    """Picks of both scorers for every frame of episodes `index` of `dataset`."""
+    images = dataset.images[index]
+    shape = images.shape[:2]
+    flat = _flat(images)
+    picks = {
+        "likelihood": condition_scores(world_model, flat).argmin(1).reshape(shape),
+        "feature_classifier": classifier.scores(encoder_features(world_model, flat)).argmin(1).reshape(shape),
+    }
+    objects = [dataset.object_names[dataset.object_ids[i]] for i in index]
+    offsets = np.linalg.norm(dataset.object_rel_xy[index].astype(np.float64), axis=-1) * 1000.0
+    return Picks(objects, picks, offsets)
+
+
+def step_flip_rate(picks: np.ndarray) -> float:
+    """Share of consecutive frame pairs (episodes, T) whose pick differs."""
+    return float((picks[:, 1:] != picks[:, :-1]).mean()) if picks.shape[1] > 1 else 0.0
+
+
+def object_rows(picks: Picks, names: list[str], image_set: str, expected: dict[str, str | None]) -> list[dict[str, Any]]:
+    """One row per scorer and object: counts per picked condition, majority, accuracy, flip rate.
+
+    `expected[object]` is the condition it should get (itself when known, its similar_to when
+    unseen, None if it has none): accuracy is the share of its frames given that condition.
+    """
+    rows = []
+    for scorer, chosen in picks.picks.items():
+        for name in dict.fromkeys(picks.episode_objects):
+            own = chosen[[i for i, o in enumerate(picks.episode_objects) if o == name]]
+            counts = np.bincount(own.ravel(), minlength=len(names))
+            target = expected.get(name)
+            rows.append({
+                "scorer": scorer, "set": image_set, "object": name, "expected": target or "",
+                "images": int(own.size), "majority": names[int(counts.argmax())],
+                "majority_share": round(float(counts.max() / own.size), 4),
+                "accuracy": round(float(counts[names.index(target)] / own.size), 4) if target in names else float("nan"),
+                "step_flip_rate": round(step_flip_rate(own), 4),
+                **{f"picked {n}": int(c) for n, c in zip(names, counts)},
+            })
+    return rows
+
+
+def scorer_summary(picks: Picks, names: list[str]) -> list[dict[str, Any]]:
+    """Per scorer: accuracy over all held-out frames, per offset band, and the step flip rate."""
+    truth = np.array([[names.index(o)] for o in picks.episode_objects])
+    rows = []
+    for scorer, chosen in picks.picks.items():
+        correct = chosen == truth
+        row = {"scorer": scorer, "images": int(correct.size), "accuracy": round(float(correct.mean()), 4),
+               "step_flip_rate": round(step_flip_rate(chosen), 4)}
+        for low, high in OFFSET_BANDS_MM:
+            band = (picks.offsets_mm >= low) & (picks.offsets_mm < high)
+            label = f"accuracy {low:.0f}-{high:.0f} mm" if np.isfinite(high) else f"accuracy >= {low:.0f} mm"
+            row[label] = round(float(correct[band].mean()), 4) if band.any() else float("nan")
+            row[f"images {label[9:]}"] = int(band.sum())
+        rows.append(row)
+    return rows
+
+
+def heldout_index(world_model: "WorldModel", dataset: "SequenceDataset") -> np.ndarray:
+    """The checkpoint's held-out episodes; CnvaeError unless `dataset` is its training data with some."""
+    world_model.check_dataset(dataset)
+    if dataset.fingerprint != world_model.dataset_fingerprint:
+        raise CnvaeError(f"--data {dataset.path} is not the data set checkpoint {world_model.path} was trained on; "
+                         "give that one (its held-out episodes and training episodes are needed)")
+    if not world_model.heldout_keys:
+        raise CnvaeError(f"checkpoint {world_model.path} holds out no episodes (holdout_fraction 0)")
+    return dataset.episode_indices(world_model.heldout_keys)
+
+
+def similar_to_of(names: list[str]) -> dict[str, str | None]:
+    """Each unseen object's similar_to from the object catalog (None where the catalog lacks it)."""
+    from cnvae_suite.objects.specs import load_object_specs
+
+    catalog = load_object_specs()
+    return {name: (catalog[name].similar_to if name in catalog else None) for name in names}
+
+
+def auto_condition_report(world_model: "WorldModel", dataset: "SequenceDataset",
+                          unseen: "SequenceDataset | None" = None) -> dict[str, Any]:
+    """Rows of the CSV (`objects`), the per-scorer `summary`, and the `confusion` of each scorer."""
+    require_conditional(world_model)
+    names = world_model.object_names
+    classifier = training_classifier(world_model, dataset)
+    known = pick_conditions(world_model, dataset, heldout_index(world_model, dataset), classifier)
+    rows = object_rows(known, names, "known held-out", {n: n for n in names})
+    if unseen is not None:
+        if unseen.image_size != world_model.image_size:
+            raise CnvaeError(f"--unseen-data {unseen.path} has {unseen.image_size} images, checkpoint {world_model.path} takes {world_model.image_size}")
+        unseen_picks = pick_conditions(world_model, unseen, np.arange(unseen.num_episodes), classifier)
+        rows += object_rows(unseen_picks, names, "unseen", similar_to_of(unseen.object_names))
+    table = pd.DataFrame(rows)
+    confusion = {scorer: table[(table["scorer"] == scorer) & (table["set"] == "known held-out")]
+                 .set_index("object")[[f"picked {n}" for n in names]] for scorer in SCORERS}
+    return {"objects": table, "summary": pd.DataFrame(scorer_summary(known, names)), "confusion": confusion}
+
+
+# -- files ----------------------------------------------------------------------------------------
+def _markdown_table(frame: pd.DataFrame) -> str:
+    header = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+    lines = ["| " + " | ".join("n/a" if pd.isna(v) else str(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join([header, rule, *lines])
+
+
+def auto_condition_markdown(report: dict[str, Any], world_model: "WorldModel") -> str:
+    """The report as Markdown: summary, a confusion matrix per scorer, unseen objects."""
+    names = world_model.object_names
+    parts = [
+        f"# Automatic condition: {world_model.path} (epoch {world_model.epoch}, {len(names)} objects)",
+        f"Default scorer: `{DEFAULT_SCORER}` (what `\"condition\": \"auto\"` runs). Every frame of the "
+        "held-out episodes; step flip rate: share of consecutive frames whose pick differs.",
+        "## Held-out known-object images", _markdown_table(report["summary"]),
+    ]
+    for scorer, matrix in report["confusion"].items():
+        shown = matrix.rename(columns=lambda c: c.removeprefix("picked ")).reset_index()
+        accuracy = report["objects"].query("scorer == @scorer and set == 'known held-out'")["accuracy"].to_numpy()
+        shown.insert(len(shown.columns), "accuracy", accuracy)
+        parts += [f"## Confusion matrix, `{scorer}` (rows: true object, columns: condition picked)", _markdown_table(shown)]
+    unseen = report["objects"].query("set == 'unseen'")
+    if len(unseen):
+        picked = [c for c in unseen.columns if c.startswith("picked ")]
+        shown = unseen[["object", "expected", "scorer", "majority", "majority_share", "accuracy", "step_flip_rate"]].copy()
+        shown["distribution"] = [", ".join(f"{c.removeprefix('picked ')} {row[c]}" for c in picked if row[c])
+                                 for _, row in unseen.iterrows()]
+        shown = shown.rename(columns={"expected": "similar_to", "accuracy": "share given similar_to"})
+        parts += ["## Unseen objects: condition picked against similar_to", _markdown_table(shown)]
+    return "\n\n".join(parts) + "\n"
+
+
+def write_auto_condition(report: dict[str, Any], world_model: "WorldModel", out_dir: str | Path) -> tuple[Path, Path]:
+    """OUT/auto_condition.csv (one row per scorer, image set and object) and OUT/auto_condition.md."""
+    out_dir = Path(out_dir)
+    csv_path, md_path = out_dir / f"{RESULT_STEM}.csv", out_dir / f"{RESULT_STEM}.md"
+    write_text_atomic(csv_path, report["objects"].to_csv(index=False))
+    write_text_atomic(md_path, auto_condition_markdown(report, world_model))
+    return csv_path, md_path

@@ -1,0 +1,47 @@
+"""`cnvae-suite ablation`: the ladder from the paper-exact variant to our default, one change at a time."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "ablation",
+        help="from the paper-exact variant to our default one change at a time: Table I |r| and positioning per rung",
+        description="Train NVAE and CNVAE per rung (cnvae_suite.bench.ablation.RUNGS) on the benchmark profile's data "
+        "set, then Table I (held-out |r|) and positioning trials with both goal protocols; writes ablation.csv, .md, "
+        ".json and .png to the results folder. The last rung reuses the benchmark's models. Rerun to resume.",
+    )
+    parser.add_argument("--profile", default="paper", help="benchmark profile whose data set and epochs to use (default paper)")
+    parser.add_argument("--seed", type=int, default=0, help="seed of collection, training and trial manifest (default 0)")
+    parser.add_argument("--trials-per-object", type=int, default=10,
+                        help="positioning trials per known object and rung/model/goal (default 10)")
+    parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--workers", type=int, default=None, help="trial processes (default: the number of cores)")
+    parser.add_argument("--runs-dir", default="runs", help="data sets, checkpoints and trial files (default runs/)")
+    parser.add_argument("--results-dir", default=None,
+                        help="where ablation.* go (default results/ for paper, runs/<profile>/results otherwise)")
+    parser.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
+    parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
+    parser.add_argument("--overwrite", action="store_true", help="replace result files that cnvae-suite did not write")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bars")
+    parser.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from cnvae_suite.bench.ablation import AblationOptions, run_ablation
+    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile
+    from cnvae_suite.errors import CnvaeError
+
+    get_profile(args.profile)
+    if args.workers is not None and args.workers < 1:
+        raise CnvaeError(f"--workers {args.workers} must be >= 1")
+    bench = BenchmarkOptions(
+        profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir, results_dir=args.results_dir,
+        objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, epochs=args.epochs, progress=not args.no_progress,
+        overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
+    )
+    sidecar = run_ablation(AblationOptions(benchmark=bench, trials_per_object=args.trials_per_object))
+    print(f"wall time: {sidecar['wall_time_s']}")
+    return 0
