@@ -215,55 +215,53 @@ def run_worker(args: argparse.Namespace, kind: str, steps: int, breakdown_steps:
 
 
 def interleaved(args: argparse.Namespace) -> dict[str, list[dict[str, Any]]]:
-    """``repeats`` processes of each kind, alternating; the first of each also times the parts."""
+    """``repeats`` processes of each kind, alternating (stock, ours, ours, stock, ...); with
+    ``--whole-process`` each is followed by a process of the same kind that runs no steps."""
     runs: dict[str, list[dict[str, Any]]] = {kind: [] for kind in KINDS}
     for repeat in range(args.repeats):
-        order = KINDS if repeat % 2 == 0 else KINDS[::-1]
-        for kind in order:
-            breakdown = args.breakdown_steps if (repeat == 0 and args.breakdown) else 0
-            runs[kind].append(run_worker(args, kind, args.steps, breakdown))
+        for kind in (KINDS if repeat % 2 == 0 else KINDS[::-1]):
+            run = run_worker(args, kind, args.steps, 0)
+            if args.whole_process:
+                run["empty_process_s"] = run_worker(args, kind, 0, 0)["process_s"]
+            runs[kind].append(run)
     return runs
 
 
-def whole_process_ms(args: argparse.Namespace) -> dict[str, float]:
-    """(T(steps) - T(0)) / steps over whole processes, interleaved, medians of ``repeats`` pairs."""
-    result = {}
-    for kind in KINDS:
-        diffs = []
-        for _ in range(args.repeats):
-            long = run_worker(args, kind, args.steps, 0)["process_s"]
-            short = run_worker(args, kind, 0, 0)["process_s"]
-            diffs.append((long - short) / args.steps * 1000)
-        result[kind] = float(np.median(diffs))
-    return result
-
-
 def report(args: argparse.Namespace, runs: dict[str, list[dict[str, Any]]]) -> None:
-    """Print medians, ratios, one-off costs and the breakdown."""
-    med = {kind: {key: float(np.median([r[key] for r in runs[kind]]))
-                  for key in ("step_ms", "step_cpu_ms", "first_step_ms", "reset_ms", "first_reset_ms", "make_s")}
-           for kind in KINDS}
+    """Print medians, ratios (of the medians and of each adjacent stock/ours pair) and one-off costs."""
+    keys = ("step_ms", "step_cpu_ms", "first_step_ms", "reset_ms", "first_reset_ms", "make_s")
+    med = {kind: {key: float(np.median([r[key] for r in runs[kind]])) for key in keys} for kind in KINDS}
     names = {"stock": "stock Lift UR5e, 64x64 eye-in-hand", "ours": f"PreGraspPositioning ({args.object})"}
     for kind in KINDS:
         m = med[kind]
-        per_step = ", ".join(f"{r['step_ms']:.1f}" for r in runs[kind])
-        print(f"{names[kind]}: {m['step_ms']:.1f} ms/step wall ({per_step}), {m['step_cpu_ms']:.1f} ms CPU")
+        per_run = ", ".join(f"{r['step_ms']:.1f}" for r in runs[kind])
+        print(f"{names[kind]}: {m['step_ms']:.1f} ms/step wall ({per_run}), {m['step_cpu_ms']:.1f} ms CPU")
+    pairs = [s["step_ms"] / o["step_ms"] for s, o in zip(runs["stock"], runs["ours"])]
     print(f"speed-up: {med['stock']['step_ms'] / med['ours']['step_ms']:.1f}x wall, "
-          f"{med['stock']['step_cpu_ms'] / med['ours']['step_cpu_ms']:.1f}x CPU "
-          f"(medians of {args.repeats} fresh processes each, alternating)")
+          f"{med['stock']['step_cpu_ms'] / med['ours']['step_cpu_ms']:.1f}x CPU (medians of {args.repeats} fresh "
+          f"processes each, alternating; adjacent pairs: {', '.join(f'{r:.1f}x' for r in pairs)})")
     for kind in KINDS:
         m, horizon = med[kind], runs[kind][0]["horizon"]
         print(f"  {kind}: make {m['make_s']:.1f} s, first reset {m['first_reset_ms']:.0f} ms, first step "
               f"{m['first_step_ms']:.0f} ms, reset {m['reset_ms']:.0f} ms (per step with a reset every "
               f"{horizon} steps: {m['step_ms'] + m['reset_ms'] / horizon:.1f} ms)")
-    if args.breakdown:
-        print(f"per step, ms ({args.breakdown_steps} steps, first process of each): "
-              + " ".join(f"{p:>11s}" for p in PARTS) + "        total")
-        for kind in KINDS:
-            for clock, key in (("wall", "breakdown_ms"), ("CPU", "breakdown_cpu_ms")):
-                parts = runs[kind][0][key]
-                print(f"  {kind:>5s} {clock:>4s}" + " " * 31 + " ".join(f"{parts[p]:11.2f}" for p in PARTS)
-                      + f"  {sum(parts.values()):11.2f}")
+    if args.whole_process:
+        whole = {kind: float(np.median([(r["process_s"] - r["empty_process_s"]) / args.steps * 1000 for r in runs[kind]]))
+                 for kind in KINDS}
+        print("whole-process timing, (T(steps) - T(0)) / steps, same processes: "
+              + ", ".join(f"{kind} {ms:.1f} ms" for kind, ms in whole.items()) + f" ({whole['stock'] / whole['ours']:.1f}x)")
+
+
+def report_breakdown(args: argparse.Namespace) -> None:
+    """One more process of each kind that times the parts of env.step (timers cost about 0.1 ms a step)."""
+    print(f"per step, ms ({args.breakdown_steps} steps, one process each):"
+          + " " * 6 + " ".join(f"{p:>11s}" for p in PARTS) + "        total")
+    for kind in KINDS:
+        run = run_worker(args, kind, 0, args.breakdown_steps)
+        for clock, key in (("wall", "breakdown_ms"), ("CPU", "breakdown_cpu_ms")):
+            parts = run[key]
+            print(f"  {kind:>5s} {clock:>4s}" + " " * 38 + " ".join(f"{parts[p]:11.2f}" for p in PARTS)
+                  + f"  {sum(parts.values()):11.2f}")
 
 
 def main() -> None:

@@ -28,8 +28,17 @@ from typing import Sequence
 import mujoco
 import numpy as np
 
-# Flat indexes of (1, 2), (2, 0), (0, 1) in a 3x3 matrix: the vee of a skew-symmetric matrix.
-_VEE_INDEX = np.array([5, 6, 1])
+
+
+def _vee_of_difference() -> np.ndarray:
+    """The (3, 9) matrix E with E vec(P) = vee(P - P^T) = (P12 - P21, P20 - P02, P01 - P10)."""
+    E = np.zeros((3, 9))
+    for row, (i, j) in enumerate(((1, 2), (2, 0), (0, 1))):
+        E[row, 3 * i + j], E[row, 3 * j + i] = 1.0, -1.0
+    return E
+
+
+_VEE_OF_DIFFERENCE = _vee_of_difference()
 
 
 def _span(indexes: Sequence[int]) -> slice | None:
@@ -99,7 +108,6 @@ class ArmOSC:
         self._blocks = np.zeros((6, 6))  # blockdiag(A_pp, A_rr), A = J M^-1 J^T
         self._error = np.zeros(6)
         self._P = np.zeros((3, 3))
-        self._skew = np.zeros((3, 3))
         self._velocity = np.zeros(6)
         self._wrench = np.zeros(6)
         self._decoupled = np.zeros(6)
@@ -138,8 +146,7 @@ class ArmOSC:
         # robosuite's orientation_error, 0.5 * sum_i r_i x r*_i over the columns of R and R*, is
         # 0.5 * vee(P - P^T) with P = R R*^T; the 0.5 sits in kp_half (scaling by 0.5 is exact).
         mujoco.mju_mulMatMatT(P, self._site_mat, self.goal_ori)
-        np.subtract(P, P.T, out=self._skew)
-        np.take(self._skew, _VEE_INDEX, out=error[3:])
+        mujoco.mju_mulMatVec(error[3:], _VEE_OF_DIFFERENCE, P.ravel())
         mujoco.mju_mulMatVec(velocity, self._jac, self._qvel)  # robosuite's get_site_xvel{p,r}
         np.multiply(self.kd, velocity, out=velocity)
         np.multiply(self.kp_half, error, out=wrench)

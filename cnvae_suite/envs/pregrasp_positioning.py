@@ -281,8 +281,9 @@ class PreGraspPositioning(ManipulationEnv):
         return np.ascontiguousarray(self.perturber.on_image(image))
 
     @contextmanager
-    def _hidden_group_off(self) -> Iterator[None]:
-        """Skip the geoms the downward camera never sees (arm, mount, gripper) for one render."""
+    def _hidden_group_off(self, decor: bool = True) -> Iterator[None]:
+        """Skip the geoms the downward camera never sees (arm, mount, gripper) for one render, and
+        with ``decor`` also sites and tendons (see _unseen_decor_off)."""
         context = getattr(self.sim, "_render_context_offscreen", None)
         if context is None:
             raise CnvaeError("the eye-in-hand image needs an offscreen renderer: make the env with has_offscreen_renderer=True")
@@ -293,7 +294,11 @@ class PreGraspPositioning(ManipulationEnv):
         previous = int(context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP])
         context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = 0
         try:
-            yield
+            if decor:
+                with _unseen_decor_off(context.vopt):
+                    yield
+            else:
+                yield
         finally:
             context.vopt.geomgroup[HIDDEN_FROM_EYE_IN_HAND_GROUP] = previous
 
@@ -301,7 +306,7 @@ class PreGraspPositioning(ManipulationEnv):
         """Wrap a camera sensor (depth, segmentation) so it renders without the hidden group."""
 
         def wrapped(obs_cache):
-            with self._hidden_group_off():
+            with self._hidden_group_off(decor=False):  # depth and segmentation as robosuite draws them
                 return camera_sensor(obs_cache)
 
         wrapped.__name__ = camera_sensor.__name__
@@ -313,6 +318,7 @@ class PreGraspPositioning(ManipulationEnv):
         # robosuite sets the time step from its macro; ours is a task parameter.
         self.sim.model.opt.timestep = self.model_timestep_s
         self.model_timestep = self.model_timestep_s
+        self._fit_offscreen_buffer()
 
     def _setup_references(self) -> None:
         super()._setup_references()
@@ -340,6 +346,21 @@ class PreGraspPositioning(ManipulationEnv):
             for s in (object_rel_xy, pregrasp_error_m):
                 observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
         return observables
+
+    def _fit_offscreen_buffer(self) -> None:
+        """Size the offscreen buffer (640x480 in the model) to the largest camera observation, the
+        eye-in-hand one at its supersampled size (256x256 by default), before robosuite makes the
+        render context from it (in _reset_internal, after each _initialize_sim).
+
+        Same pixels; measured over 12 states of a random walk: 7.2 -> 6.5 ms CPU per eye-in-hand
+        render. A larger render (a front-view video) grows the buffer again (robosuite does that).
+        """
+        if not self.use_camera_obs or getattr(self.sim, "_render_context_offscreen", None) is not None:
+            return
+        factors = [self.camera_supersample if name == EYE_IN_HAND_CAMERA else 1 for name in self.camera_names]
+        visual = self.sim.model._model.vis.global_
+        visual.offwidth = max(1, max(w * f for w, f in zip(self.camera_widths, factors)))
+        visual.offheight = max(1, max(h * f for h, f in zip(self.camera_heights, factors)))
 
     def _update_observables(self, force: bool = False) -> None:
         # robosuite samples observables at the first physics substep of each control step, so an
@@ -561,6 +582,25 @@ class PreGraspPositioning(ManipulationEnv):
                 control = RobotControl(model, data, robot) if robot_unsupported_reason(robot) is None else None
         self._fast_robot_control = control
         return control
+
+
+@contextmanager
+def _unseen_decor_off(vopt: mujoco.MjvOption) -> Iterator[None]:
+    """Draw no sites and no tendons for one render.
+
+    In the eye-in-hand RGB render they are invisible anyway (robosuite's sites have zero or
+    negative alpha; the 2F-140's tendons hang above the camera), yet mjv/mjr still process them:
+    measured over 12 states of a random walk, identical pixels and 7.2 -> 6.4 ms (sites) and
+    -> 6.1 ms (tendons) CPU per render (benchmarks/env_step_speed.py).
+    """
+    sitegroup, tendon = vopt.sitegroup.copy(), int(vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON])
+    vopt.sitegroup[:] = 0
+    vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = 0
+    try:
+        yield
+    finally:
+        vopt.sitegroup[:] = sitegroup
+        vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = tendon
 
 
 def normalised_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:
