@@ -1,23 +1,32 @@
 """Time env.step with the 64x64 eye-in-hand camera: PreGraspPositioning vs stock robosuite Lift (UR5e).
 
-Usage: python benchmarks/env_step_speed.py [--steps 200] [--repeats 3] [--object mustard_bottle]
+Usage: python benchmarks/env_step_speed.py [--steps 200] [--repeats 5] [--object mustard_bottle]
            [--whole-process] [--no-breakdown] [--no-collection]
-Prints, for both envs, what a user pays per step (wall and CPU ms), their ratio, the first-step and
+Prints, for both envs, what a user pays per step (wall and CPU ms), their ratio, first-step and
 reset costs, a per-part breakdown (physics, control, render, observables, task, Python), and the
-random-walk collection rate in frames/s.
+random-walk collection rate in frames/s. Takes about 3 minutes (6 with --whole-process).
 With --vector [--num-envs 2]: only the gymnasium AsyncVectorEnv throughput in frames/s.
 
-How it measures (why an earlier version said 4.9x while whole-process timing said 7.6x):
-- Each env runs in a fresh process, as in a user's script or a worker: no process pays for another
-  env's leftovers. Processes alternate (stock, ours, ours, stock, ...) and each number is the median
-  over ``--repeats`` processes. The earlier version timed stock once and then ours once, in one
-  process, 15 s apart, on a 2-core machine shared with other jobs: there, wall time per step of the
-  same run varies by up to 1.7x from one minute to the next (stock: 159-272 ms), far more than any
-  effect of warm-up or observables. CPU time (``time.process_time``, all threads) varies by under 10%
-  and is printed next to wall time: under load it is the better estimate of an idle machine's cost.
-- Both envs are seeded (the stock Lift defaulted to an unseeded start) and get the same random actions.
-- The first step (numba JIT, lazy GL set-up) and resets are timed apart, not in the per-step mean;
-  ``--whole-process`` checks the mean against whole-process timing, (T(steps) - T(0)) / steps.
+What a user pays per step: each env runs in fresh processes, as a user's script or a worker runs
+it; processes alternate (stock, ours, ours, stock, ...) and each figure is the median over
+``--repeats`` processes, the ratio also per adjacent stock/ours pair. Both envs are seeded (the
+stock Lift used to start unseeded, a different start in every process) and get the same uniform
+random actions; those move stock's camera off its start view, which costs more to render (132-140
+ms a step with zero actions against 113-114 ms with random ones, same load): the ratio is not
+flattered. The first step (numba, GL set-up) and resets are timed apart. ``--whole-process`` follows
+every timed process with one that makes, resets and closes the same env without stepping, and
+prints (T(steps) - T(0)) / steps from those pairs.
+
+Why an earlier version said 4.9x while whole-process timing of 200 steps said 7.6x: nothing outside
+env.step scales with the steps. On the code of that time, ours after stock in one process took
+17.4, 15.7, 19.2 ms a step against 19.3, 19.1, 17.2 ms alone; garbage collection took under 0.1 ms
+per 200 steps; the first step (44-71 ms once) was warmed up in the script and cancels in the
+difference. The gap was run-to-run spread on a 2-core machine shared with other jobs: the same
+code's wall time per step differs between processes a minute apart by up to 40% (stock 86-132 ms
+within one run of this script), and the old script timed one stock and one ours run, in one
+process, against whole-process medians taken at another time. The whole-process difference is also
+coarse for a fast env: start-up (imports, model compile, GL context: 2-4 s) varies by a few tenths
+of a second between processes, which over 200 steps of 7 ms is 1-2 ms a step; it prints that spread.
 """
 from __future__ import annotations
 
@@ -35,18 +44,6 @@ import numpy as np
 
 KINDS = ("stock", "ours")
 PARTS = ("physics", "control", "render", "observables", "task", "python")
-
-
-def time_steps(env, steps: int, rng: np.random.Generator) -> float:
-    """Mean wall time of env.step in ms, after a warm-up (kept for scripts that import it)."""
-    env.reset()
-    low, high = env.action_spec
-    for _ in range(10):
-        env.step(rng.uniform(low, high))
-    start = time.perf_counter()
-    for _ in range(steps):
-        env.step(rng.uniform(low, high))
-    return (time.perf_counter() - start) / steps * 1000
 
 
 def vector_frames_per_s(object_name: str, num_envs: int, steps: int, seed: int) -> float:
@@ -246,10 +243,13 @@ def report(args: argparse.Namespace, runs: dict[str, list[dict[str, Any]]]) -> N
               f"{m['first_step_ms']:.0f} ms, reset {m['reset_ms']:.0f} ms (per step with a reset every "
               f"{horizon} steps: {m['step_ms'] + m['reset_ms'] / horizon:.1f} ms)")
     if args.whole_process:
-        whole = {kind: float(np.median([(r["process_s"] - r["empty_process_s"]) / args.steps * 1000 for r in runs[kind]]))
-                 for kind in KINDS}
+        diffs = {kind: [(r["process_s"] - r["empty_process_s"]) / args.steps * 1000 for r in runs[kind]] for kind in KINDS}
+        whole = {kind: float(np.median(d)) for kind, d in diffs.items()}
         print("whole-process timing, (T(steps) - T(0)) / steps, same processes: "
-              + ", ".join(f"{kind} {ms:.1f} ms" for kind, ms in whole.items()) + f" ({whole['stock'] / whole['ours']:.1f}x)")
+              + ", ".join(f"{kind} {whole[kind]:.1f} ms (pairs {min(d):.1f}-{max(d):.1f})" for kind, d in diffs.items())
+              + f", {whole['stock'] / whole['ours']:.1f}x; start-up varies by "
+              + ", ".join(f"{kind} {np.ptp([r['empty_process_s'] for r in runs[kind]]):.2f} s" for kind in KINDS)
+              + f" between processes, i.e. {1000 / args.steps:.0f} ms/step per second of start-up spread")
 
 
 def report_breakdown(args: argparse.Namespace) -> None:
@@ -267,7 +267,7 @@ def report_breakdown(args: argparse.Namespace) -> None:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=200)
-    parser.add_argument("--repeats", type=int, default=3, help="fresh processes per env (medians)")
+    parser.add_argument("--repeats", type=int, default=5, help="fresh processes per env (medians)")
     parser.add_argument("--object", default="mustard_bottle")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--breakdown-steps", type=int, default=100)
@@ -286,11 +286,8 @@ def main() -> None:
         print(f"AsyncVectorEnv, {args.num_envs} spawned envs ({args.object}): {fps:.0f} frames/s over {args.steps} steps")
         return
     report(args, interleaved(args))
-    if args.whole_process:
-        whole = whole_process_ms(args)
-        print("whole-process timing, (T(steps) - T(0)) / steps: "
-              + ", ".join(f"{kind} {ms:.1f} ms" for kind, ms in whole.items())
-              + f" ({whole['stock'] / whole['ours']:.1f}x)")
+    if args.breakdown:
+        report_breakdown(args)
     if args.collection:
         print(f"collection: {collection_frames_per_s(args.object, args.seed):.0f} frames/s (random walks, one process)")
 

@@ -62,5 +62,6 @@ def _git_state(repo: Path) -> tuple[str, bool | None]:
     commit = git("rev-parse", "HEAD")
     if commit is None:  # a checkout with no commit yet
         return "unknown", None
-    status = git("status", "--porcelain", "--untracked-files=no")
+    # Code, not outputs: the run being recorded rewrites results/ itself.
+    status = git("status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results")
     return commit, None if status is None else bool(status)

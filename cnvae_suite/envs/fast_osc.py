@@ -29,7 +29,6 @@ import mujoco
 import numpy as np
 
 
-
 def _vee_of_difference() -> np.ndarray:
     """The (3, 9) matrix E with E vec(P) = vee(P - P^T) = (P12 - P21, P20 - P02, P01 - P10)."""
     E = np.zeros((3, 9))
@@ -101,10 +100,12 @@ class ArmOSC:
         self.kd = np.array(osc.kd, dtype=float)
         self.kp_half = self.kp * np.array([1.0, 1.0, 1.0, 0.5, 0.5, 0.5])
         self._jac = np.zeros((6, model.nv))
+        self._jacp, self._jacr = self._jac[:3], self._jac[3:]
         self._full_m = np.zeros((model.nv, model.nv))
         self._chol_m = np.zeros((6, 6))
         self._J = np.zeros((6, 6))
         self._J_minv = np.zeros((6, 6))  # J M^-1 (row i: M^-1 J_i, M symmetric)
+        self._rows = [(self._J_minv[row], self._J[row]) for row in range(6)]  # views, made once
         self._blocks = np.zeros((6, 6))  # blockdiag(A_pp, A_rr), A = J M^-1 J^T
         self._error = np.zeros(6)
         self._P = np.zeros((3, 3))
@@ -123,13 +124,13 @@ class ArmOSC:
     def torques(self) -> np.ndarray:
         """Joint torques (N m) for the current state, before actuator clipping (a reused array)."""
         J, chol_m, blocks, tau = self._J, self._chol_m, self._blocks, self._tau
-        mujoco.mj_jacSite(self.model, self.data, self._jac[:3], self._jac[3:], self.site_id)
+        mujoco.mj_jacSite(self.model, self.data, self._jacp, self._jacr, self.site_id)
         J[:] = self._jac[:, self.dofs]
         mujoco.mj_fullM(self.model, self._full_m, self._qM)
         chol_m[:] = self._full_m[self.dofs, self.dofs]
         mujoco.mju_cholFactor(chol_m, 0.0)
-        for row in range(6):
-            mujoco.mju_cholSolve(self._J_minv[row], chol_m, J[row])
+        for J_minv_row, J_row in self._rows:
+            mujoco.mju_cholSolve(J_minv_row, chol_m, J_row)
         mujoco.mju_mulMatMatT(blocks, self._J_minv, J)
         blocks[:3, 3:] = 0.0
         blocks[3:, :3] = 0.0
@@ -163,6 +164,8 @@ class ArmOSC:
 def robot_unsupported_reason(robot) -> str | None:
     """Why :class:`RobotControl` cannot stand in for ``robot.control`` (None: it can)."""
     composite = robot.composite_controller
+    if getattr(robot, "is_mobile", False):
+        return "a mobile base (robosuite subtracts the base's velocity; ArmOSC assumes it is zero)"
     if len(composite.arms) != 1:
         return "not a single-arm robot"
     arm = composite.arms[0]

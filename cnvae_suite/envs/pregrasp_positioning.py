@@ -550,7 +550,9 @@ class PreGraspPositioning(ManipulationEnv):
     # --- per-substep robot control -------------------------------------------------------------------
     # robosuite's Robot.control at each of the 20 substeps of a step cost 10.8 ms of a 16.7 ms step
     # (cProfile, shared/docs/findings.md); envs.fast_osc.RobotControl computes the same torques
-    # (measured: within 6e-14 N m) in numpy and MuJoCo's mju_* routines. False: robosuite's path.
+    # (within 1e-13 N m) with MuJoCo's mju_* routines: about 1 ms a step. Measured against the code
+    # before it over 30 random steps and a grasp, 2 objects: grip site within 7e-13 mm, identical
+    # images, same grasp outcome. False: robosuite's path (bit-identical to the code before).
     fast_control = True
 
     def _control_robot(self, action, policy_step: bool = False) -> None:
@@ -588,10 +590,11 @@ class PreGraspPositioning(ManipulationEnv):
 def _unseen_decor_off(vopt: mujoco.MjvOption) -> Iterator[None]:
     """Draw no sites and no tendons for one render.
 
-    In the eye-in-hand RGB render they are invisible anyway (robosuite's sites have zero or
-    negative alpha; the 2F-140's tendons hang above the camera), yet mjv/mjr still process them:
-    measured over 12 states of a random walk, identical pixels and 7.2 -> 6.4 ms (sites) and
-    -> 6.1 ms (tendons) CPU per render (benchmarks/env_step_speed.py).
+    Neither shows in the eye-in-hand RGB image (robosuite's visualize() leaves the sites with no
+    positive alpha; the tendons are the 2F-140's, whose geoms the render hides), yet mjv/mjr still
+    process them. Measured over 12 states of a random walk: identical pixels, and 7.2 -> 6.4 ms
+    (sites) and 7.2 -> 6.1 ms (tendons) CPU per render; with the smaller offscreen buffer as well,
+    7.2 -> 4.7 ms. A site made visible for debugging (env.visualize) no longer shows in this view.
     """
     sitegroup, tendon = vopt.sitegroup.copy(), int(vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON])
     vopt.sitegroup[:] = 0
