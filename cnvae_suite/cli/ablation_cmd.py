@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+
+from cnvae_suite.cli.options import require_at_least_one
 import sys
 
 
@@ -32,11 +34,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from cnvae_suite.bench.ablation import AblationOptions, run_ablation
     from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile
-    from cnvae_suite.errors import CnvaeError
 
     get_profile(args.profile)
-    if args.workers is not None and args.workers < 1:
-        raise CnvaeError(f"--workers {args.workers} must be >= 1")
+    require_at_least_one(args, "workers", "trials_per_object")
     bench = BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir, results_dir=args.results_dir,
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, epochs=args.epochs, progress=not args.no_progress,

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+
+from cnvae_suite.cli.options import add_executor_options, require_at_least_one
 import sys
 
 
@@ -27,10 +29,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                         "objects, primitive proxies where YCB_sim has no mesh); runs go to runs/<profile>_<set>/")
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
-    parser.add_argument("--executor", choices=("process", "ray"), default="process",
-                        help="what runs the workers: spawned processes (default) or Ray; the results do not depend on it")
-    parser.add_argument("--ray-address", default=None,
-                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
+    add_executor_options(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace result files that cnvae-suite did not write")
     parser.add_argument("--no-progress", action="store_true", help="no progress bars")
     parser.set_defaults(func=run)
@@ -40,10 +39,7 @@ def run(args: argparse.Namespace) -> int:
     from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, run_benchmark
 
     get_profile(args.profile)
-    if args.workers is not None and args.workers < 1:
-        from cnvae_suite.errors import CnvaeError
-
-        raise CnvaeError(f"--workers {args.workers} must be >= 1")
+    require_at_least_one(args, "workers")
     _ensure_assets(args.ycb_root)
     sidecar = run_benchmark(BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,

@@ -3,6 +3,8 @@ from __future__ import annotations
 
 import argparse
 
+from cnvae_suite.cli.options import add_executor_options
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
@@ -22,10 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     parser.add_argument("--workers", type=int, default=None,
                         help="processes collecting objects in parallel (default: the usable cores); the data set does not depend on it")
-    parser.add_argument("--executor", choices=("process", "ray"), default="process",
-                        help="what runs the workers: spawned processes (default) or Ray workers; the data set does not depend on it")
-    parser.add_argument("--ray-address", default=None,
-                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
+    add_executor_options(parser)
     parser.add_argument("--overwrite", action="store_true", help="replace --out even if cnvae-suite did not write it")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(func=run)

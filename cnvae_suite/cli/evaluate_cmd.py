@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+
+from cnvae_suite.cli.options import add_executor_options, require_at_least_one
 from pathlib import Path
 
 
@@ -69,10 +71,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     trials.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
     trials.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
     trials.add_argument("--no-progress", action="store_true", help="no progress bars")
-    trials.add_argument("--executor", choices=("process", "ray"), default="process",
-                        help="what runs the workers: spawned processes (default) or Ray; the results do not depend on it")
-    trials.add_argument("--ray-address", default=None,
-                        help="Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)")
+    add_executor_options(trials)
     trials.add_argument("--overwrite", action="store_true", help="replace table files that cnvae-suite did not write")
     trials.set_defaults(func=trials_handler)
 
@@ -156,11 +155,8 @@ def trials_handler(args: argparse.Namespace) -> int:
     import sys
 
     from cnvae_suite.bench.method_trials import MethodTrialsOptions, evaluate_method
-    from cnvae_suite.errors import CnvaeError
 
-    for flag, value in (("--workers", args.workers), ("--max-steps", args.max_steps)):
-        if value is not None and value < 1:
-            raise CnvaeError(f"{flag} {value} must be >= 1")
+    require_at_least_one(args, "workers", "max_steps")
     paths = evaluate_method(MethodTrialsOptions(
         manifest=args.manifest, method=args.method, name=args.name, checkpoint=args.checkpoint,
         trials_file=args.trials_file, results_dir=args.results_dir, workers=args.workers, max_steps=args.max_steps,

@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import argparse
+
+from cnvae_suite.cli.options import require_at_least_one
 import sys
 
 
@@ -66,9 +68,7 @@ def run(args: argparse.Namespace) -> int:
         return 0
     if args.run is None:
         raise CnvaeError("--run is required, e.g. --run runs/paper")
-    for flag, value in (("--workers", args.workers), ("--max-steps", args.max_steps)):
-        if value is not None and value < 1:
-            raise CnvaeError(f"{flag} {value} must be >= 1")
+    require_at_least_one(args, "workers", "max_steps")
     checkpoints = {}
     for item in args.checkpoint:
         name, sep, path = item.partition("=")
