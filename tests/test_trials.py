@@ -24,6 +24,7 @@ import trial_fns  # noqa: E402
 
 from cnvae_suite.bench.harness import (  # noqa: E402
     TrialError,
+    TrialPool,
     TrialSpec,
     TrialStore,
     load_manifest,
@@ -314,3 +315,20 @@ def test_wilson_interval_known_values():
 def test_wilson_interval_refuses_impossible_counts(args):
     with pytest.raises(CnvaeError):
         wilson_interval(*args)
+
+
+def test_a_kept_pool_gives_the_same_rows_and_reinitialises_per_method(tmp_path):
+    manifest = small_manifest()
+    serial = uninterrupted_rows(tmp_path, manifest)
+    pids = tmp_path / "pids"
+    pids.mkdir()
+    with TrialPool("process", 2) as pool:
+        kept = run_trials("cnvae", manifest, trial_fns.toy_trial, TrialStore(tmp_path / "a.jsonl"), progress=False, pool=pool)
+        # another init for the next method: a trial that failed under the first init now fails
+        with pytest.raises(TrialError, match="toy simulator exploded"):
+            run_trials("nvae", manifest, trial_fns.toy_trial, TrialStore(tmp_path / "b.jsonl"), progress=False, pool=pool,
+                       worker_init=trial_fns.configure, init_args=(manifest[0].trial_id,))
+        again = run_trials("oracle", manifest, trial_fns.toy_trial, TrialStore(tmp_path / "c.jsonl"), progress=False,
+                           pool=pool, worker_init=trial_fns.configure, init_args=())
+    assert kept == serial
+    assert [r["final_error_m"] for r in again] == [r["final_error_m"] for r in serial]

@@ -121,17 +121,17 @@ def _train_rungs(run_dir: Path, data_path: Path, profile, bench: BenchmarkOption
     """Checkpoint per (train_key, model); the default rung's are the benchmark's own models."""
     from cnvae_suite.bench import pipeline
 
-    checkpoints: dict[tuple[str, str], Path] = {}
+    jobs = {}
     for rung in RUNGS:
         for model in MODELS:
             key = (rung.train_key, model)
-            if key in checkpoints:
+            if key in jobs:
                 continue
             # named after the first rung that trains this config
             folder = run_dir / "models" if rung.train_key == "default" else run_dir / "ablation" / rung.name
-            checkpoints[key] = pipeline._train(folder / model, data_path, model, (), profile, bench,
-                                               variant=rung.variant, fields=dict(rung.fields))
-    return checkpoints
+            jobs[key] = pipeline.train_job(folder / model, data_path, model, (), profile, bench,
+                                           variant=rung.variant, fields=dict(rung.fields))
+    return pipeline.train_models(jobs, bench)
 
 
 def _correlations(checkpoints: dict[tuple[str, str], Path], dataset, seed: int) -> dict[tuple[str, str], dict]:
@@ -147,17 +147,18 @@ def _correlations(checkpoints: dict[tuple[str, str], Path], dataset, seed: int) 
 
 def _trials(run_dir: Path, checkpoints, manifest, profile, bench: BenchmarkOptions, env_meta: dict) -> list[dict]:
     """Every rung x model x goal protocol on the ablation manifest; rows carry rung, model and goal."""
-    from cnvae_suite.bench.pipeline import run_method_trials
+    from cnvae_suite.bench.pipeline import run_method_trials, trial_pool
 
     rows: list[dict] = []
-    for rung in RUNGS:
-        for model in MODELS:
-            for goal in GOALS:
-                method = method_name(model, goal, rung.control)
-                store = run_dir / "ablation" / rung.name / "trials.jsonl"
-                found = run_method_trials(method, checkpoints[rung.train_key, model], manifest, store, profile, bench,
-                                          env_meta, label=f" (rung {rung.name})")
-                rows += [{**row, "rung": rung.name, "model": model, "goal": goal} for row in found]
+    with trial_pool(bench) as pool:  # one set of workers and envs for every rung
+        for rung in RUNGS:
+            for model in MODELS:
+                for goal in GOALS:
+                    method = method_name(model, goal, rung.control)
+                    store = run_dir / "ablation" / rung.name / "trials.jsonl"
+                    found = run_method_trials(method, checkpoints[rung.train_key, model], manifest, store, profile, bench,
+                                              env_meta, label=f" (rung {rung.name})", pool=pool)
+                    rows += [{**row, "rung": rung.name, "model": model, "goal": goal} for row in found]
     return rows
 
 

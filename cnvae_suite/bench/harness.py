@@ -8,6 +8,7 @@ killed run resumes with no lost or duplicated trial, and results do not depend o
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import copy
 import dataclasses
 import hashlib
@@ -332,6 +333,7 @@ def run_trials(
     progress: bool = True,
     executor: str = "process",
     ray_address: str | None = None,
+    pool: "TrialPool | None" = None,
 ) -> list[dict[str, Any]]:
     """Run the trials of `manifest` not yet in `store` for `method`; return all its rows in manifest order.
 
@@ -345,6 +347,9 @@ def run_trials(
     executor: "process" (the spawn pool) or "ray" (one Ray actor per worker, even for workers=1;
     Ray is started locally unless already initialised, or at ray_address / $RAY_ADDRESS).
     The rows do not depend on the executor.
+    pool: a TrialPool kept across calls (its workers, executor and count replace the arguments):
+    each worker reruns worker_init only when init_args change, so envs it caches survive from
+    one method to the next. The rows are the same with or without it.
     """
     if not isinstance(method, str) or not method:
         raise CnvaeError(f"method is {method!r}; expected a non-empty name such as 'cnvae'")
@@ -356,7 +361,9 @@ def run_trials(
     pending = [spec for spec in specs if (method, spec.trial_id) not in done]
     bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"{method} trials", unit="trial", disable=not progress)
     try:
-        if pending and workers == 1 and executor == "process":
+        if pending and pool is not None:
+            _run_in_pool(method, pending, trial_fn, store, pool, worker_init, tuple(init_args), bar)
+        elif pending and workers == 1 and executor == "process":
             _run_in_process(method, pending, trial_fn, store, worker_init, tuple(init_args), bar)
         elif pending:
             pool = _PoolSpec(executor, min(workers, len(pending)), ray_address)
@@ -394,8 +401,40 @@ class _PoolSpec:
     ray_address: str | None = None
 
 
+class TrialPool:
+    """Workers kept for several `run_trials` calls (a context manager).
+
+    A worker runs a call's worker_init once per distinct (worker_init, init_args) in a row, not
+    once per pool, so a benchmark that runs method after method on the same envs starts its
+    processes and builds its envs once instead of once per method.
+    """
+
+    def __init__(self, executor: str = "process", n_workers: int | None = None, ray_address: str | None = None):
+        self.n_workers = default_workers() if n_workers is None else _check_workers(n_workers)
+        self.executor_name = check_executor(executor, ray_address)
+        self.ray_address = ray_address
+        self._executor: cf.Executor | None = None
+
+    def executor(self) -> cf.Executor:
+        """The running executor (started on first use)."""
+        if self._executor is None:
+            self._executor = make_executor(self.executor_name, self.n_workers, None, (), self.ray_address)
+        return self._executor
+
+    def close(self) -> None:
+        if self._executor is not None:
+            self._executor.shutdown(wait=True, cancel_futures=True)
+            self._executor = None
+
+    def __enter__(self) -> "TrialPool":
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+
 def _run_in_pool(
-    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore, pool_spec: _PoolSpec,
+    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore, pool_spec: "_PoolSpec | TrialPool",
     worker_init: Callable[..., Any] | None, init_args: tuple, bar: tqdm,
 ) -> None:
     for name, thing in (("trial_fn", trial_fn), ("worker_init", worker_init), ("init_args", init_args)):
@@ -407,9 +446,16 @@ def _run_in_pool(
                 f"function of an importable module, or workers=1"
             ) from None
     failure: TrialError | None = None
-    with make_executor(pool_spec.executor, pool_spec.n_workers, _init_worker, (worker_init, init_args),
-                       pool_spec.ray_address) as pool:
-        futures = {pool.submit(_run_in_worker, trial_fn, spec): spec for spec in pending}
+    if isinstance(pool_spec, TrialPool):
+        init = pickle.dumps((worker_init, init_args))
+        executor = contextlib.nullcontext(pool_spec.executor())
+        submit = lambda pool, spec: pool.submit(_run_in_kept_worker, init, trial_fn, spec)  # noqa: E731
+    else:
+        executor = make_executor(pool_spec.executor, pool_spec.n_workers, _init_worker, (worker_init, init_args),
+                                 pool_spec.ray_address)
+        submit = lambda pool, spec: pool.submit(_run_in_worker, trial_fn, spec)  # noqa: E731
+    with executor as pool:
+        futures = {submit(pool, spec): spec for spec in pending}
         collected: set[cf.Future] = set()
         try:
             for future in cf.as_completed(futures):
@@ -513,6 +559,18 @@ def _init_worker(worker_init: Callable[..., Any] | None, init_args: tuple) -> No
         worker_init(*init_args)
     except Exception as exc:
         _INIT_FAILURE = _describe(exc)
+
+
+_KEPT_INIT: bytes | None = None  # the (worker_init, init_args) a TrialPool worker last ran
+
+
+def _run_in_kept_worker(init: bytes, trial_fn: TrialFn, spec: TrialSpec) -> tuple[str, Any]:
+    """A TrialPool call: (re)initialise when the call's init differs from the last, then run."""
+    global _KEPT_INIT, _INIT_FAILURE
+    if init != _KEPT_INIT:
+        _KEPT_INIT, _INIT_FAILURE = init, None
+        _init_worker(*pickle.loads(init))
+    return _run_in_worker(trial_fn, spec)
 
 
 def _run_in_worker(trial_fn: TrialFn, spec: TrialSpec) -> tuple[str, Any]:

@@ -36,6 +36,8 @@ class Profile:
     max_steps: int = 40  # control steps before a positioning trial gives up (the learned ones stop in about 10)
     table1_epochs: int | None = None  # the two-object models see 5x fewer updates per epoch
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
+    early_stop_patience: int = 0  # stop a training on a plateau of held-out |r| and loss (TrainConfig); 0: every epoch
+    table1_early_stop_patience: int = 0  # the same for the Table I models
 
 
 # Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
@@ -53,7 +55,9 @@ PROFILES = {
                      table1_epochs=30),
     # Smoke: every stage wired end to end in about a minute (tests; numbers mean nothing).
     "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2),
-    "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60),
+    # The 10-object models train every epoch: CNVAE's held-out |r| still climbs to 0.99 at epochs
+    # 30-40 (a plateau rule stopped it at 0.986-0.990). The two-object models stop on a plateau.
+    "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5),
 }
 
 
@@ -114,16 +118,18 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     guard_results(results_dir, RESULT_FILES, options.overwrite)
     timings["collect_s"] = _timed(lambda: _collect(data_path, known, profile, options))
     seeds = training_seeds(options)
-    models_by_seed: dict[int, dict[str, Path]] = {}
     t0 = time.perf_counter()
+    jobs = {}
     for seed in seeds:
-        models = models_by_seed[seed] = {}
+        folder = model_folder(run_dir, seed, options)
         for model_name in ("nvae", "cnvae"):
-            folder = model_folder(run_dir, seed, options)
-            models[model_name] = _train(folder / model_name, data_path, model_name, (), profile, options, seed=seed)
-            models[f"{model_name}_table1"] = _train(
-                folder / f"{model_name}_table1", data_path, model_name, table1, profile, options, seed=seed
-            )
+            jobs[(seed, model_name)] = train_job(folder / model_name, data_path, model_name, (), profile, options, seed=seed)
+            jobs[(seed, f"{model_name}_table1")] = train_job(folder / f"{model_name}_table1", data_path, model_name, table1,
+                                                             profile, options, seed=seed)
+    trained = train_models(jobs, options)
+    models_by_seed: dict[int, dict[str, Path]] = {}
+    for (seed, name), path in trained.items():
+        models_by_seed.setdefault(seed, {})[name] = path
     models = models_by_seed[seeds[0]]
     timings["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -192,28 +198,45 @@ def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions
             executor=options.executor, ray_address=options.ray_address)
 
 
-def _train(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options, seed: int | None = None,
-           variant: str = "default", fields: dict | None = None) -> Path:
-    """Train (or resume, or skip when finished) one model; `variant` and `fields` set the TrainConfig."""
-    from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
+def train_job(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options, seed: int | None = None,
+              variant: str = "default", fields: dict | None = None):
+    """The TrainJob of one model of the profile; `variant` and `fields` set its TrainConfig."""
     from cnvae_suite.world_model.config import TrainConfig
-    from cnvae_suite.world_model.training import train
+    from cnvae_suite.world_model.train_many import TrainJob
 
     epochs = (profile.table1_epochs or profile.epochs) if objects else profile.epochs
-    checkpoint = out_dir / CHECKPOINT_NAME
-    if checkpoint.exists():
-        try:
-            world_model = load_world_model(checkpoint)
-            if world_model.epoch >= epochs:
-                print(f"[train] {checkpoint} is finished: skipped")
-                return checkpoint
-        except CnvaeError:
-            pass  # unfinished: resume below
-    print(f"[train] {model} on {list(objects) or 'all objects'} -> {checkpoint}")
     config = TrainConfig.for_variant(variant, model=model, seed=options.seed if seed is None else seed, epochs=epochs,
-                                     objects=list(objects), **(fields or {}))
-    return train(config, data_path, out_dir, resume=checkpoint.exists(), progress=options.progress,
-                 overrides={"epochs"})
+                                     objects=list(objects),
+                                     early_stop_patience=profile.table1_early_stop_patience if objects else profile.early_stop_patience,
+                                     **(fields or {}))
+    return TrainJob(config, str(data_path), str(out_dir))
+
+
+def train_models(jobs: dict, options) -> dict:
+    """Train every job not finished yet, `options.workers` at a time; {key: checkpoint path}.
+
+    Each model trains on one torch thread however many run at once, so the checkpoints do not
+    depend on the worker count (world_model/train_many.py).
+    """
+    from cnvae_suite.bench.harness import default_workers
+    from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
+    from cnvae_suite.world_model.train_many import train_many
+
+    paths, pending = {}, {}
+    for key, job in jobs.items():
+        checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
+        try:
+            if checkpoint.exists() and load_world_model(checkpoint).finished:
+                print(f"[train] {checkpoint} is finished: skipped")
+                paths[key] = checkpoint
+                continue
+        except CnvaeError:
+            pass  # unfinished: resumed below
+        pending[key] = job
+    trained = train_many(list(pending.values()), workers=options.workers or default_workers(), executor=options.executor,
+                         ray_address=options.ray_address, progress=options.progress)
+    paths.update({key: trained[job.out_dir] for key, job in pending.items()})
+    return {key: paths[key] for key in jobs}
 
 
 def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, results_dir, options):
@@ -278,17 +301,30 @@ def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, o
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
     runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
-    for method, seed in runs:
-        checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
-        label = "" if seed is None else f" (training seed {seed})"
-        rows += [row if seed is None else {**row, "train_seed": seed} for row in
-                 run_method_trials(method, checkpoint, manifest, trials_file(run_dir, seed, options), profile, options,
-                                   env_meta, label)]
+    with trial_pool(options) as pool:  # one set of workers (and envs) for every method
+        for method, seed in runs:
+            checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
+            label = "" if seed is None else f" (training seed {seed})"
+            rows += [row if seed is None else {**row, "train_seed": seed} for row in
+                     run_method_trials(method, checkpoint, manifest, trials_file(run_dir, seed, options), profile, options,
+                                       env_meta, label, pool=pool)]
     return rows
 
 
+def trial_pool(options):
+    """A TrialPool for the run's executor and workers, or a null context where trials run in this process."""
+    import contextlib
+
+    from cnvae_suite.bench.harness import TrialPool, default_workers
+
+    workers = options.workers or default_workers()
+    if workers == 1 and options.executor == "process":
+        return contextlib.nullcontext(None)
+    return TrialPool(options.executor, workers, options.ray_address)
+
+
 def run_method_trials(method: str, checkpoint: Path | None, manifest: list, store_path: Path, profile: Profile, options,
-                      env_meta: dict, label: str = "") -> list[dict]:
+                      env_meta: dict, label: str = "", pool=None) -> list[dict]:
     """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order."""
     from cnvae_suite.bench.harness import TrialStore, run_trials
     from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
@@ -306,7 +342,8 @@ def run_method_trials(method: str, checkpoint: Path | None, manifest: list, stor
     print(f"[trials] {method}{label}: {len(manifest)} trials")
     return run_trials(method, manifest, run_trial, store, workers=options.workers,
                       executor=options.executor, ray_address=options.ray_address,
-                      worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress)
+                      worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress,
+                      pool=pool)
 
 
 def _sidecar(options, profile, models_by_seed, timings, known, unseen) -> dict:

@@ -8,6 +8,7 @@ same (envs.factory.check_same_rendering).
 """
 from __future__ import annotations
 
+import json
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -41,7 +42,12 @@ _UNSET: Any = object()
 
 
 def init_worker(settings: dict) -> None:
-    """Remember the settings, resolve the method and check its checkpoint once per process."""
+    """Remember the settings, resolve the method and check its checkpoint once per process.
+
+    Envs built for earlier settings are kept when they would be built the same (same env record,
+    object files, YCB root and camera use): a worker kept from one method to the next
+    (harness.TrialPool) builds each env once.
+    """
     import torch
 
     from cnvae_suite.runtime import configure_headless_rendering
@@ -51,10 +57,15 @@ def init_worker(settings: dict) -> None:
 
     parsed = TrialSettings(**settings)
     torch.set_num_threads(parsed.torch_threads)
+    method = resolve_method(parsed.method_ref, parsed.method)
+    env_key = (json.dumps(parsed.env_meta, sort_keys=True), parsed.objects_file, parsed.ycb_root, method.uses_camera)
+    envs = _CACHE.get("envs", {})
+    if _CACHE.get("env_key") != env_key:
+        for env in envs.values():
+            env.close()
+        envs = {}
     _CACHE.clear()
-    _CACHE["settings"] = parsed
-    _CACHE["method"] = method = resolve_method(parsed.method_ref, parsed.method)
-    _CACHE["envs"] = {}
+    _CACHE.update(settings=parsed, method=method, envs=envs, env_key=env_key)
     if method.needs_artifact and parsed.checkpoint is None:
         from cnvae_suite.errors import CnvaeError
 
@@ -88,7 +99,7 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
         return env
     while len(envs) >= MAX_CACHED_ENVS:
         envs.pop(next(iter(envs))).close()
-    uses_camera = _CACHE["method"].uses_camera
+    uses_camera = _CACHE["env_key"][-1]
     envs[key] = make_env(
         settings.env_meta,
         env_name="PreGraspGrasping" if task == "grasping" else "PreGraspPositioning",

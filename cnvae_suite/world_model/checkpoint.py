@@ -94,6 +94,7 @@ class WorldModel:
         self.history: list[dict] = list(checkpoint["history"])
         fit = checkpoint.get("fit") or {}
         self.fitted = bool(fit)
+        self.early_stop: dict | None = checkpoint.get("early_stop")  # {"epoch", "reason"} when training stopped on a plateau
         self.goal_latents: dict[str, np.ndarray] = {k: np.asarray(v, dtype=np.float32) for k, v in fit.get("goal_latents", {}).items()}
         # Checkpoints from before one_goal was stored: the same equal-weight mean of the goals.
         one_goal = fit.get("one_goal_latent")
@@ -108,6 +109,11 @@ class WorldModel:
         self.fit_stats: dict = dict(fit.get("stats", {}))
         # The env the training data came from ({"env_name", "env_kwargs"}); None in older checkpoints.
         self.env_meta: dict | None = checkpoint.get("env_meta")
+
+    @property
+    def finished(self) -> bool:
+        """Training ended (all epochs, or a plateau) and the controller's fit is stored."""
+        return self.fitted and (self.epoch >= self.config.epochs or self.early_stop is not None)
 
     @property
     def is_conditional(self) -> bool:

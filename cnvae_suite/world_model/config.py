@@ -70,9 +70,16 @@ class TrainConfig:
     grad_clip: float = _help("clip the gradient norm to this (0 = off)", default=0.0)
     holdout_fraction: float = _help("fraction of each object's episodes held out for evaluation (the last ones)", default=0.1)
     objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
+    train_episodes_per_object: int = _help("train on the first this many non-held-out episodes of each object (0 = all)", default=0)
     precision: str = _help("auto (bf16 autocast where the CPU has native bf16) | fp32 | bf16", default="auto")
     num_threads: int = _help("torch CPU threads (0 = torch's default)", default=0)
     eval_every: int = _help("log held-out |correlation| every this many epochs (0 = never)", default=1)
+    early_stop_patience: int = _help(
+        "stop once neither held-out |r| nor the loss improved for this many epochs (0 = train every epoch)", default=0)
+    early_stop_min_epochs: int = _help("never stop before this many epochs", default=5)
+    early_stop_corr_delta: float = _help("a held-out min |r| gain that counts as improvement", default=0.002)
+    early_stop_loss_delta: float = _help("a relative loss drop that counts as improvement (the loss is ~1e4 nats "
+                                         "per transition, most of it constant)", default=1e-4)
     variant: str = _help(f"named preset the run started from: {' | '.join(VARIANTS)} (paper = Eq. 1-6 as written)", default="default")
 
     @classmethod
@@ -96,9 +103,14 @@ class TrainConfig:
         for name in ("lr", "dt", "transition_std_init", "min_std"):
             if not getattr(self, name) > 0:
                 raise CnvaeError(f"{name} must be positive, got {getattr(self, name)}")
-        for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std"):
+        for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std",
+                     "early_stop_patience", "early_stop_min_epochs", "train_episodes_per_object", "early_stop_corr_delta", "early_stop_loss_delta"):
             if getattr(self, name) < 0:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.early_stop_patience and self.holdout_fraction == 0:
+            raise CnvaeError("early stopping reads held-out |r|: holdout_fraction must be > 0, got 0")
+        if self.early_stop_patience and self.eval_every != 1:
+            raise CnvaeError(f"early stopping reads held-out |r| every epoch: eval_every must be 1, got {self.eval_every}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise CnvaeError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
         if self.variant not in VARIANTS:

@@ -60,11 +60,14 @@ def select_objects(dataset: SequenceDataset, objects: Sequence[str]) -> list[str
     return [name for name in dataset.object_names if name in set(objects)]
 
 
-def split_episodes(dataset: SequenceDataset, object_names: Sequence[str], holdout_fraction: float) -> tuple[list[str], list[str]]:
+def split_episodes(dataset: SequenceDataset, object_names: Sequence[str], holdout_fraction: float,
+                   train_episodes_per_object: int = 0) -> tuple[list[str], list[str]]:
     """(train keys, held-out keys): the last round(fraction * n) episodes of each object are held out.
 
     The split depends only on the data, not on the seed, so models trained on the same data share
-    their held-out episodes (Table I compares them on the same frames).
+    their held-out episodes (Table I compares them on the same frames). `train_episodes_per_object`
+    (0 = all) trains on the first that many of the rest; the held-out episodes stay the same, so
+    models trained on less data are scored on the same frames (the data-size scaling curve).
     """
     train, heldout = [], []
     for name in object_names:
@@ -75,7 +78,8 @@ def split_episodes(dataset: SequenceDataset, object_names: Sequence[str], holdou
         n_hold = min(n_hold, len(keys) - 1)
         if len(keys) - n_hold < 1:
             raise CnvaeError(f"object {name!r} has no training episode in {dataset.path}")
-        train += keys[: len(keys) - n_hold]
+        kept = len(keys) - n_hold if not train_episodes_per_object else min(train_episodes_per_object, len(keys) - n_hold)
+        train += keys[:kept]
         heldout += keys[len(keys) - n_hold:]
     return train, heldout
 
@@ -111,6 +115,32 @@ def _heldout_correlation(model: "NewtonianVAE", dataset: SequenceDataset, object
     latents = encode_episodes(model, dataset.images[index], conditions)
     _, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), dataset.object_rel_xy[index].reshape(-1, 2))
     return float(np.min(np.abs(corr)))
+
+
+def early_stop_reason(history: list[dict], config: TrainConfig) -> str | None:
+    """Why training stops after the last epoch of `history`, or None to go on.
+
+    It stops once, over the last `early_stop_patience` epochs, neither the held-out min |r| rose
+    by `early_stop_corr_delta` over its best before them nor the loss fell by
+    `early_stop_loss_delta` (relative) below its best before them. Epochs of KL annealing do not
+    count (their loss moves with the weight). The rule reads only the logged history, so it stops
+    at the same epoch for the same seed, and a resumed run stops where an unbroken one would.
+    """
+    patience = config.early_stop_patience
+    done = len(history)
+    if not patience or done < max(config.early_stop_min_epochs, config.kl_anneal_epochs + patience + 1):
+        return None
+    before, recent = history[:-patience], history[-patience:]
+    corr_before = max(float(row["heldout_min_abs_corr"]) for row in before)
+    corr_recent = max(float(row["heldout_min_abs_corr"]) for row in recent)
+    loss_before = min(float(row["loss"]) for row in before[config.kl_anneal_epochs:])
+    loss_recent = min(float(row["loss"]) for row in recent)
+    if corr_recent > corr_before + config.early_stop_corr_delta:
+        return None
+    if loss_recent < loss_before - config.early_stop_loss_delta * abs(loss_before):
+        return None
+    return (f"plateau: over epochs {done - patience + 1}-{done} held-out |r| {corr_recent:.4f} (best before {corr_before:.4f}) "
+            f"and loss {loss_recent:.2f} (best before {loss_before:.2f}) did not improve")
 
 
 def _write_log(path: Path, history: list[dict]) -> None:
@@ -212,7 +242,7 @@ def _train(
             )
     object_names = select_objects(dataset, config.objects)
     condition_size = len(object_names) if config.model == "cnvae" else 0
-    train_keys, heldout_keys = split_episodes(dataset, object_names, config.holdout_fraction)
+    train_keys, heldout_keys = split_episodes(dataset, object_names, config.holdout_fraction, config.train_episodes_per_object)
 
     random.seed(config.seed)
     np.random.seed(config.seed)
@@ -229,10 +259,15 @@ def _train(
         _set_rng_state(stored["rng"], shuffle_rng)
         history = list(stored["history"])
         start_epoch = int(stored["epoch"])
-        if stored.get("fit") and start_epoch >= config.epochs:
+        if stored.get("fit") and (start_epoch >= config.epochs or stored.get("early_stop")):
             if progress:
                 print(f"{checkpoint_path} is already trained for {start_epoch} epochs")
             return checkpoint_path
+        stop_reason = early_stop_reason(history, config)
+        if stop_reason is not None:  # killed between the stopping epoch and the fit
+            return _finish(model, dataset, object_names, train_keys, condition_size, checkpoint_path,
+                           lambda fit: {**stored, "fit": fit, "early_stop": {"epoch": start_epoch, "reason": stop_reason}},
+                           progress)
 
     if progress:
         print(config.describe())
@@ -248,7 +283,7 @@ def _train(
     use_bf16 = config.use_bf16()
     tensorboard = _open_tensorboard(out_dir) if start_epoch < config.epochs else None
 
-    def checkpoint(epoch: int, fit: dict | None) -> dict:
+    def checkpoint(epoch: int, fit: dict | None, early_stop: dict | None = None) -> dict:
         return {
             "format": CHECKPOINT_FORMAT,
             "format_version": CHECKPOINT_VERSION,
@@ -267,6 +302,7 @@ def _train(
             "train_keys": train_keys,
             "heldout_keys": heldout_keys,
             "fit": fit,
+            "early_stop": early_stop,
         }
 
     n_batches = math.ceil(len(train_index) / config.batch_size)
@@ -276,6 +312,7 @@ def _train(
 
         bar = tqdm(total=(config.epochs - start_epoch) * n_batches, unit="batch", file=sys.stderr, dynamic_ncols=True)
     model.train()
+    epoch, early_stop = start_epoch, None
     for epoch in range(start_epoch, config.epochs):
         kl_weight = config.kl_weight_at(epoch)
         sums = {"loss": 0.0, "recon_nll": 0.0, "kl": 0.0, "initial_kl": 0.0}
@@ -332,12 +369,25 @@ def _train(
                     tensorboard.add_scalar(key, value, epoch + 1)
         write_checkpoint(checkpoint_path, checkpoint(epoch + 1, None))
         _write_log(out_dir / LOG_NAME, history)
+        reason = early_stop_reason(history, config)
+        if reason is not None:
+            early_stop = {"epoch": epoch + 1, "reason": reason}
+            break
     if bar is not None:
         bar.close()
+        if early_stop is not None:
+            print(f"stopped early at epoch {early_stop['epoch']}: {early_stop['reason']}")
     if tensorboard is not None:
         tensorboard.close()
+    trained = early_stop["epoch"] if early_stop is not None else config.epochs
+    return _finish(model, dataset, object_names, train_keys, condition_size, checkpoint_path,
+                   lambda fit: checkpoint(trained, fit, early_stop), progress)
+
+
+def _finish(model, dataset, object_names, train_keys, condition_size, checkpoint_path: Path, make_checkpoint, progress: bool) -> Path:
+    """Fit goal latents and the latent-to-action map, and write the final checkpoint."""
     fit = fit_world_model(model, dataset, object_names, train_keys, condition_size)
-    write_checkpoint(checkpoint_path, checkpoint(config.epochs, fit))
+    write_checkpoint(checkpoint_path, make_checkpoint(fit))
     if progress:
         print(f"saved {checkpoint_path}: latent-to-action R^2 {fit['stats']['latent_to_action_r2']:.3f}")
     return checkpoint_path
