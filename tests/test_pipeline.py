@@ -43,6 +43,22 @@ def test_the_pipeline_writes_every_table_and_picture_with_each_stage_timed(smoke
     assert manifest["meta"]["env_meta"]["env_name"] == "PreGraspPositioning"
 
 
+def test_the_automatic_condition_runs_in_the_benchmark_and_its_picks_are_reported(smoke_run):
+    tmp, _ = smoke_run
+    results = tmp / "results"
+    assert "cnvae.auto" in (results / "table2_positioning.csv").read_text()
+    assert "cnvae.auto" in (results / "table3_grasping.csv").read_text()
+    rows = [json.loads(line) for line in (tmp / "runs" / "smoke" / "trials.jsonl").read_text().splitlines()]
+    auto = [r for r in rows if r["method"] == "cnvae.auto"]
+    assert auto and all(r["condition_used"] in ("mustard_bottle", "tomato_soup_can") for r in auto)
+    hand = [r for r in rows if r["method"] == "cnvae"]
+    assert all(r["condition_used"] == r["condition"] for r in hand)
+    report = (results / "auto_condition.md").read_text()
+    assert "Confusion matrix" in report and "Trials with the automatic condition" in report
+    sidecar = json.loads((results / "auto_condition.json").read_text())
+    assert {t["object"] for t in sidecar["trials"]} == {r["object_name"] for r in auto}
+
+
 def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):
     _, done = smoke_run
     log = done.stdout + done.stderr

@@ -5,9 +5,12 @@ benchmark profile's data set (runs/<profile>/data.hdf5, collected if missing) an
 model and goal protocol (per_object, one_goal): Table I's held-out |r| per axis with bootstrap CIs
 and Table II's positioning at `trials_per_object` trials per known object (success < 70 mm with a
 Wilson CI, success below 5, 10 and 20 mm, error over successes, median error), beside the paper's
-published numbers. The last rung is our default and reuses the benchmark's own models
-(runs/<profile>/models/<model>); the others train under runs/<profile>/ablation/<rung>/<model>
-(rungs that only change the control share the models of the rung before).
+published numbers. Every rung trains under runs/<profile>/ablation/<rung>/<model> (rungs that only
+change the control share the models of the rung before) with the same stopping rule: at most the
+profile's epochs, stopped on a plateau of held-out |r| and loss (`early_stop_patience`, default 5;
+world_model/training.early_stop_reason), so that the full-resolution decoder of the paper rung
+(about 9x the cost per image) does not set the ladder's wall time. The benchmark's own models
+train every epoch, so the default rung here is not the benchmark's checkpoint.
 Trials are the first `trials_per_object` of the benchmark's per-object trials (trial k is the
 same whatever the count, bench/harness.make_manifest), frozen in runs/<profile>/ablation/manifest.json.
 """
@@ -68,6 +71,7 @@ class AblationOptions:
 
     benchmark: BenchmarkOptions = field(default_factory=lambda: BenchmarkOptions(profile="paper"))
     trials_per_object: int = 10
+    early_stop_patience: int = 5  # every rung's stopping rule (0: every epoch of the profile)
 
 
 def method_name(model: str, goal: str, control: str) -> str:
@@ -85,7 +89,9 @@ def run_ablation(options: AblationOptions) -> dict:
     bench = options.benchmark
     if options.trials_per_object < 1:
         raise CnvaeError(f"--trials-per-object {options.trials_per_object} must be >= 1")
-    profile = get_profile(bench.profile)
+    if options.early_stop_patience < 0:
+        raise CnvaeError(f"--early-stop-patience {options.early_stop_patience} must be >= 0")
+    profile = replace(get_profile(bench.profile), early_stop_patience=options.early_stop_patience)
     if bench.epochs is not None:
         profile = replace(profile, epochs=bench.epochs)
     catalog = load_object_specs(bench.objects_file)
@@ -118,7 +124,7 @@ def run_ablation(options: AblationOptions) -> dict:
 
 
 def _train_rungs(run_dir: Path, data_path: Path, profile, bench: BenchmarkOptions) -> dict[tuple[str, str], Path]:
-    """Checkpoint per (train_key, model); the default rung's are the benchmark's own models."""
+    """Checkpoint per (train_key, model), each under the first rung that trains its config."""
     from cnvae_suite.bench import pipeline
 
     jobs = {}
@@ -128,7 +134,7 @@ def _train_rungs(run_dir: Path, data_path: Path, profile, bench: BenchmarkOption
             if key in jobs:
                 continue
             # named after the first rung that trains this config
-            folder = run_dir / "models" if rung.train_key == "default" else run_dir / "ablation" / rung.name
+            folder = run_dir / "ablation" / rung.name
             jobs[key] = pipeline.train_job(folder / model, data_path, model, (), profile, bench,
                                            variant=rung.variant, fields=dict(rung.fields))
     return pipeline.train_models(jobs, bench)

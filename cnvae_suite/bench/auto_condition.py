@@ -211,3 +211,51 @@ def write_auto_condition(report: dict[str, Any], world_model: "WorldModel", out_
     write_text_atomic(csv_path, report["objects"].to_csv(index=False))
     write_text_atomic(md_path, auto_condition_markdown(report, world_model))
     return csv_path, md_path
+
+
+# -- in the benchmark -----------------------------------------------------------------------------
+def trial_pick_rows(rows: list[dict], auto: str = "cnvae.auto", hand: str = "cnvae") -> list[dict[str, Any]]:
+    """Per task and object: the conditions `auto` picked in its trials (rows carry `condition_used`)
+    against the hand-picked one (the object, or an unseen object's similar_to), and the success of
+    `auto` beside `hand` on the same trials."""
+    out = []
+    keys = sorted({(r["task"], r["object_name"], r["object_set"]) for r in rows if r["method"] == auto})
+    for task, name, group in keys:
+        mine = [r for r in rows if r["method"] == auto and (r["task"], r["object_name"]) == (task, name)]
+        theirs = [r for r in rows if r["method"] == hand and (r["task"], r["object_name"]) == (task, name)]
+        expected = mine[0]["condition"]  # the hand-picked condition of the trial spec
+        counts: dict[str, int] = {}
+        for r in mine:
+            counts[r.get("condition_used", "?")] = counts.get(r.get("condition_used", "?"), 0) + 1
+        majority = max(counts, key=lambda k: (counts[k], k == expected))
+        out.append({
+            "set": f"trials {group}", "task": task, "object": name, "expected": expected, "trials": len(mine),
+            "share given expected": round(counts.get(expected, 0) / len(mine), 4), "majority": majority,
+            "distribution": ", ".join(f"{k} {v}" for k, v in sorted(counts.items(), key=lambda kv: -kv[1])),
+            f"{auto} successes": sum(bool(r["success"]) for r in mine),
+            f"{hand} successes": sum(bool(r["success"]) for r in theirs),
+            f"{auto} mean error mm": round(1000 * float(np.mean([r["final_error_m"] for r in mine])), 2),
+            f"{hand} mean error mm": round(1000 * float(np.mean([r["final_error_m"] for r in theirs])), 2) if theirs else None,
+        })
+    return out
+
+
+def write_benchmark_auto_condition(world_model: "WorldModel", dataset: "SequenceDataset", rows: list[dict],
+                                   out_dir: str | Path, sidecar: dict) -> list[Path]:
+    """OUT/auto_condition.{csv,md,json} of a benchmark run: the held-out confusion matrices and the
+    conditions picked in the run's `cnvae.auto` trials (known and unseen objects)."""
+    from cnvae_suite.io_utils import write_json_atomic
+
+    report = auto_condition_report(world_model, dataset)
+    trials = pd.DataFrame(trial_pick_rows(rows))
+    out_dir = Path(out_dir)
+    paths = [out_dir / f"{RESULT_STEM}.{ext}" for ext in ("csv", "md", "json")]
+    write_text_atomic(paths[0], pd.concat([report["objects"], trials], ignore_index=True).to_csv(index=False))
+    markdown = auto_condition_markdown(report, world_model)
+    if len(trials):
+        markdown += ("\n## Trials with the automatic condition (`cnvae.auto`, picked once from the first image of each trial)\n\n"
+                     + _markdown_table(trials) + "\n")
+    write_text_atomic(paths[1], markdown)
+    write_json_atomic(paths[2], {**sidecar, "summary": report["summary"].to_dict(orient="records"),
+                                 "trials": trials.to_dict(orient="records")})
+    return paths

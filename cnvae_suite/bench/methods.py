@@ -184,6 +184,8 @@ def latent_method_title(name: str) -> str:
 
 def method_model(name: str) -> str | None:
     """The model ("nvae" or "cnvae") whose checkpoint built-in method `name` runs; None if it needs none."""
+    if name == "cnvae.auto":
+        return "cnvae"
     return LATENT_METHODS[name][0] if name in LATENT_METHODS else None
 
 

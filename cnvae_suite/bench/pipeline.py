@@ -41,13 +41,15 @@ class Profile:
 
 
 # Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
-BUILTIN_METHODS = ("oracle", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal")  # run in this order
+# cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
+BUILTIN_METHODS = ("oracle", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto")  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
+    "auto_condition.csv", "auto_condition.md", "auto_condition.json",
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
 )
-TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "oracle")  # the paper's columns first
+TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
 
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
@@ -144,6 +146,10 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     t0 = time.perf_counter()
     _media([r for r in rows if r.get("train_seed") in (None, seeds[0])], models, results_dir, known, options, env_meta)
     timings["media_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    _auto_condition(models["cnvae"], data_path, [r for r in rows if r.get("train_seed") in (None, seeds[0])], results_dir,
+                    _sidecar(options, profile, models_by_seed, timings, known, unseen))
+    timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     sidecar = _sidecar(options, profile, models_by_seed, timings, known, unseen)
     _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
@@ -384,6 +390,17 @@ def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
     write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)
     print(table2.to_markdown(index=False))
     print(table3.to_markdown(index=False))
+
+
+def _auto_condition(checkpoint: Path, data_path: Path, rows: list[dict], results_dir: Path, sidecar: dict) -> None:
+    """results/auto_condition.*: held-out confusion of the first training seed's CNVAE and the picks of its trials."""
+    from cnvae_suite.bench.auto_condition import write_benchmark_auto_condition
+    from cnvae_suite.data.dataset import load_dataset
+    from cnvae_suite.world_model.checkpoint import load_world_model
+
+    paths = write_benchmark_auto_condition(load_world_model(checkpoint), load_dataset(data_path), rows,
+                                           results_dir, {**sidecar, "checkpoint": str(checkpoint)})
+    print(f"[auto condition] wrote {', '.join(str(p) for p in paths)}")
 
 
 def _media(rows, models, results_dir, known, options, env_meta) -> None:

@@ -147,6 +147,9 @@ def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
     policy = _CACHE["method"].factory(context)
     result, errors_m = run_positioning(env, policy, settings.max_steps, spec.start_offset_xy_m)
     result["error_trace_m"] = [round(e, 6) for e in errors_m]
+    used = getattr(policy, "last_info", None)
+    if isinstance(used, dict) and used.get("condition") is not None:
+        result["condition_used"] = used["condition"]  # the one it ran with: the pick under "auto"
     if spec.task == "grasping":
         grasp = env.grasp()
         result.update({k: v for k, v in grasp.items() if k != "pregrasp_error_m"})

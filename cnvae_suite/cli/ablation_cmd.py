@@ -13,13 +13,15 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="from the paper-exact variant to our default one change at a time: Table I |r| and positioning per rung",
         description="Train NVAE and CNVAE per rung (cnvae_suite.bench.ablation.RUNGS) on the benchmark profile's data "
         "set, then Table I (held-out |r|) and positioning trials with both goal protocols; writes ablation.csv, .md, "
-        ".json and .png to the results folder. The last rung reuses the benchmark's models. Rerun to resume.",
+        ".json and .png to the results folder. Every rung stops on a plateau (--early-stop-patience). Rerun to resume.",
     )
     parser.add_argument("--profile", default="paper", help="benchmark profile whose data set and epochs to use (default paper)")
     parser.add_argument("--seed", type=int, default=0, help="seed of collection, training and trial manifest (default 0)")
     parser.add_argument("--trials-per-object", type=int, default=10,
                         help="positioning trials per known object and rung/model/goal (default 10)")
     parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--early-stop-patience", type=int, default=5,
+                        help="every rung stops once held-out |r| and loss did not improve for this many epochs (0: never; default 5)")
     parser.add_argument("--workers", type=int, default=None, help="trial processes (default: the number of cores)")
     parser.add_argument("--runs-dir", default="runs", help="data sets, checkpoints and trial files (default runs/)")
     parser.add_argument("--results-dir", default=None,
@@ -42,6 +44,7 @@ def run(args: argparse.Namespace) -> int:
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, epochs=args.epochs, progress=not args.no_progress,
         overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
     )
-    sidecar = run_ablation(AblationOptions(benchmark=bench, trials_per_object=args.trials_per_object))
+    sidecar = run_ablation(AblationOptions(benchmark=bench, trials_per_object=args.trials_per_object,
+                                           early_stop_patience=args.early_stop_patience))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0

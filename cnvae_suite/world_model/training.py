@@ -171,15 +171,19 @@ def _is_training_folder(folder: Path) -> bool:
     )
 
 
+# Fields that only decide when a run ends: a resumed run takes them from the request.
+STOPPING_FIELDS = ("epochs", "early_stop_patience", "early_stop_min_epochs", "early_stop_corr_delta", "early_stop_loss_delta")
+
+
 def _resume_config(stored: TrainConfig, requested: TrainConfig, overrides: set[str]) -> TrainConfig:
-    """The stored config, with `epochs` taken from the request; CnvaeError on another changed field."""
-    for name in sorted(overrides - {"epochs"}):
+    """The stored config, with the stopping fields taken from the request; CnvaeError on another changed field."""
+    for name in sorted(overrides - set(STOPPING_FIELDS)):
         if getattr(stored, name) != getattr(requested, name):
             raise CnvaeError(
                 f"--resume continues the stored run: {name} is {getattr(stored, name)!r} there, not "
                 f"{getattr(requested, name)!r}; drop the option or use another --out"
             )
-    return dataclasses.replace(stored, epochs=requested.epochs)
+    return dataclasses.replace(stored, **{name: getattr(requested, name) for name in STOPPING_FIELDS})
 
 
 def train(
