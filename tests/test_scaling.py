@@ -43,14 +43,15 @@ def files_with_times(folder):
 
 
 @needs_ycb
-def test_the_smoke_run_writes_a_row_per_point_and_model_on_both_axes(smoke_run):
+def test_the_smoke_run_writes_a_row_per_point_model_and_goal_on_both_axes(smoke_run):
     _, run_dir, sidecar = smoke_run
     results = run_dir / "results"
     assert sorted(p.name for p in results.iterdir()) == ["scaling.csv", "scaling.json", "scaling.md", "scaling.png"]
     table = pd.read_csv(results / "scaling.csv")
     # smoke: objects 2, 3 at 2 episodes per object; episodes 1, 2 at 2 objects; (2, 2) is on both axes
-    assert sorted(zip(table["point"], table["model"])) == sorted(
-        (point, model) for point in ("o2_e2", "o3_e2", "o2_e1") for model in ("nvae", "cnvae"))
+    assert sorted(zip(table["point"], table["model"], table["goal"])) == sorted(
+        (point, model, goal) for point in ("o2_e2", "o3_e2", "o2_e1") for model in ("nvae", "cnvae")
+        for goal in ("per_object", "one_goal"))
     assert dict(zip(table["point"], table["axes"])) == {"o2_e2": "objects+episodes", "o3_e2": "objects", "o2_e1": "episodes"}
     for column in ("abs_corr_x", "abs_corr_x_low", "abs_corr_y_high", "min_abs_corr", "trials", "successes",
                    "success_low", "success_high", "below_5_mm", "below_10_mm", "below_20_mm", "error_mm_median",
@@ -66,7 +67,7 @@ def test_the_smoke_run_writes_a_row_per_point_and_model_on_both_axes(smoke_run):
     assert sidecar["checkpoints"]["o3_e2/cnvae"].endswith("models/o3_e2_u2_max2/cnvae/checkpoint.pt")
     stored = json.loads((results / "scaling.json").read_text())
     assert stored["command"] == SMOKE_COMMAND and stored["seed"] == 0 and "git_commit" in stored
-    assert len(stored["rows"]) == 6
+    assert len(stored["rows"]) == 12
     markdown = (results / "scaling.md").read_text()
     assert "### Number of training objects (at 2 episodes per object)" in markdown
     assert "### Training episodes per object (at 2 objects)" in markdown

@@ -73,3 +73,16 @@ def test_two_workers_train_the_same_models_as_one(tiny_data, tmp_path):
         for name, value in a["model_state"].items():
             assert torch.equal(value, b["model_state"][name]), name
         assert a["fit"]["goal_latents"] == b["fit"]["goal_latents"]
+
+
+def test_a_resumed_run_takes_the_new_stopping_rule(tiny_data, tmp_path):
+    train(_config(epochs=3), tiny_data, tmp_path / "run", progress=False)
+    stopper = _config(epochs=20, early_stop_patience=1, early_stop_min_epochs=4, early_stop_corr_delta=1.0, early_stop_loss_delta=1.0)
+    path = train(stopper, tiny_data, tmp_path / "run", resume=True, progress=False,
+                 overrides={"epochs", "early_stop_patience", "early_stop_min_epochs", "early_stop_corr_delta", "early_stop_loss_delta"})
+    stored = read_checkpoint(path)
+    assert stored["epoch"] == 4 and stored["early_stop"]["epoch"] == 4
+    assert stored["config"]["early_stop_patience"] == 1
+    with pytest.raises(CnvaeError, match="batch_size"):
+        train(dataclasses.replace(stopper, batch_size=3), tiny_data, tmp_path / "run", resume=True, progress=False,
+              overrides={"batch_size"})

@@ -51,6 +51,7 @@ from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM
 from cnvae_suite.errors import CnvaeError
 
 MODELS = ("nvae", "cnvae")
+GOALS = ("per_object", "one_goal")  # the goal protocols (bench/methods.py): the object's own goal, or one for all
 SCALING_FILES = ("scaling.csv", "scaling.md", "scaling.json", "scaling.png")
 SUCCESS_THRESHOLD_MM = 70.0
 AXES = ("objects", "episodes")
@@ -272,13 +273,17 @@ def run_scaling(options: ScalingOptions) -> dict:
     wanted = [name for name in names if any(name in objs for objs in per_point_objects.values())]
     manifest = scaling_manifest(run_dir / "manifest.json", wanted, size.trials_per_object, bench, env_meta)
     rows = []
-    for point in points:
-        subset = [spec for spec in manifest if spec.object_name in set(per_point_objects[point])]
-        for model in MODELS:
-            store = run_dir / "trials" / f"{_train_key(point, size)}.jsonl"
-            found = pipeline.run_method_trials(model, checkpoints[point, model], subset, store, profile, bench, env_meta,
-                                               label=f" ({point.objects} objects x {point.episodes} episodes)")
-            rows += [{**row, "point": point.key, "model": model} for row in found]
+    with pipeline.trial_pool(bench) as pool:  # one set of workers and envs for every point
+        for point in points:
+            subset = [spec for spec in manifest if spec.object_name in set(per_point_objects[point])]
+            for model in MODELS:
+                for goal in GOALS:
+                    method = model if goal == "per_object" else f"{model}.one_goal"
+                    store = run_dir / "trials" / f"{_train_key(point, size)}.jsonl"
+                    found = pipeline.run_method_trials(method, checkpoints[point, model], subset, store, profile, bench,
+                                                       env_meta, label=f" ({point.objects} objects x {point.episodes} episodes)",
+                                                       pool=pool)
+                    rows += [{**row, "point": point.key, "model": model, "goal": goal} for row in found]
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
 
@@ -350,27 +355,29 @@ def positioning_summary(rows: list[dict]) -> dict[str, Any]:
 
 def scaling_table(points: Sequence[Point], rows: list[dict], correlations: dict, training: dict, epochs: dict,
                   size: ScalingSize, per_point_objects: dict) -> pd.DataFrame:
-    """One row per point x model: where it sits on the axes, what it trained on, Table I and Table II."""
+    """One row per point x model x goal protocol: where it sits on the axes, what it trained on, Table I
+    (the model's) and Table II (the model under that goal protocol)."""
     from cnvae_suite.world_model.config import TrainConfig
 
     batch = TrainConfig().batch_size
     lines = []
     for point in points:
         for model in MODELS:
-            own = [r for r in rows if r["point"] == point.key and r["model"] == model]
-            if not own:
-                raise CnvaeError(f"no scaling trials for {point.key}, {model}; rerun the scaling command")
-            trained = training[point, model]
-            corr = correlations[point, model]
-            lines.append({
-                "point": point.key, "axes": "+".join(point.axes), "model": model, "objects": point.objects,
-                "train_episodes_per_object": point.episodes, "train_episodes": trained["train_episodes"],
-                "epochs": epochs[point], "epochs_trained": trained["epochs_trained"],
-                "updates": trained["epochs_trained"] * math.ceil(trained["train_episodes"] / batch),
-                "update_budget": size.update_budget,
-                **corr, "min_abs_corr": min(corr["abs_corr_x"], corr["abs_corr_y"]),
-                "trial_objects": len(per_point_objects[point]), **positioning_summary(own),
-            })
+            for goal in GOALS:
+                own = [r for r in rows if r["point"] == point.key and r["model"] == model and r.get("goal", "per_object") == goal]
+                if not own:
+                    raise CnvaeError(f"no scaling trials for {point.key}, {model}, {goal}; rerun the scaling command")
+                trained = training[point, model]
+                corr = correlations[point, model]
+                lines.append({
+                    "point": point.key, "axes": "+".join(point.axes), "model": model, "goal": goal, "objects": point.objects,
+                    "train_episodes_per_object": point.episodes, "train_episodes": trained["train_episodes"],
+                    "epochs": epochs[point], "epochs_trained": trained["epochs_trained"],
+                    "updates": trained["epochs_trained"] * math.ceil(trained["train_episodes"] / batch),
+                    "update_budget": size.update_budget,
+                    **corr, "min_abs_corr": min(corr["abs_corr_x"], corr["abs_corr_y"]),
+                    "trial_objects": len(per_point_objects[point]), **positioning_summary(own),
+                })
     return pd.DataFrame(lines)
 
 
@@ -387,13 +394,13 @@ def scaling_markdown(table: pd.DataFrame) -> str:
     sections = []
     for axis, title, column in (("objects", "Number of training objects", "objects"),
                                 ("episodes", "Training episodes per object", "train_episodes_per_object")):
-        part = on_axis(table, axis).sort_values([column, "model"])
+        part = on_axis(table, axis).sort_values([column, "model", "goal"])
         if part.empty:
             continue
         fixed = part.iloc[0]["train_episodes_per_object" if axis == "objects" else "objects"]
         fixed_text = f"{fixed} episodes per object" if axis == "objects" else f"{fixed} objects"
         view = pd.DataFrame({
-            title: part[column].tolist(), "Model": part["model"].tolist(),
+            title: part[column].tolist(), "Model": part["model"].tolist(), "Goal": part["goal"].tolist(),
             "abs X": [corr(r, "x") for _, r in part.iterrows()], "abs Y": [corr(r, "y") for _, r in part.iterrows()],
             "< 70 mm": [f"{r['successes']}/{r['trials']} [{100 * r['success_low']:.0f}%, {100 * r['success_high']:.0f}%]"
                         for _, r in part.iterrows()],
@@ -407,8 +414,8 @@ def scaling_markdown(table: pd.DataFrame) -> str:
         view["Epochs (updates)"] = [f"{r['epochs_trained']} ({r['updates']})" for _, r in part.iterrows()]
         sections.append(f"### {title} (at {fixed_text})\n\n" + view.to_markdown(index=False))
     note = ("\n\nabs X / abs Y: held-out |Pearson r| (Table I) over the model's own training objects [95% bootstrap CI "
-            "over episodes]; < 70 mm: positioning successes (Table II, per-object goals) [95% Wilson CI]; error over "
-            "the successes. Points with more objects than trial objects run their trials on a fixed seeded sample. "
+            "over episodes]; < 70 mm: positioning successes (Table II) [95% Wilson CI] with the goal latent of the trial's "
+            "own object (per_object) or one goal for every object (one_goal); error over the successes. Points with more objects than trial objects run their trials on a fixed seeded sample. "
             "Every model gets the same update budget (epochs = budget / updates per epoch, capped).\n")
     return "\n\n".join(sections) + note
 
@@ -429,8 +436,8 @@ def write_scaling(table: pd.DataFrame, out_dir: Path, sidecar: dict) -> dict[str
 
 
 def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
-    """Two rows (object count, episodes per object) x three panels: min-axis |r|, success below
-    10 mm (and, dashed, below 70 mm), median error (log); one line per model."""
+    """Two rows (object count, episodes per object) x three panels: min-axis |r| (one line per model),
+    success below 10 mm and median error (log), one line per model and goal protocol (dotted: one goal)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -443,17 +450,18 @@ def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
                                                      ("episodes", "train_episodes_per_object", "training episodes per object"))):
         part = on_axis(table, axis)
         for model, marker in zip(MODELS, ("o", "s")):
-            own = part[part["model"] == model].sort_values(column)
-            if own.empty:
-                continue
-            row_axes[0].plot(own[column], own["min_abs_corr"], marker=marker, label=model)
-            rate = own["below_10_mm"] / own["trials"]
-            low_high = np.array([wilson_interval(int(s), int(n)) for s, n in zip(own["below_10_mm"], own["trials"])])
-            line = row_axes[1].errorbar(own[column], 100 * rate, yerr=100 * np.abs(low_high.T - rate.to_numpy()),
-                                        marker=marker, capsize=3, label=f"{model} < 10 mm")
-            row_axes[1].plot(own[column], 100 * own["success_rate"], linestyle="--", marker=marker, fillstyle="none",
-                             color=line[0].get_color(), label=f"{model} < 70 mm")
-            row_axes[2].plot(own[column], own["error_mm_median"], marker=marker, label=model)
+            for goal, style in zip(GOALS, ("-", ":")):
+                own = part[(part["model"] == model) & (part["goal"] == goal)].sort_values(column)
+                if own.empty:
+                    continue
+                name = f"{model}, {goal}"
+                if goal == GOALS[0]:  # |r| belongs to the model, not the goal protocol
+                    row_axes[0].plot(own[column], own["min_abs_corr"], marker=marker, label=model)
+                rate = own["below_10_mm"] / own["trials"]
+                low_high = np.array([wilson_interval(int(s), int(n)) for s, n in zip(own["below_10_mm"], own["trials"])])
+                row_axes[1].errorbar(own[column], 100 * rate, yerr=100 * np.abs(low_high.T - rate.to_numpy()),
+                                     marker=marker, linestyle=style, capsize=3, label=f"{name} < 10 mm")
+                row_axes[2].plot(own[column], own["error_mm_median"], marker=marker, linestyle=style, label=name)
         for ax, title in zip(row_axes, ("held-out min-axis |r| (Table I)", "positioned (%, < 10 mm with Wilson CI)",
                                         "median final error (mm)")):
             ax.set_xscale("log")
@@ -465,6 +473,7 @@ def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
         row_axes[2].set_yscale("log")
         row_axes[0].legend(fontsize=8)
         row_axes[1].legend(fontsize=7)
+        row_axes[2].legend(fontsize=7)
     fig.tight_layout()
     with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png", dpi=100)
