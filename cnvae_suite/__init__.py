@@ -1,7 +1,7 @@
 """cnvae-suite: Conditional NewtonianVAE pre-grasp positioning benchmark for robosuite.
 
-Importing this package registers the tasks ``PreGraspPositioning`` and ``PreGraspGrasping`` and
-the composite controllers ``PLANAR_XY`` and ``CNVAE`` with robosuite.
+Importing this package registers the tasks ``PreGraspPositioning``, ``PreGraspGrasping`` and
+``PreGrasp4DoF`` and the composite controllers ``PLANAR_XY``, ``POSE_4DOF`` and ``CNVAE`` with robosuite.
 
 The pipeline's stages, each a subpackage that imports only from the stages before it:
 objects -> envs -> data -> world_model -> policies -> bench -> cli.
@@ -11,7 +11,8 @@ from cnvae_suite.runtime import configure_headless_rendering
 configure_headless_rendering()
 
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402  (registers the tasks, PLANAR_XY)
+from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF  # noqa: E402  (registers PreGrasp4DoF, POSE_4DOF)
 from cnvae_suite.policies import cnvae_controller  # noqa: E402,F401  (registers CNVAE)
 
 __version__ = "0.1.0"
-__all__ = ["PreGraspPositioning", "PreGraspGrasping", "__version__"]
+__all__ = ["PreGraspPositioning", "PreGraspGrasping", "PreGrasp4DoF", "__version__"]

@@ -9,7 +9,9 @@ condition to use (the object itself, or an unseen object's ``similar_to``), the 
 Three ways to name a method (``resolve_method``):
 - a registered name: ``oracle``, the latent P controllers of :data:`LATENT_METHODS` (``nvae``,
   ``cnvae``, ``nvae.one_goal``, ``cnvae.one_goal``, ``*.latent_units*``), ``cnvae.auto`` (the
-  condition inferred from the image), and anything :func:`register_method` added;
+  condition inferred from the image), the 4-DoF methods of :data:`FOURDOF_METHODS` (``oracle.4dof``,
+  ``cnvae.4dof``, ``cnvae.xy_only``, ``oracle.xy_only``; PreGrasp4DoF only), and anything
+  :func:`register_method` added;
 - an entry point of the group ``cnvae_suite.methods`` in an installed package (name -> factory or
   :class:`Method`);
 - ``package.module:attribute``, an importable factory or :class:`Method`.
@@ -50,6 +52,7 @@ class MethodContext:
     condition: str
     artifact: str | None  # checkpoint path (or any file the method needs); None if it needs none
     max_step_m: float  # metres the gripper moves per unit action
+    action_scale: tuple[float, ...] | None = None  # per action axis (m, m, m, rad) in the 4-DoF task; None: planar
 
 
 @dataclass(frozen=True)
@@ -165,6 +168,33 @@ def auto_condition_factory(context: MethodContext) -> Policy:
     return latent_p_factory(replace(context, condition="auto"))
 
 
+def oracle_4dof_factory(context: MethodContext, axes: tuple[int, ...] = (0, 1, 2, 3)) -> Policy:
+    """The scripted upper baseline of PreGrasp4DoF: moves by the true pose error (privileged) on `axes`."""
+    from cnvae_suite.policies.oracle import Oracle4DoFPolicy
+
+    if context.action_scale is None or len(context.action_scale) != 4:
+        raise CnvaeError("a 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
+    return Oracle4DoFPolicy(context.action_scale, axes=axes)
+
+
+def latent_p_xy_only_factory(context: MethodContext) -> Policy:
+    """A planar (2-D) checkpoint's latent P control in PreGrasp4DoF: xy only, height and yaw held."""
+    from cnvae_suite.policies.latent_p import PaddedActionPolicy
+
+    if context.action_scale is None or len(context.action_scale) != 4:
+        raise CnvaeError("an xy-only 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
+    return PaddedActionPolicy(latent_p_factory(context), 4, axes=(0, 1))
+
+
+# Methods of the 4-DoF benchmark (bench/fourdof.py): name -> (factory, needs a checkpoint, title).
+FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] = {
+    "oracle.4dof": (oracle_4dof_factory, False, "Oracle 4-DoF (true state)"),
+    "cnvae.4dof": (latent_p_factory, True, "Conditional NewtonianVAE 4-DoF"),
+    "cnvae.xy_only": (latent_p_xy_only_factory, True, "Conditional NewtonianVAE, xy only"),
+    "oracle.xy_only": (functools.partial(oracle_4dof_factory, axes=(0, 1)), False, "Oracle, xy only (true state)"),
+}
+
+
 MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)"}
 # Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
 # The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
@@ -198,3 +228,5 @@ def _register_builtins() -> None:
                         title=latent_method_title(name))
     register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
                     title="Conditional NewtonianVAE, automatic condition")
+    for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
+        register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)

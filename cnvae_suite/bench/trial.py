@@ -37,7 +37,9 @@ class TrialSettings:
 
 _CACHE: dict[str, Any] = {}
 # Envs kept per worker (each holds about 90 MB): the least recently used one is closed beyond this.
-MAX_CACHED_ENVS = 8
+# The paper profile's trials use 25 (10 positioning, 15 grasping); all of them stay, so a worker
+# kept from method to method (harness.TrialPool) builds each env once.
+MAX_CACHED_ENVS = 32
 _UNSET: Any = object()
 
 

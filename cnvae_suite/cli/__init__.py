@@ -17,6 +17,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.ablation_cmd",
     "cnvae_suite.cli.stress_cmd",
     "cnvae_suite.cli.scaling_cmd",
+    "cnvae_suite.cli.fourdof_cmd",
 )
 
 

@@ -39,8 +39,16 @@ class CollectionConfig:
     action_scale: float = 0.7  # std of the normalised action noise
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None
+    dof: int = 2  # 2: PreGraspPositioning, xy (PLANAR_XY); 4: PreGrasp4DoF, x, y, z and yaw (POSE_4DOF)
+    walk_height_m: float = 0.06  # dof 4: stay within this of the working height (covers the 4-DoF starts, -0.02..0.06 m)
+    walk_yaw_deg: float = 90.0  # dof 4: stay within this yaw of the grasp-aligned one (every yaw, mod 180)
 
     def validate(self) -> None:
+        if self.dof not in (2, 4):
+            raise CnvaeError(f"dof={self.dof!r} is not supported; allowed: 2 (xy), 4 (x, y, z, yaw)")
+        if self.dof == 4 and not (0.0 < self.walk_height_m <= 0.1 and 0.0 < self.walk_yaw_deg <= 90.0):
+            raise CnvaeError(f"walk_height_m={self.walk_height_m}, walk_yaw_deg={self.walk_yaw_deg} are out of range; "
+                             "allowed: (0, 0.1] m and (0, 90] degrees")
         if not self.objects:
             raise CnvaeError("no objects to collect; pass at least one object name")
         if self.episodes_per_object < 1:
@@ -61,6 +69,8 @@ def collection_env_meta(config: CollectionConfig) -> dict:
     """The env_meta every episode of this collection is recorded in (the task's defaults, this image size)."""
     from cnvae_suite.envs.factory import default_env_meta
 
+    if config.dof == 4:
+        return default_env_meta("PreGrasp4DoF", camera_heights=config.image_size, camera_widths=config.image_size)
     return default_env_meta("PreGraspPositioning", camera_heights=config.image_size, camera_widths=config.image_size)
 
 
@@ -68,6 +78,10 @@ def make_collection_env(object_name: str, config: CollectionConfig):
     """The positioning env that the collector uses for one object, built by the env factory."""
     from cnvae_suite.envs.factory import make_env
 
+    if config.dof == 4:
+        return make_env(collection_env_meta(config), object=object_name, objects_file=list(config.objects_file) or None,
+                        ycb_root=config.ycb_root, start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.0,
+                        ignore_done=True)
     return make_env(collection_env_meta(config), object=object_name, objects_file=list(config.objects_file) or None,
                     ycb_root=config.ycb_root, start_offset_xy_m=(0.0, 0.0), ignore_done=True)
 
@@ -76,6 +90,8 @@ def random_walk_episode(env, rng: np.random.Generator, config: CollectionConfig)
     """Run one random walk from the target view; arrays for one Episode (without ids)."""
     from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
 
+    if config.dof == 4:
+        return random_walk_episode_4dof(env, rng, config)
     steps = config.steps_per_episode
     obs = env.reset(start_offset_xy_m=(0.0, 0.0))
     max_step_m = env.controller.max_step_m
@@ -116,6 +132,70 @@ def _next_action(env, rng, previous, object_rel, max_step_m, config, tries: int 
         previous = -previous  # bounce off the boundary
     # Fall back to heading home: always allowed.
     return np.clip(object_rel / max_step_m * 0.5, -1.0, 1.0)
+
+
+def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionConfig) -> dict[str, np.ndarray]:
+    """One random walk in x, y, z and yaw from the target view (PreGrasp4DoF); arrays for one Episode.
+
+    Besides the planar arrays it records ``achieved_displacement`` (the move since the first frame
+    in the POSE_4DOF action frame: x, y in the current heading frame, z, yaw; what fit.py fits the
+    latent-to-action map on) and ``object_rel_pose`` (the pose error, ground truth for |r|).
+    """
+    from cnvae_suite.envs.pose_4dof import yaw_matrix
+    from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
+
+    steps = config.steps_per_episode
+    obs = env.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.0)
+    scale = env.controller.action_scale
+    start = env.controlled_pose()
+    arrays: dict[str, list] = {name: [] for name in ("images", "actions", "eef_xy", "object_rel_xy",
+                                                     "achieved_displacement", "object_rel_pose")}
+    previous = np.zeros(4)
+    for t in range(steps):
+        pose = env.controlled_pose()
+        arrays["images"].append(eye_in_hand_image(obs))
+        arrays["eef_xy"].append(pose[:2])
+        arrays["object_rel_xy"].append(env.object_rel_xy())
+        error = env.object_rel_pose()
+        arrays["object_rel_pose"].append(error)
+        yaw = pose[3] - start[3]  # the walk stays within +-90 degrees: no wrap
+        moved_xy = yaw_matrix(-pose[3])[:2, :2] @ (pose[:2] - start[:2])
+        arrays["achieved_displacement"].append(np.concatenate([moved_xy, [pose[2] - start[2], yaw]]))
+        if t == steps - 1:
+            arrays["actions"].append(np.zeros(4))
+            break
+        action = _next_action_4dof(env, rng, previous, error, scale, config)
+        arrays["actions"].append(action)
+        previous = action
+        obs, _, _, _ = env.step(action)
+    out = {name: np.stack(values).astype(np.float32) for name, values in arrays.items()}
+    out["images"] = np.stack(arrays["images"]).astype(np.uint8)
+    return out
+
+
+def _next_action_4dof(env, rng, previous, error, scale, config, tries: int = 30) -> np.ndarray:
+    """An AR(1) random 4-D action whose commanded pose keeps the object in view, near the target
+    place, within walk_height_m of the working height and walk_yaw_deg of the aligned yaw.
+
+    POSE_4DOF moves the gripper by ``action[:2] * max_step_m`` in its heading frame, then turns it
+    by ``action[3] * max_step_yaw``: the object then sits at about Rz(-dyaw) (rel - step) in the new
+    heading frame, with the height and yaw errors reduced by the z and yaw steps.
+    """
+    from cnvae_suite.envs.pose_4dof import yaw_matrix
+
+    rho = config.action_persistence
+    for _ in range(tries):
+        noise = rng.normal(0.0, config.action_scale, size=4)
+        action = np.clip(rho * previous + np.sqrt(1 - rho**2) * noise, -1.0, 1.0)
+        step = action * scale
+        rel_after = yaw_matrix(-step[3])[:2, :2] @ (error[:2] - step[:2])
+        height_error_after, yaw_error_after = error[2] - step[2], error[3] - step[3]
+        if (np.linalg.norm(rel_after) <= config.walk_radius_m and abs(height_error_after) <= config.walk_height_m
+                and abs(yaw_error_after) < np.deg2rad(config.walk_yaw_deg)
+                and env.object_in_view(rel_after, height_offset_m=-height_error_after)):
+            return action
+        previous = -previous  # bounce off the boundary
+    return np.clip(error / scale * 0.5, -1.0, 1.0)  # heading home: always allowed
 
 
 def shard_dir_for(out_path: Path) -> Path:
@@ -209,6 +289,7 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         "walk_radius_m": config.walk_radius_m,
         "action_persistence": config.action_persistence,
         "action_scale": config.action_scale,
+        **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg} if config.dof == 4 else {}),
     }
     write_dataset(out, episodes, list(config.objects), recorded, config.seed)
     for shard in shards.glob("*.npz"):
@@ -239,7 +320,8 @@ def existing_collection(out_path: str | os.PathLike, config: CollectionConfig, o
     recorded = (dataset.attrs.get("env_args") or {}).get("collection", {})
     same = (list(dataset.object_names) == list(config.objects) and dataset.attrs.get("seed") == config.seed
             and recorded.get("episodes_per_object") == config.episodes_per_object
-            and recorded.get("steps_per_episode") == config.steps_per_episode and dataset.image_size[0] == config.image_size)
+            and recorded.get("steps_per_episode") == config.steps_per_episode and dataset.image_size[0] == config.image_size
+            and recorded.get("dof", 2) == config.dof)
     if not same:
         raise CnvaeError(f"{out} holds another collection (objects {list(dataset.object_names)}, seed {dataset.attrs.get('seed')}, "
                          f"{recorded.get('episodes_per_object')} episodes); pass --overwrite to replace it or choose another --out")

@@ -20,10 +20,20 @@ File layout (format_version 1)::
       obs/eef_xy              (T, 2) float32       end-effector xy in the world frame, metres
       obs/object_rel_xy       (T, 2) float32       object position relative to the pre-grasp
                                                    point, metres (ground truth for Table I)
-      actions                 (T, 2) float32       normalised xy action in [-1, 1]; the env sends
+      actions                 (T, A) float32       normalised action in [-1, 1]; A = 2 (xy) unless the
+                                                   demos hold achieved_displacement; the env sends
                                                    the gripper action * max_step_m from where it is
                                                    (the PLANAR_XY config in env_args)
       dones                   (T,) uint8           1 at the last step
+    Optional, in every demo or in none (4-DoF data sets, PreGrasp4DoF with POSE_4DOF):
+      obs/achieved_displacement (T, A) float32     the gripper's move since the demo's first frame in
+                                                   the action's own frame and units before scaling
+                                                   (POSE_4DOF: x, y in the current heading frame, z in
+                                                   metres, yaw in radians); what the latent-to-action
+                                                   map is fitted on (world_model/fit.py)
+      obs/object_rel_pose       (T, A) float32     the pose error the action must remove (POSE_4DOF:
+                                                   object x, y in the heading frame, height error m,
+                                                   yaw error rad): ground truth for the correlation
 
 The writer builds the file under a temporary name and renames it, so a reader never sees a
 partial file. The reader loads every demo into stacked arrays (all demos must have the same T)
@@ -49,7 +59,8 @@ ACTION_CONVENTION = (
     "actions[t] is applied after obs[t] and leads to obs[t+1]; "
     "the last action of each demo is zero and unused"
 )
-ACTION_SIZE = 2
+ACTION_SIZE = 2  # the planar data sets; a data set with achieved_displacement has its own size
+OPTIONAL_POSE_FIELDS = ("achieved_displacement", "object_rel_pose")  # (T, A) each, in every demo or none
 
 
 @dataclass
@@ -62,6 +73,8 @@ class Episode:
     object_rel_xy: np.ndarray  # (T, 2) metres, object relative to the pre-grasp point
     object_id: int
     episode_seed: int
+    achieved_displacement: np.ndarray | None = None  # (T, A): see the module docstring (4-DoF data)
+    object_rel_pose: np.ndarray | None = None  # (T, A)
 
 
 @dataclass
@@ -80,6 +93,8 @@ class SequenceDataset:
     object_names: list[str]
     attrs: dict[str, Any] = field(default_factory=dict)  # /data attrs, env_args decoded
     fingerprint: str = ""
+    achieved_displacement: np.ndarray | None = None  # (N, T, A) float32 or None (planar data sets)
+    object_rel_pose: np.ndarray | None = None  # (N, T, A) float32 or None
 
     @property
     def num_episodes(self) -> int:
@@ -106,6 +121,19 @@ class SequenceDataset:
                 f"data set {self.path} does not record the PLANAR_XY max_step_m in env_args; recollect it with `cnvae-suite collect`"
             )
         return value
+
+    @property
+    def action_scale(self) -> np.ndarray:
+        """Per action axis, what one unit of action moves (metres; radians for a yaw axis)."""
+        from cnvae_suite.envs.pose_4dof import action_scale
+
+        meta = self.attrs.get("env_args") or {}
+        scale = action_scale((meta.get("env_kwargs") or {}).get("controller_configs"))
+        if scale is None:
+            scale = np.full(self.actions.shape[-1], self.max_step_m)
+        if len(scale) != self.actions.shape[-1]:
+            raise CnvaeError(f"data set {self.path} has {self.actions.shape[-1]}-D actions but its controller config has {len(scale)} axes")
+        return scale
 
     @property
     def env_meta(self) -> dict[str, Any] | None:
@@ -145,10 +173,16 @@ def _validated_episode(episode: Episode, number: int, n_objects: int) -> dict[st
     if steps < 2:
         raise CnvaeError(f"{where}: needs at least 2 frames to form a transition, got {steps}")
     arrays = {"images": images}
-    for name in ("actions", "eef_xy", "object_rel_xy"):
+    displacement = episode.achieved_displacement
+    action_size = ACTION_SIZE if displacement is None else int(np.shape(displacement)[-1])
+    sizes = {"actions": action_size, "eef_xy": 2, "object_rel_xy": 2}
+    sizes.update({name: action_size for name in OPTIONAL_POSE_FIELDS if getattr(episode, name) is not None})
+    if (episode.object_rel_pose is None) != (displacement is None):
+        raise CnvaeError(f"{where}: achieved_displacement and object_rel_pose come together (4-DoF data) or not at all")
+    for name, size in sizes.items():
         value = np.asarray(getattr(episode, name), dtype=np.float32)
-        if value.shape != (steps, ACTION_SIZE):
-            raise CnvaeError(f"{where}: {name} must have shape ({steps}, 2), got {value.shape}")
+        if value.shape != (steps, size):
+            raise CnvaeError(f"{where}: {name} must have shape ({steps}, {size}), got {value.shape}")
         if not np.all(np.isfinite(value)):
             raise CnvaeError(f"{where}: {name} contains NaN or inf")
         arrays[name] = value
@@ -181,6 +215,8 @@ def write_dataset(
     if not episodes:
         raise CnvaeError("write_dataset needs at least one episode, got none")
     validated = [_validated_episode(ep, i, len(object_names)) for i, ep in enumerate(episodes)]
+    if len({tuple(sorted(arrays)) for arrays in validated}) != 1 or len({arrays["actions"].shape[1] for arrays in validated}) != 1:
+        raise CnvaeError("episodes must all have the same fields and action size (4-DoF and planar episodes do not mix)")
     order = sorted(range(len(episodes)), key=lambda i: (int(episodes[i].object_id), i))
     try:
         env_args_json = json.dumps(env_args, sort_keys=True)
@@ -212,6 +248,9 @@ def write_dataset(
                 demo.create_dataset(f"obs/{IMAGE_KEY}", data=arrays["images"], chunks=arrays["images"].shape)
                 demo.create_dataset("obs/eef_xy", data=arrays["eef_xy"])
                 demo.create_dataset("obs/object_rel_xy", data=arrays["object_rel_xy"])
+                for name in OPTIONAL_POSE_FIELDS:
+                    if name in arrays:
+                        demo.create_dataset(f"obs/{name}", data=arrays[name])
                 demo.create_dataset("actions", data=actions)
                 demo.create_dataset("dones", data=dones)
 
@@ -292,6 +331,12 @@ def _load_open(h5: Any, path: Path) -> SequenceDataset:
     per_key: dict[str, list] = {name: [] for name in ("images", "actions", "eef_xy", "object_rel_xy", "dones")}
     object_ids, episode_seeds = [], []
     steps = None
+    first_obs = data[keys[0]].get("obs", {})
+    pose_fields = [name for name in OPTIONAL_POSE_FIELDS if name in first_obs]
+    if pose_fields and "achieved_displacement" not in pose_fields:
+        raise CnvaeError(f"data set {path}: /data/{keys[0]} has object_rel_pose without achieved_displacement")
+    action_size = int(first_obs["achieved_displacement"].shape[-1]) if pose_fields else ACTION_SIZE
+    per_key.update({name: [] for name in pose_fields})
     for key in keys:
         demo = data[key]
         for attr in ("num_samples", "object_id", "episode_seed"):
@@ -312,10 +357,11 @@ def _load_open(h5: Any, path: Path) -> SequenceDataset:
             )
         arrays = {
             "images": images,
-            "actions": _read_array(demo, "actions", np.float32, (2,), path),
+            "actions": _read_array(demo, "actions", np.float32, (action_size,), path),
             "eef_xy": _read_array(demo, "obs/eef_xy", np.float32, (2,), path),
             "object_rel_xy": _read_array(demo, "obs/object_rel_xy", np.float32, (2,), path),
             "dones": _read_array(demo, "dones", np.uint8, (), path),
+            **{name: _read_array(demo, f"obs/{name}", np.float32, (action_size,), path) for name in pose_fields},
         }
         for name, value in arrays.items():
             if value.shape[0] != n:
@@ -327,7 +373,7 @@ def _load_open(h5: Any, path: Path) -> SequenceDataset:
         object_ids.append(object_id)
         episode_seeds.append(int(demo.attrs["episode_seed"]))
     stacked = {name: np.stack(values) for name, values in per_key.items()}
-    for name in ("actions", "eef_xy", "object_rel_xy"):
+    for name in ("actions", "eef_xy", "object_rel_xy", *pose_fields):
         if not np.all(np.isfinite(stacked[name])):
             raise CnvaeError(f"data set {path}: {name} contains NaN or inf")
     object_ids_array = np.array(object_ids, dtype=np.int64)
@@ -337,6 +383,7 @@ def _load_open(h5: Any, path: Path) -> SequenceDataset:
     attrs["object_names"] = object_names
     fingerprint = fingerprint_arrays(
         stacked["images"], stacked["actions"], stacked["object_rel_xy"], stacked["eef_xy"], object_ids_array,
+        *(stacked[name] for name in pose_fields),  # none in a planar data set: its fingerprint is unchanged
         names=object_names,
     )
     return SequenceDataset(

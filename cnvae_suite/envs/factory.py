@@ -14,7 +14,7 @@ from typing import Any, Mapping
 
 from cnvae_suite.errors import CnvaeError
 
-ENV_NAMES = ("PreGraspPositioning", "PreGraspGrasping")
+ENV_NAMES = ("PreGraspPositioning", "PreGraspGrasping", "PreGrasp4DoF")
 # Constructor keywords that fix what the camera sees and what an action does: recorded with every
 # data set, checkpoint and manifest. Object, seeds, paths and observation switches are per use.
 RECORDED_KWARGS = (
@@ -36,10 +36,11 @@ RECORDED_KWARGS = (
 
 
 def _env_class(env_name: str):
+    from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF
     from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
     from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
 
-    classes = {"PreGraspPositioning": PreGraspPositioning, "PreGraspGrasping": PreGraspGrasping}
+    classes = {"PreGraspPositioning": PreGraspPositioning, "PreGraspGrasping": PreGraspGrasping, "PreGrasp4DoF": PreGrasp4DoF}
     if env_name not in classes:
         raise CnvaeError(f"env_name {env_name!r} is not a cnvae-suite task; allowed: {', '.join(ENV_NAMES)}")
     return classes[env_name]
@@ -49,6 +50,8 @@ def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -
     """The env_meta of ``env_name`` built with its defaults, updated by ``env_kwargs`` (recorded keys only)."""
     from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning, default_controller_config, normalised_env_kwargs
 
+    if env_name == "PreGrasp4DoF":
+        return _default_4dof_env_meta(**env_kwargs)
     unknown = sorted(set(env_kwargs) - set(RECORDED_KWARGS))
     if unknown:
         raise CnvaeError(f"env_kwargs {unknown} are not recorded keywords; allowed: {', '.join(RECORDED_KWARGS)}")
@@ -58,6 +61,18 @@ def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -
     kwargs["controller_configs"] = default_controller_config()
     kwargs.update(env_kwargs)
     return {"env_name": env_name, "env_kwargs": normalised_env_kwargs(kwargs)}
+
+
+def _default_4dof_env_meta(**env_kwargs: Any) -> dict[str, Any]:
+    """PreGrasp4DoF's defaults: the grasping task's, the POSE_4DOF controller, and its yaw and height ranges."""
+    from cnvae_suite.envs.pregrasp_4dof import RECORDED_4DOF_KWARGS, PreGrasp4DoF, default_4dof_controller_config
+    from cnvae_suite.envs.pregrasp_positioning import normalised_env_kwargs
+
+    own = {name: env_kwargs.pop(name) for name in list(env_kwargs) if name in RECORDED_4DOF_KWARGS}
+    meta = default_env_meta("PreGraspGrasping", **{"controller_configs": default_4dof_controller_config(), **env_kwargs})
+    defaults = {name: p.default for name, p in inspect.signature(PreGrasp4DoF.__init__).parameters.items()}
+    meta["env_kwargs"].update(normalised_env_kwargs({**{name: defaults[name] for name in RECORDED_4DOF_KWARGS}, **own}))
+    return {"env_name": "PreGrasp4DoF", "env_kwargs": meta["env_kwargs"]}
 
 
 def env_meta(env) -> dict[str, Any]:

@@ -184,3 +184,26 @@ class CNVAEPolicy:
         return bool(self.last_info.get("stopped", False))
 
 
+class PaddedActionPolicy:
+    """A policy of a smaller action space run in a larger one: its action fills ``axes``, the rest
+    are zero (held). E.g. a 2-D PLANAR_XY policy in the 4-D POSE_4DOF task: xy-only positioning,
+    with height and yaw held (POSE_4DOF keeps a zero axis latched)."""
+
+    def __init__(self, policy, action_size: int, axes=(0, 1)) -> None:
+        self.policy, self.action_size, self.axes = policy, int(action_size), tuple(axes)
+        self.name = getattr(policy, "name", type(policy).__name__)
+
+    def reset(self) -> None:
+        self.policy.reset()
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        action = np.zeros(self.action_size)
+        action[list(self.axes)] = self.policy(obs)
+        return action
+
+    def done(self, obs: dict) -> bool:
+        return self.policy.done(obs)
+
+    @property
+    def last_info(self) -> dict:
+        return getattr(self.policy, "last_info", {})

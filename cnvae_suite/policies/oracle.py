@@ -31,3 +31,34 @@ class OraclePolicy:
     def done(self, obs: dict) -> bool:
         """Stop once the true error is below the stopping tolerance."""
         return float(np.linalg.norm(obs["object_rel_xy"])) < self.stop_tolerance_m
+
+
+class Oracle4DoFPolicy:
+    """obs -> 4-D POSE_4DOF action sending the gripper ``gain`` times the true pose error each step.
+
+    Needs the privileged observable ``object_rel_pose`` of PreGrasp4DoF (x, y in the heading frame,
+    height error, yaw error mod 180 degrees). ``axes`` limits it to some action axes, the others
+    held: ``(0, 1)`` is xy-only positioning in the 4-DoF task. ``action_scale``: what one action
+    unit moves per axis (m, m, m, rad), the controller's.
+    """
+
+    name = "oracle.4dof"
+
+    def __init__(self, action_scale, gain: float = 1.0, axes=(0, 1, 2, 3),
+                 stop_tolerance=(0.0005, 0.0005, 0.0005, 0.0035)) -> None:
+        self.action_scale = np.asarray(action_scale, dtype=float)
+        self.gain = float(gain)
+        self.mask = np.isin(np.arange(4), axes).astype(float)
+        self.stop_tolerance = np.asarray(stop_tolerance, dtype=float)
+
+    def reset(self) -> None:
+        """No internal state."""
+
+    def __call__(self, obs: dict) -> np.ndarray:
+        error = np.asarray(obs["object_rel_pose"], dtype=float)
+        return scale_into_action_box(self.mask * self.gain * error / self.action_scale)
+
+    def done(self, obs: dict) -> bool:
+        """Stop once the true error on every driven axis is below its tolerance (0.5 mm, 0.2 degrees)."""
+        error = np.abs(np.asarray(obs["object_rel_pose"], dtype=float)) * self.mask
+        return bool(np.all(error < self.stop_tolerance))

@@ -11,7 +11,9 @@
   displacement in action units), so no axis flip is ever set by hand. Achieved displacements, not
   the commanded actions: the arm lags its target, and the controller needs where the gripper must
   go. Displacements from the episode's first frame, not single steps: they span the whole start
-  range, so the fit is not dominated by per-step encoder noise;
+  range, so the fit is not dominated by per-step encoder noise. A 4-DoF data set carries the
+  achieved displacement itself (`achieved_displacement`: x, y in the gripper's heading frame, z,
+  yaw), divided per axis by the POSE_4DOF step sizes (`SequenceDataset.action_scale`);
 - traversal helpers: the latent range of the training encodings, the static background, and
   colour prototypes per object taken from the model's reconstructions of its training frames.
 """
@@ -54,9 +56,9 @@ def encode_episodes(model: "NewtonianVAE", images: np.ndarray, conditions: "torc
     return torch.cat(means).numpy().reshape(n, steps, -1)
 
 
-def fit_latent_to_action(latents: np.ndarray, eef_xy: np.ndarray, max_step_m: float) -> tuple[np.ndarray, float]:
+def fit_latent_to_action(latents: np.ndarray, eef_xy: np.ndarray, max_step_m: "float | np.ndarray") -> tuple[np.ndarray, float]:
     """W (action x latent) minimising ||u - W dx||^2 with dx = x_t - x_0, u = (eef_t - eef_0) / max_step_m
-    over all episodes (N, T, ...) and t >= 1, and the R^2 of that fit."""
+    over all episodes (N, T, ...) and t >= 1, and the R^2 of that fit (max_step_m: one number, or one per action axis)."""
     dx = (latents[:, 1:] - latents[:, :1]).reshape(-1, latents.shape[-1]).astype(np.float64)
     u = ((eef_xy[:, 1:] - eef_xy[:, :1]) / max_step_m).reshape(-1, eef_xy.shape[-1]).astype(np.float64)
     w_transposed, *_ = np.linalg.lstsq(dx, u, rcond=None)
@@ -132,7 +134,10 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
         own = dataset.object_ids[index] == dataset.object_id(name)
         goal_latents[name] = latents[own, 0].mean(0).tolist()
     one_goal = np.mean([goal_latents[name] for name in object_names], axis=0)
-    w, r2 = fit_latent_to_action(latents, dataset.eef_xy[index], dataset.max_step_m)
+    if dataset.achieved_displacement is not None:  # 4-DoF data: the move in the action's frame, per-axis units
+        w, r2 = fit_latent_to_action(latents, dataset.achieved_displacement[index], dataset.action_scale)
+    else:
+        w, r2 = fit_latent_to_action(latents, dataset.eef_xy[index], dataset.max_step_m)
     flat = latents.reshape(-1, latents.shape[-1])
     latent_range = np.stack([np.percentile(flat, 1, axis=0), np.percentile(flat, 99, axis=0)], axis=1)
     background = static_background(dataset.images[index])

@@ -1,0 +1,264 @@
+"""Pre-grasp in x, y, z and yaw (PreGrasp4DoF, POSE_4DOF): the action, the oracle, collection, the 4-D latent, the CLI."""
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import needs_ycb
+
+import cnvae_suite  # noqa: F401  (registers the tasks and controllers)
+from cnvae_suite.data.dataset import Episode, fingerprint_arrays, load_dataset, write_dataset
+from cnvae_suite.envs.pose_4dof import yaw_matrix
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.policies.oracle import Oracle4DoFPolicy
+
+YAWS_DEG = (-89.0, -60.0, -30.0, 0.0, 30.0, 60.0, 89.0)
+
+
+@pytest.fixture(scope="module")
+def env():
+    from cnvae_suite.envs.factory import make_env
+    from cnvae_suite.envs.factory import default_env_meta
+
+    environment = make_env(default_env_meta("PreGrasp4DoF"), object="cracker_box", use_camera_obs=False,
+                                has_offscreen_renderer=False, ignore_done=True, seed=0)
+    yield environment
+    environment.close()
+
+
+def run_oracle(env, policy, yaw_deg, height_m, offset=(0.08, -0.05), max_steps=30):
+    obs = env.reset(start_offset_xy_m=offset, start_yaw_deg=yaw_deg, start_height_m=height_m)
+    for _ in range(max_steps):
+        obs, _, _, info = env.step(policy(obs))
+        if policy.done(obs):
+            break
+    return info
+
+
+# -- the task and the controller --------------------------------------------------------------------
+@needs_ycb
+def test_the_4dof_task_registers_and_rebuilds_from_its_record(env):
+    from robosuite.environments.base import REGISTERED_ENVS
+
+    from cnvae_suite.envs.factory import make_env
+
+    assert "PreGrasp4DoF" in REGISTERED_ENVS
+    assert env.action_dim == 4 and env.controller.name == "POSE_4DOF"
+    meta = env.env_meta()
+    assert meta["env_name"] == "PreGrasp4DoF" and meta["env_kwargs"]["yaw_range_deg"] == 90.0
+    assert meta["env_kwargs"]["controller_configs"]["type"] == "POSE_4DOF"
+    with pytest.raises(CnvaeError, match="PreGrasp4DoF"):  # the factory lists it among its tasks
+        make_env({"env_name": "PreGrasp5DoF", "env_kwargs": {}})
+    with pytest.raises(CnvaeError, match="yaw_range_deg"):
+        make_env(meta, yaw_range_deg=120.0)
+
+
+@needs_ycb
+def test_each_action_axis_moves_the_gripper_by_its_step_from_the_measured_pose(env):
+    env.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.0)
+    scale = env.controller.action_scale
+    z0 = env.grip_site_pos()[2]
+    env.step(np.array([0.0, 0.0, 1.0, 0.0]))
+    env.step(np.zeros(4))
+    assert env.grip_site_pos()[2] - z0 == pytest.approx(scale[2], abs=0.002)
+    env.step(np.array([0.0, 0.0, 0.0, 1.0]))
+    env.step(np.zeros(4))
+    assert env.grip_yaw_rad() == pytest.approx(scale[3], abs=np.deg2rad(1.0))
+    # xy moves in the gripper's heading frame: +x at 15 degrees of yaw goes along (cos 15, sin 15).
+    before, yaw = env.grip_site_pos()[:2], env.grip_yaw_rad()
+    env.step(np.array([1.0, 0.0, 0.0, 0.0]))
+    env.step(np.zeros(4))
+    moved = env.grip_site_pos()[:2] - before
+    assert np.linalg.norm(moved) == pytest.approx(scale[0], abs=0.005)  # the arm lags its target, as under PLANAR_XY
+    assert np.arctan2(moved[1], moved[0]) == pytest.approx(yaw, abs=np.deg2rad(3.0))
+
+
+@needs_ycb
+def test_zero_height_and_yaw_actions_hold_height_and_yaw_while_moving_in_xy(env):
+    env.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.03)
+    rng = np.random.default_rng(0)
+    heights, yaws = [], []
+    for _ in range(40):
+        env.step(np.r_[rng.uniform(-1, 1, 2), 0.0, 0.0])
+        heights.append(env.height_error_m())
+        yaws.append(env.grip_yaw_rad())
+    offsets = np.array(heights) + 0.03  # it stays 3 cm above the working height: transients, no drift
+    assert np.max(np.abs(offsets)) < 0.004 and abs(offsets[-10:].mean()) < 0.0015
+    assert np.max(np.abs(np.rad2deg(yaws))) < 0.2
+
+
+@needs_ycb
+def test_the_yaw_target_is_defined_mod_180_degrees(env):
+    env.reset(start_offset_xy_m=(0.1, 0.0), start_yaw_deg=100.0, start_height_m=0.0)
+    assert np.rad2deg(env.yaw_error_rad()) == pytest.approx(-80.0, abs=0.5)
+    env.reset(start_offset_xy_m=(0.1, 0.0), start_yaw_deg=-45.0, start_height_m=0.0)
+    assert np.rad2deg(env.object_rel_pose()[3]) == pytest.approx(-45.0, abs=0.5)
+
+
+# -- the oracle ---------------------------------------------------------------------------------------
+@needs_ycb
+@pytest.mark.parametrize("height_m", (-0.02, 0.06))
+def test_the_4dof_oracle_reaches_every_yaw_in_range_and_grasps(env, height_m):
+    oracle = Oracle4DoFPolicy(env.controller.action_scale)
+    for yaw_deg in YAWS_DEG:
+        info = run_oracle(env, oracle, yaw_deg, height_m)
+        assert info["pregrasp_success"], (yaw_deg, height_m, info)
+        assert info["pregrasp_error_m"] < 0.002 and abs(info["yaw_error_deg"]) < 1.0 and abs(info["height_error_m"]) < 0.002
+        grasp = env.grasp()
+        assert grasp["grasp_success"], (yaw_deg, height_m, grasp)
+
+
+@needs_ycb
+def test_xy_only_positioning_cannot_grasp_the_cracker_box_across_its_long_side(env):
+    xy_only = Oracle4DoFPolicy(env.controller.action_scale, axes=(0, 1))
+    outcomes = {}
+    for yaw_deg in (0.0, 75.0):
+        info = run_oracle(env, xy_only, yaw_deg, 0.0)
+        assert info["pregrasp_error_m"] < 0.002  # positioned in xy just as well
+        outcomes[yaw_deg] = env.grasp()["grasp_success"]
+    assert outcomes == {0.0: True, 75.0: False}  # 160 mm across the fingers: more than the 140 mm opening
+
+
+# -- data -----------------------------------------------------------------------------------------------
+@needs_ycb
+def test_4dof_collection_records_4d_actions_and_the_achieved_move(tmp_path):
+    from cnvae_suite.data.collection import CollectionConfig, collect
+    from cnvae_suite.world_model.fit import fit_latent_to_action
+
+    config = CollectionConfig(objects=("cracker_box",), episodes_per_object=2, steps_per_episode=6, seed=3, dof=4)
+    dataset = load_dataset(collect(tmp_path / "data.hdf5", config, progress=False))
+    assert dataset.actions.shape == (2, 6, 4) and dataset.achieved_displacement.shape == (2, 6, 4)
+    assert dataset.object_rel_pose.shape == (2, 6, 4) and dataset.env_meta["env_name"] == "PreGrasp4DoF"
+    np.testing.assert_allclose(dataset.action_scale, [0.02, 0.02, 0.01, np.deg2rad(15.0)])
+    assert np.all(dataset.achieved_displacement[:, 0] == 0) and np.all(np.abs(dataset.object_rel_pose[:, 0]) < 1e-3)
+    # Every walk starts at the target pose, so the achieved move is the pose error with its sign turned.
+    np.testing.assert_allclose(dataset.achieved_displacement, -dataset.object_rel_pose, atol=2e-3)
+    steps = np.diff(dataset.achieved_displacement, axis=1)[:, :, 2:] / dataset.action_scale[2:]
+    assert np.corrcoef(steps.ravel(), dataset.actions[:, :-1, 2:].ravel())[0, 1] > 0.9  # z and yaw follow their actions
+    # The latent-to-action fit in per-axis units: a perfect latent (the pose error) gives W = -diag(1 / scale).
+    w, r2 = fit_latent_to_action(dataset.object_rel_pose, dataset.achieved_displacement, dataset.action_scale)
+    assert r2 > 0.999
+    np.testing.assert_allclose(w, -np.diag(1.0 / dataset.action_scale), rtol=0.05, atol=0.5)
+
+
+def test_a_planar_data_set_keeps_its_fields_and_fingerprint(tmp_path):
+    from synthetic_data import make_synthetic_dataset
+
+    make_synthetic_dataset(tmp_path / "planar.hdf5", n_objects=1, episodes_per_object=2, steps=4)
+    dataset = load_dataset(tmp_path / "planar.hdf5")
+    assert dataset.achieved_displacement is None and dataset.object_rel_pose is None
+    np.testing.assert_allclose(dataset.action_scale, [0.02, 0.02])
+    assert dataset.fingerprint == fingerprint_arrays(dataset.images, dataset.actions, dataset.object_rel_xy, dataset.eef_xy,
+                                                     dataset.object_ids, names=dataset.object_names)
+
+
+def test_planar_and_4dof_episodes_do_not_mix(tmp_path):
+    image = np.zeros((3, 8, 8, 3), np.uint8)
+    planar = Episode(image, np.zeros((3, 2)), np.zeros((3, 2)), np.zeros((3, 2)), 0, 1)
+    four = Episode(image, np.zeros((3, 4)), np.zeros((3, 2)), np.zeros((3, 2)), 0, 2, np.zeros((3, 4)), np.zeros((3, 4)))
+    with pytest.raises(CnvaeError, match="do not mix"):
+        write_dataset(tmp_path / "mixed.hdf5", [planar, four], ["a"], {}, 0)
+    with pytest.raises(CnvaeError, match="come together"):
+        write_dataset(tmp_path / "half.hdf5", [Episode(image, np.zeros((3, 4)), np.zeros((3, 2)), np.zeros((3, 2)), 0, 2,
+                                                       np.zeros((3, 4)))], ["a"], {}, 0)
+
+
+# -- the 4-D latent on synthetic data -----------------------------------------------------------------
+POSE_4DOF_ENV_ARGS = {"env_name": "Synthetic4DoF", "env_kwargs": {"controller_configs": {
+    "type": "POSE_4DOF", "composite_controller_specific_configs": {"max_step_m": 0.02, "max_step_z_m": 0.01, "max_step_yaw_deg": 15.0}}}}
+SCALE = np.array([0.02, 0.02, 0.01, np.deg2rad(15.0)])
+BOUNDS = np.array([0.05, 0.05, 0.05, np.deg2rad(70.0)])  # |x|, |y| (heading frame), |height error|, |yaw error|
+
+
+def _render(error: np.ndarray, colour, cap_colour, side: int = 48) -> np.ndarray:
+    """A bar with a coloured cap at one end seen from above: position in the view, scale with height, turn with yaw."""
+    depth_ratio = 0.30 / (0.30 - error[2])  # a lower camera (height error > 0) sees the object larger
+    metres_per_pixel = 0.006 * 64 / side
+    centre = np.array([0.4 * side, 0.5 * side]) + np.array([-error[1], error[0]]) * depth_ratio / metres_per_pixel
+    rows, cols = np.mgrid[0:side, 0:side].astype(np.float32)
+    dy, dx = rows - centre[0], cols - centre[1]
+    c, s = np.cos(error[3]), np.sin(error[3])
+    along, across = c * dx - s * dy, s * dx + c * dy  # the object's own axes, turned by the yaw error
+    length, width = 12.0 * depth_ratio * side / 64, 4.0 * depth_ratio * side / 64
+    body = np.clip(0.5 - np.maximum(np.abs(along) - length, np.abs(across) - width), 0, 1)[..., None]
+    cap = np.clip(0.5 - (np.hypot(along - length, across) - 1.6 * width), 0, 1)[..., None]
+    image = np.array([70.0, 140.0, 70.0]) * (1 - np.maximum(body, cap)) + np.asarray(colour, float) * body * (1 - cap) \
+        + np.asarray(cap_colour, float) * cap
+    return np.clip(np.rint(image), 0, 255).astype(np.uint8)
+
+
+def synthetic_4dof_episodes(n_episodes: int, steps: int, seed: int) -> tuple[list[Episode], list[str]]:
+    """Random walks in x, y, z and yaw from the target view, recorded as the 4-DoF collector records them."""
+    objects = [("red_bar", (210, 40, 40), (240, 230, 60)), ("blue_bar", (40, 70, 215), (240, 240, 240))]
+    episodes = []
+    for object_id, (_, colour, cap_colour) in enumerate(objects):
+        for index in range(n_episodes):
+            rng = np.random.default_rng([seed, object_id, index])
+            error, errors, actions = np.zeros(4), [], []
+            for t in range(steps):
+                errors.append(error.copy())
+                action = np.zeros(4)
+                if t < steps - 1:
+                    for _ in range(20):
+                        action = rng.uniform(-1, 1, 4)
+                        step = action * SCALE
+                        proposal = np.r_[yaw_matrix(-step[3])[:2, :2] @ (error[:2] - step[:2]), error[2:] - step[2:]]
+                        if np.all(np.abs(proposal) <= BOUNDS):
+                            break
+                    else:
+                        action = np.clip(error / SCALE * 0.5, -1, 1)
+                        step = action * SCALE
+                        proposal = np.r_[yaw_matrix(-step[3])[:2, :2] @ (error[:2] - step[:2]), error[2:] - step[2:]]
+                    error = proposal
+                actions.append(action)
+            errors = np.array(errors)
+            images = np.stack([_render(e, colour, cap_colour) for e in errors])
+            episodes.append(Episode(images=images, actions=np.array(actions), eef_xy=-errors[:, :2], object_rel_xy=errors[:, :2],
+                                    object_id=object_id, episode_seed=index, achieved_displacement=-errors, object_rel_pose=errors))
+    return episodes, [name for name, _, _ in objects]
+
+
+def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_path):
+    from cnvae_suite.world_model.checkpoint import load_world_model
+    from cnvae_suite.world_model.config import TrainConfig
+    from cnvae_suite.world_model.metrics import matched_correlation
+    from cnvae_suite.world_model.training import train
+
+    episodes, names = synthetic_4dof_episodes(n_episodes=16, steps=15, seed=0)
+    write_dataset(tmp_path / "data.hdf5", episodes, names, POSE_4DOF_ENV_ARGS, 0)
+    config = TrainConfig(model="cnvae", latent_size=4, epochs=20, batch_size=4, holdout_fraction=0.2, num_threads=1, seed=0)
+    world_model = load_world_model(train(config, tmp_path / "data.hdf5", tmp_path / "cnvae", progress=False))
+    dataset = load_dataset(tmp_path / "data.hdf5")
+    index = dataset.episode_indices(world_model.heldout_keys)
+    conditions = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
+    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.image_size, 3), conditions)
+    _, r = matched_correlation(latents.astype(float), dataset.object_rel_pose[index].reshape(-1, 4).astype(float))
+    assert np.all(np.abs(r) > 0.9), dict(zip(("x", "y", "z", "yaw"), np.round(r, 3)))
+    assert np.asarray(world_model.latent_to_action).shape == (4, 4)
+    assert world_model.fit_stats["latent_to_action_r2"] > 0.8
+
+
+# -- the benchmark command ---------------------------------------------------------------------------------
+@needs_ycb
+def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path):
+    from cnvae_suite.bench.fourdof import METHODS, RESULT_FILES
+    from cnvae_suite.cli import main
+
+    args = ["fourdof", "--profile", "smoke", "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results"),
+            "--no-progress"]
+    assert main(args) == 0
+    for name in RESULT_FILES:
+        assert (tmp_path / "results" / name).is_file(), name
+    sidecar = json.loads((tmp_path / "results" / "table2_4dof.json").read_text())
+    # The command is this process's argv (pytest's here), as in every cnvae-suite sidecar.
+    assert sidecar["seed"] == 0 and sidecar["command"][0] == "cnvae-suite" and "git_commit" in sidecar
+    assert sidecar["profile"]["name"] == "smoke" and sidecar["success"]["yaw_deg"] == 15.0
+    assert set(sidecar["latent_4dof"]["abs_r"]) == {"x", "y", "z", "yaw"}
+    trials = tmp_path / "runs" / "fourdof_smoke" / "trials.jsonl"
+    rows = [json.loads(line) for line in trials.read_text().splitlines()]
+    assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 4 * len(METHODS)
+    table3 = (tmp_path / "results" / "table3_4dof.md").read_text()
+    assert "Elongated objects" in table3 and "66 x 160" in table3
+    assert main(args) == 0  # resumes: nothing is collected, trained or run again
+    assert trials.read_text().count("\n") == len(rows)
