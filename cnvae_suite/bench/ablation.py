@@ -232,17 +232,10 @@ def ablation_markdown(table: pd.DataFrame) -> str:
 
 def write_ablation(table: pd.DataFrame, out_dir: Path, sidecar: dict) -> dict[str, Path]:
     """ablation.csv, .md, .png and the .json sidecar (written last: its presence means the rest is whole)."""
-    from cnvae_suite.bench.provenance import utc_now
-    from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
+    from cnvae_suite.bench.tables import write_table
 
-    out_dir = Path(out_dir)
-    paths = {kind: out_dir / f"ablation.{kind}" for kind in ("csv", "md", "png", "json")}
-    write_text_atomic(paths["csv"], table.to_csv(index=False))
-    write_text_atomic(paths["md"], ablation_markdown(table))
-    ablation_plot(table, paths["png"])
-    records = table.astype(object).where(table.notna(), None).to_dict("records")
-    write_json_atomic(paths["json"], {**sidecar, "rows": records, "table": "ablation", "table_generated_utc": utc_now()})
-    return paths
+    return write_table(table, out_dir, "ablation", sidecar, markdown=ablation_markdown(table),
+                       plot=lambda path: ablation_plot(table, path), with_rows=True)
 
 
 def ablation_plot(table: pd.DataFrame, path: Path) -> Path:

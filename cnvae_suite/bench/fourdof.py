@@ -281,6 +281,7 @@ def start_yaw_height(env, seed: int) -> tuple[float, float]:
 def run_4dof_trial(spec) -> dict:
     """One 4-DoF trial: position with the method from the spec's start pose, then grasp if the task says so."""
     from cnvae_suite.bench.methods import MethodContext
+    from cnvae_suite.bench.trial import grasp_if_grasping
 
     settings = _CACHE["settings"]
     env = _env(spec.object_name)
@@ -302,13 +303,7 @@ def run_4dof_trial(spec) -> dict:
         "height_error_m": env.height_error_m(), "positioning_success": env.pose_success(),
         "planar_success": bool(env.pregrasp_error_m() < env.success_threshold_m),
     }
-    if spec.task == "grasping":
-        grasp = env.grasp()
-        result.update({k: v for k, v in grasp.items() if k != "pregrasp_error_m"})
-        result["success"] = bool(grasp["grasp_success"])
-    else:
-        result["success"] = result["positioning_success"]
-    return result
+    return grasp_if_grasping(env, spec.task, result)
 
 
 # -- tables ---------------------------------------------------------------------------------------------

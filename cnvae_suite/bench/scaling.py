@@ -415,24 +415,18 @@ def scaling_markdown(table: pd.DataFrame) -> str:
         sections.append(f"### {title} (at {fixed_text})\n\n" + view.to_markdown(index=False))
     note = ("\n\nabs X / abs Y: held-out |Pearson r| (Table I) over the model's own training objects [95% bootstrap CI "
             "over episodes]; < 70 mm: positioning successes (Table II) [95% Wilson CI] with the goal latent of the trial's "
-            "own object (per_object) or one goal for every object (one_goal); error over the successes. Points with more objects than trial objects run their trials on a fixed seeded sample. "
+            "own object (per_object) or one goal for every object (one_goal); error over the successes. Points with "
+            "more objects than trial objects run their trials on a fixed seeded sample. "
             "Every model gets the same update budget (epochs = budget / updates per epoch, capped).\n")
     return "\n\n".join(sections) + note
 
 
 def write_scaling(table: pd.DataFrame, out_dir: Path, sidecar: dict) -> dict[str, Path]:
     """scaling.csv, .md, .png and the .json sidecar (written last: its presence means the rest is whole)."""
-    from cnvae_suite.bench.provenance import utc_now
-    from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
+    from cnvae_suite.bench.tables import write_table
 
-    out_dir = Path(out_dir)
-    paths = {kind: out_dir / f"scaling.{kind}" for kind in ("csv", "md", "png", "json")}
-    write_text_atomic(paths["csv"], table.to_csv(index=False))
-    write_text_atomic(paths["md"], scaling_markdown(table))
-    scaling_plot(table, paths["png"])
-    records = table.astype(object).where(table.notna(), None).to_dict("records")
-    write_json_atomic(paths["json"], {**sidecar, "rows": records, "table": "scaling", "table_generated_utc": utc_now()})
-    return paths
+    return write_table(table, out_dir, "scaling", sidecar, markdown=scaling_markdown(table),
+                       plot=lambda path: scaling_plot(table, path), with_rows=True)
 
 
 def scaling_plot(table: pd.DataFrame, path: Path) -> Path:

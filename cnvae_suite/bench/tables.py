@@ -16,7 +16,7 @@ import numbers
 import os
 from collections import defaultdict
 from pathlib import Path
-from typing import Any, Iterable, Mapping, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -157,20 +157,26 @@ def grasping_table(
     return pd.DataFrame(table, columns=columns + extra)
 
 
-def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar: Mapping[str, Any]) -> dict[str, Path]:
-    """Write `stem`.csv, `stem`.md and the `stem`.json sidecar (caller's dict + generation time), each atomically.
+def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar: Mapping[str, Any], *,
+                markdown: str | None = None, plot: Callable[[Path], Any] | None = None, with_rows: bool = False) -> dict[str, Path]:
+    """Write `stem`.csv, `stem`.md (`markdown`, else the table as Markdown), `stem`.png when `plot`
+    (called with the path) is given, and the `stem`.json sidecar (caller's dict + generation time,
+    and the table's rows with `with_rows`), each atomically.
 
-    Returns {"csv": path, "md": path, "json": path}. The sidecar is written last, so its presence
-    means the table files beside it are complete.
+    Returns {"csv": path, "md": path, ["png": path,] "json": path}. The sidecar is written last, so its
+    presence means the files beside it are complete.
     """
     if not isinstance(stem, str) or not stem or "/" in stem or os.sep in stem or stem.startswith("."):
         raise CnvaeError(f"table stem is {stem!r}; expected a plain file name without folders, e.g. 'table2_positioning'")
     out_dir = Path(out_dir)
-    paths = {kind: out_dir / f"{stem}.{kind}" for kind in ("csv", "md", "json")}
+    paths = {kind: out_dir / f"{stem}.{kind}" for kind in ("csv", "md", *(("png",) if plot else ()), "json")}
     with atomic_path(paths["csv"]) as tmp:
         df.to_csv(tmp, index=False)
-    write_text_atomic(paths["md"], df.to_markdown(index=False) + "\n")
-    write_json_atomic(paths["json"], {**dict(sidecar), "table": stem, "table_generated_utc": utc_now()})
+    write_text_atomic(paths["md"], markdown if markdown is not None else df.to_markdown(index=False) + "\n")
+    if plot is not None:
+        plot(paths["png"])
+    rows = {"rows": df.astype(object).where(df.notna(), None).to_dict("records")} if with_rows else {}
+    write_json_atomic(paths["json"], {**dict(sidecar), **rows, "table": stem, "table_generated_utc": utc_now()})
     return paths
 
 

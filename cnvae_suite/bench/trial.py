@@ -152,7 +152,13 @@ def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
     used = getattr(policy, "last_info", None)
     if isinstance(used, dict) and used.get("condition") is not None:
         result["condition_used"] = used["condition"]  # the one it ran with: the pick under "auto"
-    if spec.task == "grasping":
+    return grasp_if_grasping(env, spec.task, result)
+
+
+def grasp_if_grasping(env, task: str, result: dict) -> dict:
+    """Finish a positioned trial: a grasping one grasps (its outcome joins `result`); `success` is
+    the grasp's, or the positioning's."""
+    if task == "grasping":
         grasp = env.grasp()
         result.update({k: v for k, v in grasp.items() if k != "pregrasp_error_m"})
         result["success"] = bool(grasp["grasp_success"])
