@@ -82,3 +82,19 @@ def test_results_over_a_foreign_file_are_refused_unless_overwrite(tmp_path):
     assert done.returncode == 2
     assert "did not write" in done.stderr and "--overwrite" in done.stderr and len(done.stderr.strip().splitlines()) == 1
     assert (results / "table2_positioning.csv").read_text() == "mine\n"
+
+
+def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_path):
+    done = benchmark(tmp_path, "--train-seeds", "0,1")
+    assert done.returncode == 0, done.stderr[-3000:]
+    run = tmp_path / "runs" / "smoke"
+    assert (run / "models" / "cnvae" / "checkpoint.pt").exists() and (run / "models" / "seed1" / "cnvae" / "checkpoint.pt").exists()
+    first = [json.loads(line) for line in (run / "trials.jsonl").read_text().splitlines()]
+    second = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
+    assert {r["method"] for r in second} == {"nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"}  # no oracle, no auto
+    assert "cnvae.auto" in {r["method"] for r in first} and "oracle" in {r["method"] for r in first}
+    ids = {r["trial_id"] for r in first if r["method"] == "cnvae"}
+    assert ids == {r["trial_id"] for r in second if r["method"] == "cnvae"}  # the same frozen manifest
+    sidecar = json.loads((tmp_path / "results" / "table2_positioning.json").read_text())
+    assert sidecar["train_seeds"] == [0, 1] and "seed1/cnvae" in sidecar["checkpoints"]
+    assert "Success over seeds" in (tmp_path / "results" / "table2_positioning.md").read_text()

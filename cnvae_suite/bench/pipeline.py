@@ -49,6 +49,8 @@ RESULT_FILES = (
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
 )
+# Run for the first training seed only (its report, results/auto_condition.*, reads that seed).
+FIRST_SEED_ONLY = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
 
 PROFILES = {
@@ -300,13 +302,15 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
 
 
 def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
-    """Every built-in method on the frozen manifest, once per training seed (the oracle once);
-    rows of the learned methods carry their `train_seed`."""
+    """Every built-in method on the frozen manifest, once per training seed (the oracle once, the
+    FIRST_SEED_ONLY methods for the first seed); rows of the learned methods carry their `train_seed`."""
     from cnvae_suite.bench.methods import method_model
 
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
-    runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
+    first = list(models_by_seed)[:1]
+    runs = [(m, seed) for m in BUILTIN_METHODS
+            for seed in ([None] if method_model(m) is None else first if m in FIRST_SEED_ONLY else models_by_seed)]
     with trial_pool(options) as pool:  # one set of workers (and envs) for every method
         for method, seed in runs:
             checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]

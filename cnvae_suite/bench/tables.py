@@ -30,6 +30,7 @@ from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atom
 
 DEFAULT_METHOD_TITLES = {
     **{name: latent_method_title(name) for name in LATENT_METHODS},
+    "cnvae.auto": "Conditional NewtonianVAE (Proposed), automatic condition",
     "oracle": "Oracle (true state)",
 }
 REQUIRED_ROW_FIELDS = ("method", "trial_id", "task", "object_name", "object_set", "condition", "success", "final_error_m")
