@@ -46,8 +46,11 @@ def test_the_pipeline_writes_every_table_and_picture_with_each_stage_timed(smoke
 def test_the_automatic_condition_runs_in_the_benchmark_and_its_picks_are_reported(smoke_run):
     tmp, _ = smoke_run
     results = tmp / "results"
-    assert "cnvae.auto" in (results / "table2_positioning.csv").read_text()
-    assert "cnvae.auto" in (results / "table3_grasping.csv").read_text()
+    from cnvae_suite.bench.tables import DEFAULT_METHOD_TITLES
+
+    title = DEFAULT_METHOD_TITLES["cnvae.auto"]
+    assert f"{title}: Successes" in (results / "table2_positioning.csv").read_text()
+    assert f"{title}: Successes" in (results / "table3_grasping.csv").read_text()
     rows = [json.loads(line) for line in (tmp / "runs" / "smoke" / "trials.jsonl").read_text().splitlines()]
     auto = [r for r in rows if r["method"] == "cnvae.auto"]
     assert auto and all(r["condition_used"] in ("mustard_bottle", "tomato_soup_can") for r in auto)
