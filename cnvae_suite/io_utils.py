@@ -69,3 +69,13 @@ def guard_results(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]
     ours = is_sidecar_dir(folder) if folder.is_dir() else False
     for name in names:
         refuse_foreign_output(folder / name, lambda _path: ours, overwrite)
+
+
+def write_png_atomic(figure, path: str | os.PathLike, dpi: int = 100) -> Path:
+    """Save a matplotlib figure as PNG at `path` atomically, then close it."""
+    import matplotlib.pyplot as plt
+
+    with atomic_path(path) as tmp:
+        figure.savefig(tmp, format="png", dpi=dpi)
+    plt.close(figure)
+    return Path(path)

@@ -27,7 +27,7 @@ import pandas as pd
 from cnvae_suite.bench import paper_numbers
 from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile
 from cnvae_suite.bench.stats import wilson_interval
-from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM
+from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, positioning_summary
 from cnvae_suite.errors import CnvaeError
 
 MODELS = ("nvae", "cnvae")
@@ -179,7 +179,7 @@ def ablation_table(rows: list[dict], correlations: dict[tuple[str, str], dict]) 
                     raise CnvaeError(f"no ablation trials for rung {rung.name!r}, {model}, {goal}; rerun the ablation")
                 lines.append({"rung_index": index, "rung": rung.name, "change": rung.change, "model": model, "goal": goal,
                               "control": rung.control, "variant": rung.variant, "fields": dict(rung.fields) or "",
-                              **correlations[rung.train_key, model], **_positioning(own)})
+                              **correlations[rung.train_key, model], **positioning_summary(own, SUCCESS_THRESHOLD_MM)})
     for model, (x, y) in paper_numbers.TABLE1_ABS_CORR.items():
         total = paper_numbers.TABLE2_TOTAL[model]
         low, high = wilson_interval(total.successes, total.trials)
@@ -188,20 +188,6 @@ def ablation_table(rows: list[dict], correlations: dict[tuple[str, str], dict]) 
                       "abs_corr_x": x, "abs_corr_y": y, "trials": total.trials, "successes": total.successes,
                       "success_low": low, "success_high": high})
     return pd.DataFrame(lines)
-
-
-def _positioning(rows: list[dict]) -> dict[str, Any]:
-    """Success < 70 mm with its Wilson CI, success below the tighter thresholds, error statistics (mm)."""
-    errors_mm = np.array([1000.0 * float(r["final_error_m"]) for r in rows])
-    success = errors_mm < SUCCESS_THRESHOLD_MM
-    low, high = wilson_interval(int(success.sum()), len(rows))
-    return {
-        "trials": len(rows), "successes": int(success.sum()), "success_low": low, "success_high": high,
-        **{f"below_{t:g}_mm": int((errors_mm < t).sum()) for t in TIGHT_THRESHOLDS_MM},
-        "error_mm_mean": float(errors_mm[success].mean()) if success.any() else float("nan"),
-        "error_mm_std": float(errors_mm[success].std()) if success.any() else float("nan"),
-        "error_mm_median": float(np.median(errors_mm)),
-    }
 
 
 def ablation_markdown(table: pd.DataFrame) -> str:
@@ -245,7 +231,7 @@ def ablation_plot(table: pd.DataFrame, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cnvae_suite.io_utils import atomic_path
+    from cnvae_suite.io_utils import write_png_atomic
 
     ours = table[table["rung"] != "published"]
     fig, axes = plt.subplots(1, 3, figsize=(14, 3.8))
@@ -263,9 +249,7 @@ def ablation_plot(table: pd.DataFrame, path: Path) -> Path:
     axes[2].set_yscale("log")
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+    write_png_atomic(fig, path, dpi=100)
     return Path(path)
 
 

@@ -15,7 +15,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.io_utils import atomic_path
+from cnvae_suite.io_utils import write_png_atomic
 
 if TYPE_CHECKING:
     from cnvae_suite.world_model.checkpoint import WorldModel
@@ -141,9 +141,7 @@ def traversal_figure(
     figure.suptitle(title)
     legend_rows = -(-len(handles) // legend_columns)
     figure.tight_layout(rect=(0, (0.2 + 0.2 * legend_rows) / figure.get_figheight(), 1, 0.97))
-    with atomic_path(path) as tmp:
-        figure.savefig(tmp, format="png", dpi=110)
-    plt.close(figure)
+    write_png_atomic(figure, path, dpi=110)
     return labels_by_panel
 
 

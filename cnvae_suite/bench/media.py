@@ -6,7 +6,7 @@ from typing import Sequence
 
 import numpy as np
 
-from cnvae_suite.io_utils import atomic_path
+from cnvae_suite.io_utils import atomic_path, write_png_atomic
 
 TILE_PX = 128
 
@@ -30,9 +30,7 @@ def error_plot(rows: Sequence[dict], path: str | Path, max_trials_per_method: in
         ax.set_yscale("symlog", linthresh=1)
     axes[0][0].set_ylabel("pre-grasp error (mm)")
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+    write_png_atomic(fig, path, dpi=100)
     return Path(path)
 
 

@@ -337,20 +337,13 @@ def scaling_manifest(path: Path, objects: Sequence[str], trials_per_object: int,
     return manifest
 
 
-def positioning_summary(rows: list[dict]) -> dict[str, Any]:
-    """Table II of some trials: success < 70 mm with its Wilson CI, below the tighter thresholds,
-    error over successes and median error (mm)."""
-    errors_mm = np.array([1000.0 * float(r["final_error_m"]) for r in rows])
-    success = errors_mm < SUCCESS_THRESHOLD_MM
-    low, high = wilson_interval(int(success.sum()), len(rows))
-    return {
-        "trials": len(rows), "successes": int(success.sum()), "success_rate": float(success.mean()),
-        "success_low": low, "success_high": high,
-        **{f"below_{t:g}_mm": int((errors_mm < t).sum()) for t in TIGHT_THRESHOLDS_MM},
-        "error_mm_mean": float(errors_mm[success].mean()) if success.any() else float("nan"),
-        "error_mm_std": float(errors_mm[success].std()) if success.any() else float("nan"),
-        "error_mm_median": float(np.median(errors_mm)),
-    }
+def _positioning(rows: list[dict]) -> dict[str, Any]:
+    """tables.positioning_summary at the paper's 70 mm, with the success rate the plot draws."""
+    from cnvae_suite.bench.tables import positioning_summary
+
+    summary = positioning_summary(rows, SUCCESS_THRESHOLD_MM)
+    head = {k: summary.pop(k) for k in ("trials", "successes")}  # the csv keeps its column order
+    return {**head, "success_rate": head["successes"] / head["trials"], **summary}
 
 
 def scaling_table(points: Sequence[Point], rows: list[dict], correlations: dict, training: dict, epochs: dict,
@@ -376,7 +369,7 @@ def scaling_table(points: Sequence[Point], rows: list[dict], correlations: dict,
                     "updates": trained["epochs_trained"] * math.ceil(trained["train_episodes"] / batch),
                     "update_budget": size.update_budget,
                     **corr, "min_abs_corr": min(corr["abs_corr_x"], corr["abs_corr_y"]),
-                    "trial_objects": len(per_point_objects[point]), **positioning_summary(own),
+                    "trial_objects": len(per_point_objects[point]), **_positioning(own),
                 })
     return pd.DataFrame(lines)
 
@@ -437,7 +430,7 @@ def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from cnvae_suite.io_utils import atomic_path
+    from cnvae_suite.io_utils import write_png_atomic
 
     fig, axes = plt.subplots(2, 3, figsize=(13, 7), squeeze=False)
     for row_axes, (axis, column, label) in zip(axes, (("objects", "objects", "training objects"),
@@ -469,9 +462,7 @@ def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
         row_axes[1].legend(fontsize=7)
         row_axes[2].legend(fontsize=7)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+    write_png_atomic(fig, path, dpi=100)
     return Path(path)
 
 

@@ -495,7 +495,7 @@ def factor_plot(rows, factor: str, path: Path, threshold_mm: float, methods: Seq
     import matplotlib.pyplot as plt
 
     from cnvae_suite.envs.perturbations import FACTORS
-    from cnvae_suite.io_utils import atomic_path
+    from cnvae_suite.io_utils import write_png_atomic
 
     metrics = [m for m in metric_names(threshold_mm) if f"rate_{m}" in rows and not rows[f"rate_{m}"].isna().all()]
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.0), sharey=True, squeeze=False)
@@ -516,7 +516,5 @@ def factor_plot(rows, factor: str, path: Path, threshold_mm: float, methods: Seq
     axes[0][-1].legend(fontsize=8)
     fig.suptitle(f"{factor}: {spec.description}", fontsize=9)
     fig.tight_layout()
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", dpi=100)
-    plt.close(fig)
+    write_png_atomic(fig, path, dpi=100)
     return path

@@ -181,6 +181,21 @@ def write_table(df: pd.DataFrame, out_dir: str | os.PathLike, stem: str, sidecar
     return paths
 
 
+def positioning_summary(rows: Rows, threshold_mm: float = 70.0) -> dict[str, Any]:
+    """Table II of some trials in one row: success below `threshold_mm` (the paper's 70 mm) with its
+    Wilson CI, successes below the tighter thresholds, error over successes and median error (mm)."""
+    errors_mm = np.array([1000.0 * float(r["final_error_m"]) for r in rows])
+    success = errors_mm < threshold_mm
+    low, high = wilson_interval(int(success.sum()), len(rows))
+    return {
+        "trials": len(rows), "successes": int(success.sum()), "success_low": low, "success_high": high,
+        **{f"below_{t:g}_mm": int((errors_mm < t).sum()) for t in TIGHT_THRESHOLDS_MM},
+        "error_mm_mean": float(errors_mm[success].mean()) if success.any() else float("nan"),
+        "error_mm_std": float(errors_mm[success].std()) if success.any() else float("nan"),
+        "error_mm_median": float(np.median(errors_mm)),
+    }
+
+
 # ----------------------------------------------------------------------------------------------
 # Grouping and checking rows
 

@@ -101,7 +101,7 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
         return env
     while len(envs) >= MAX_CACHED_ENVS:
         envs.pop(next(iter(envs))).close()
-    uses_camera = _CACHE["env_key"][-1]
+    uses_camera = _CACHE["method"].uses_camera  # part of env_key: envs kept across methods agree on it
     envs[key] = make_env(
         settings.env_meta,
         env_name="PreGraspGrasping" if task == "grasping" else "PreGraspPositioning",
