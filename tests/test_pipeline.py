@@ -96,6 +96,11 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
     second = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
     assert {r["method"] for r in second} == {"nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"}  # no oracle, no auto
     assert "cnvae.auto" in {r["method"] for r in first} and "oracle" in {r["method"] for r in first}
+    # The one-goal protocol positions for every seed and grasps for the first seed only.
+    for method in ("nvae.one_goal", "cnvae.one_goal"):
+        assert {r["task"] for r in first if r["method"] == method} == {"positioning", "grasping"}
+        assert {r["task"] for r in second if r["method"] == method} == {"positioning"}
+    assert {r["task"] for r in second if r["method"] == "cnvae"} == {"positioning", "grasping"}
     ids = {r["trial_id"] for r in first if r["method"] == "cnvae"}
     assert ids == {r["trial_id"] for r in second if r["method"] == "cnvae"}  # the same frozen manifest
     sidecar = json.loads((tmp_path / "results" / "table2_positioning.json").read_text())

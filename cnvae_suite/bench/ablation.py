@@ -6,8 +6,8 @@ model and goal protocol (per_object, one_goal): Table I's held-out |r| per axis 
 and Table II's positioning at `trials_per_object` trials per known object (success < 70 mm with a
 Wilson CI, success below 5, 10 and 20 mm, error over successes, median error), beside the paper's
 published numbers. Every rung trains under runs/<profile>/ablation/<rung>/<model> (rungs that only
-change the control share the models of the rung before) with the same stopping rule: at most the
-profile's epochs, stopped on a plateau of held-out |r| and loss (`early_stop_patience`, default 5;
+change the control share the models of the rung before) with the same stopping rule: at most
+MAX_EPOCHS (40, `--epochs`), stopped on a plateau of held-out |r| and loss (`early_stop_patience`, default 5;
 world_model/training.early_stop_reason), so that the full-resolution decoder of the paper rung
 (about 9x the cost per image) does not set the ladder's wall time. The benchmark's own models
 train every epoch, so the default rung here is not the benchmark's checkpoint.
@@ -71,7 +71,12 @@ class AblationOptions:
 
     benchmark: BenchmarkOptions = field(default_factory=lambda: BenchmarkOptions(profile="paper"))
     trials_per_object: int = 10
-    early_stop_patience: int = 5  # every rung's stopping rule (0: every epoch of the profile)
+    early_stop_patience: int = 5  # every rung's stopping rule (0: every epoch up to the cap)
+
+
+# Every rung's epoch cap unless --epochs sets one: the benchmark's count when the ladder was
+# measured (results/ablation.*, f78676e); the paper profile has trained 30 since.
+MAX_EPOCHS = 40
 
 
 def method_name(model: str, goal: str, control: str) -> str:
@@ -91,9 +96,8 @@ def run_ablation(options: AblationOptions) -> dict:
         raise CnvaeError(f"--trials-per-object {options.trials_per_object} must be >= 1")
     if options.early_stop_patience < 0:
         raise CnvaeError(f"--early-stop-patience {options.early_stop_patience} must be >= 0")
-    profile = replace(get_profile(bench.profile), early_stop_patience=options.early_stop_patience)
-    if bench.epochs is not None:
-        profile = replace(profile, epochs=bench.epochs)
+    profile = replace(get_profile(bench.profile), early_stop_patience=options.early_stop_patience,
+                      epochs=MAX_EPOCHS if bench.epochs is None else bench.epochs)
     catalog = load_object_specs(bench.objects_file)
     known = tuple(profile.known or catalog.known)
     run_dir = Path(bench.runs_dir) / profile.name

@@ -49,8 +49,15 @@ RESULT_FILES = (
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
 )
-# Run for the first training seed only (its report, results/auto_condition.*, reads that seed).
-FIRST_SEED_ONLY = ("cnvae.auto",)
+# Trials run for the first training seed only, per method and task: the automatic condition
+# (its report, results/auto_condition.*, reads that seed) and the one-goal protocol's grasps
+# (Table III, 100% for both models on the YCB set at 3 seeds, c76ff19). The one-goal positioning
+# (Table II), where the goal protocols part the models, runs for every seed.
+FIRST_SEED_ONLY: dict[str, tuple[str, ...]] = {
+    "cnvae.auto": ("positioning", "grasping"),
+    "nvae.one_goal": ("grasping",),
+    "cnvae.one_goal": ("grasping",),
+}
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
 
 PROFILES = {
@@ -59,9 +66,10 @@ PROFILES = {
                      table1_epochs=30),
     # Smoke: every stage wired end to end in about a minute (tests; numbers mean nothing).
     "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2),
-    # The 10-object models train every epoch: CNVAE's held-out |r| still climbs to 0.99 at epochs
-    # 30-40 (a plateau rule stopped it at 0.986-0.990). The two-object models stop on a plateau.
-    "paper": Profile("paper", None, 30, 15, 40, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5),
+    # The 10-object models train every epoch: CNVAE's held-out |r| climbs to 0.99 by epoch 30 and
+    # stays (3 seeds at c76ff19: 0.991, 0.989, 0.990 at epoch 30; 0.989, 0.992, 0.988 at 40), while
+    # a plateau rule stopped it at 0.986-0.990. The two-object models stop on a plateau.
+    "paper": Profile("paper", None, 30, 15, 30, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5),
 }
 
 
@@ -302,21 +310,25 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
 
 
 def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
-    """Every built-in method on the frozen manifest, once per training seed (the oracle once, the
-    FIRST_SEED_ONLY methods for the first seed); rows of the learned methods carry their `train_seed`."""
+    """Every built-in method on the frozen manifest, once per training seed (the oracle once; the
+    FIRST_SEED_ONLY tasks of a method for the first seed only); rows of the learned methods carry
+    their `train_seed`."""
     from cnvae_suite.bench.methods import method_model
 
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
-    first = list(models_by_seed)[:1]
-    runs = [(m, seed) for m in BUILTIN_METHODS
-            for seed in ([None] if method_model(m) is None else first if m in FIRST_SEED_ONLY else models_by_seed)]
+    first = next(iter(models_by_seed))
+    runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
     with trial_pool(options) as pool:  # one set of workers (and envs) for every method
         for method, seed in runs:
+            later_seed_skips = FIRST_SEED_ONLY.get(method, ()) if seed not in (None, first) else ()
+            specs = [spec for spec in manifest if spec.task not in later_seed_skips]
+            if not specs:
+                continue
             checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
             label = "" if seed is None else f" (training seed {seed})"
             rows += [row if seed is None else {**row, "train_seed": seed} for row in
-                     run_method_trials(method, checkpoint, manifest, trials_file(run_dir, seed, options), profile, options,
+                     run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), profile, options,
                                        env_meta, label, pool=pool)]
     return rows
 

@@ -16,7 +16,8 @@ the same frames whatever k.
 
 Training: a fixed update budget, not a fixed epoch count, so a small data set is not under-trained
 for being small. Every model gets `update_budget` (1000) Adam updates of 8 sequences (about the
-benchmark's paper profile: 40 epochs x 270 episodes / 8 = 1350), i.e. epochs = ceil(budget /
+benchmark's paper profile: 30 epochs x 270 episodes / 8 = 1020; it was 40 epochs, 1350 updates,
+when this study ran), i.e. epochs = ceil(budget /
 ceil(n k / 8)), capped at `max_epochs` (300; only 2 objects x 10 episodes hits it, with 900
 updates); the epochs and updates each model got are columns of the table. The paper profile's
 `early_stop_patience` applies to every point (0 at the time of writing: every model trains its

@@ -15,11 +15,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "set, then Table I (held-out |r|) and positioning trials with both goal protocols; writes ablation.csv, .md, "
         ".json and .png to the results folder. Every rung stops on a plateau (--early-stop-patience). Rerun to resume.",
     )
-    parser.add_argument("--profile", default="paper", help="benchmark profile whose data set and epochs to use (default paper)")
+    parser.add_argument("--profile", default="paper", help="benchmark profile whose data set to use (default paper)")
     parser.add_argument("--seed", type=int, default=0, help="seed of collection, training and trial manifest (default 0)")
     parser.add_argument("--trials-per-object", type=int, default=10,
                         help="positioning trials per known object and rung/model/goal (default 10)")
-    parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs")
+    parser.add_argument("--epochs", type=int, default=None, help="every rung's epoch cap (default 40)")
     parser.add_argument("--early-stop-patience", type=int, default=5,
                         help="every rung stops once held-out |r| and loss did not improve for this many epochs (0: never; default 5)")
     parser.add_argument("--workers", type=int, default=None, help="trial processes (default: the number of cores)")
