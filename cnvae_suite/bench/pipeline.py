@@ -8,7 +8,8 @@ frozen trial manifest; NVAE and CNVAE are trained and run once per training seed
 trials of training seed == `seed` keep the single-seed paths (runs/<profile>/models/<model>,
 trials.jsonl), so a single-seed run resumes into a multi-seed one; the others live under
 runs/<profile>/models/seed<k>/<model> and trials_seed<k>.jsonl. The oracle learns nothing and
-runs once. Tables pool every seed's trials (counts, Wilson CI) and add the mean and spread over
+runs once; the FIRST_SEED_ONLY tasks of a method (the automatic condition, the one-goal grasps)
+run for the first training seed only. Tables pool every seed's trials (counts, Wilson CI) and add the mean and spread over
 seeds; the sidecars hold the per-seed values.
 """
 from __future__ import annotations
