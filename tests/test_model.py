@@ -144,6 +144,21 @@ def test_preprocessing_scales_to_half_unit_range_with_dequantisation_noise():
     assert torch.equal(images_to_uint8(clean), images)
 
 
+
+@pytest.mark.parametrize("dequantise", [True, False])
+def test_preprocessing_in_place_matches_the_formula_bit_for_bit(dequantise):
+    # The in-place version must give the trained checkpoints of (images + noise) / 256 - 0.5:
+    # the same values and the same (channels-last) strides, so every conv sees the same input.
+    images = torch.randint(0, 256, (2, 3, 64, 64, 3), dtype=torch.uint8, generator=torch.Generator().manual_seed(5))
+    before = images.clone()
+    moved = images.movedim(-1, -3).float()
+    noise = torch.rand(moved.shape, generator=torch.Generator().manual_seed(9)) if dequantise else torch.full_like(moved, 0.5)
+    expected = (moved + noise) / 256.0 - 0.5
+    got = preprocess_images(images, dequantise=dequantise, generator=torch.Generator().manual_seed(9))
+    assert got.stride() == expected.stride()
+    assert torch.equal(got, expected)
+    assert torch.equal(images, before)  # the caller's uint8 batch is untouched
+
 def test_wrong_condition_size_is_a_clear_error():
     model = NewtonianVAE(condition_size=2)
     images, actions, _ = _batch(condition_size=0)

@@ -106,3 +106,28 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
     sidecar = json.loads((tmp_path / "results" / "table2_positioning.json").read_text())
     assert sidecar["train_seeds"] == [0, 1] and "seed1/cnvae" in sidecar["checkpoints"]
     assert "Success over seeds" in (tmp_path / "results" / "table2_positioning.md").read_text()
+
+
+def test_a_saved_manifest_is_remade_for_new_counts_and_refused_for_another_seed_or_max_steps(tmp_path):
+    from dataclasses import replace
+
+    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, manifest_groups, trial_manifest
+    from cnvae_suite.envs.factory import default_env_meta
+    from cnvae_suite.errors import CnvaeError
+    from cnvae_suite.objects.specs import load_object_specs
+
+    catalog, env_meta = load_object_specs(), default_env_meta()
+    profile = replace(get_profile("smoke"), positioning_trials=2, grasping_trials=0)
+    options = BenchmarkOptions(profile="smoke", seed=3)
+    first = trial_manifest(tmp_path, ("mustard_bottle",), (), catalog, profile, options, env_meta)
+    assert manifest_groups(first) == [("positioning", "known", "mustard_bottle", "mustard_bottle", 2)]
+    assert trial_manifest(tmp_path, ("mustard_bottle",), (), catalog, profile, options, env_meta) == first  # read back
+    more = trial_manifest(tmp_path, ("mustard_bottle",), (), catalog, replace(profile, positioning_trials=3), options, env_meta)
+    assert len(more) == 3 and more[:2] == first  # the trials already made are the same trials
+    saved = json.loads((tmp_path / "manifest.json").read_text())
+    assert len(saved["trials"]) == 3
+    with pytest.raises(CnvaeError, match=r"seed 3 \(4 now\)"):
+        trial_manifest(tmp_path, ("mustard_bottle",), (), catalog, profile, replace(options, seed=4), env_meta)
+    with pytest.raises(CnvaeError, match="max_steps"):
+        trial_manifest(tmp_path, ("mustard_bottle",), (), catalog, replace(profile, max_steps=9), options, env_meta)
+    assert json.loads((tmp_path / "manifest.json").read_text()) == saved  # a refused run leaves it as it was

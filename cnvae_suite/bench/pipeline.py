@@ -282,17 +282,29 @@ def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, resul
 
 
 def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list:
-    """The run's frozen manifest (made once from the seed, then read back), with the env it runs in."""
-    from cnvae_suite.bench.harness import load_manifest, make_manifest, save_manifest
+    """The run's frozen manifest (made once from the seed, then read back), with the env it runs in.
+
+    A saved manifest made with another seed, env or max_steps is refused: the trials already run
+    would not be this run's. One whose trial counts differ from the profile's (an edited profile,
+    another --trials-per-object) is remade from the seed: trial i of a group is the same trial
+    whatever the count (harness.make_manifest), so the rows already run stay valid and are reused.
+    """
+    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta, make_manifest, save_manifest
     from cnvae_suite.envs.factory import make_env
 
     manifest_path = run_dir / "manifest.json"
-    if manifest_path.exists():
-        return load_manifest(manifest_path)
     groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
     groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
     groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
     groups = [group for group in groups if group[4] > 0]  # e.g. the ablation runs no grasping trials
+    meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps}
+    if manifest_path.exists():
+        saved = load_manifest(manifest_path)
+        _check_manifest_meta(manifest_path, load_manifest_meta(manifest_path), meta)
+        if manifest_groups(saved) == groups:
+            return saved
+        print(f"[trials] {manifest_path} holds other trial counts than profile {profile.name!r}: remade from seed "
+              f"{options.seed}; the trials both share keep their rows")
     manifest, samplers = [], {}
     # The start distribution depends on the object (it must be fully in view), so draw per object.
     for group in groups:
@@ -305,9 +317,27 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
         manifest += make_manifest([group], options.seed, lambda rng, env=env: tuple(env.sample_start_offset(rng)))
     for env in samplers.values():
         env.close()
-    save_manifest(manifest_path, manifest, {"seed": options.seed, "profile": profile.name, "env_meta": env_meta,
-                                           "max_steps": profile.max_steps})
+    save_manifest(manifest_path, manifest, meta)
     return manifest
+
+
+def manifest_groups(manifest) -> list[tuple]:
+    """(task, object_set, object_name, condition, n_trials) per group of a manifest, in its order."""
+    counts: dict[tuple, int] = {}
+    for spec in manifest:
+        key = (spec.task, spec.object_set, spec.object_name, spec.condition)
+        counts[key] = counts.get(key, 0) + 1
+    return [(*key, n) for key, n in counts.items()]
+
+
+def _check_manifest_meta(path: Path, saved: dict, wanted: dict) -> None:
+    """CnvaeError if the saved manifest was made with another seed, env or max_steps than this run."""
+    for key, what in (("seed", "seed"), ("max_steps", "max_steps"), ("env_meta", "env (env_meta)")):
+        if saved.get(key) != wanted[key]:
+            shown = "another one" if key == "env_meta" else repr(saved.get(key))
+            now = "" if key == "env_meta" else f" ({wanted[key]!r} now)"
+            raise CnvaeError(f"trial manifest {path} was made with {what} {shown}{now}, so its finished trials are not "
+                             f"this run's; use another --runs-dir, or move that run folder away")
 
 
 def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
