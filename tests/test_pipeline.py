@@ -71,10 +71,13 @@ def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):
 def test_a_rerun_resumes_without_redoing_and_gives_the_same_tables(smoke_run):
     tmp, _ = smoke_run
     before = (tmp / "results" / "table2_positioning.csv").read_text()
+    sidecar = tmp / "results" / "table2_positioning.json"
+    assert json.loads(sidecar.read_text())["fresh_run"] is True  # its stage times are the whole run's
     again = benchmark(tmp)
     assert again.returncode == 0, again.stderr[-3000:]
     assert "exists: skipped" in again.stdout and "is finished: skipped" in again.stdout
     assert (tmp / "results" / "table2_positioning.csv").read_text() == before
+    assert json.loads(sidecar.read_text())["fresh_run"] is False  # only what this rerun did is timed
 
 
 def test_results_over_a_foreign_file_are_refused_unless_overwrite(tmp_path):

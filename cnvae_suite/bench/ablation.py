@@ -26,6 +26,7 @@ import pandas as pd
 
 from cnvae_suite.bench import paper_numbers
 from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile
+from cnvae_suite.bench.provenance import fresh_run
 from cnvae_suite.bench.stats import wilson_interval
 from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, positioning_summary
 from cnvae_suite.errors import CnvaeError
@@ -103,6 +104,7 @@ def run_ablation(options: AblationOptions) -> dict:
     run_dir = Path(bench.runs_dir) / profile.name
     results_dir = Path(bench.results_dir or ("results" if profile.name == "paper" else run_dir / "results"))
     guard_results(results_dir, ABLATION_FILES, bench.overwrite)
+    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     data_path = run_dir / "data.hdf5"
@@ -121,7 +123,7 @@ def run_ablation(options: AblationOptions) -> dict:
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     table = ablation_table(rows, correlations)
-    sidecar = _sidecar(bench, profile, options, checkpoints, timings, known)
+    sidecar = _sidecar(bench, profile, options, checkpoints, timings, fresh, known)
     write_ablation(table, results_dir, sidecar)
     print(ablation_markdown(table))
     return sidecar
@@ -257,10 +259,10 @@ def ablation_plot(table: pd.DataFrame, path: Path) -> Path:
     return Path(path)
 
 
-def _sidecar(bench: BenchmarkOptions, profile, options: AblationOptions, checkpoints, timings, known) -> dict:
+def _sidecar(bench: BenchmarkOptions, profile, options: AblationOptions, checkpoints, timings, fresh: bool, known) -> dict:
     from dataclasses import asdict
 
-    from cnvae_suite.bench.provenance import run_metadata
+    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
 
     return run_metadata(list(bench.command), {
         "profile": asdict(profile),
@@ -268,6 +270,6 @@ def _sidecar(bench: BenchmarkOptions, profile, options: AblationOptions, checkpo
         "trials_per_object": options.trials_per_object,
         "rungs": [asdict(rung) | {"train_key": rung.train_key} for rung in RUNGS],
         "checkpoints": {f"{k}/{m}": str(v) for (k, m), v in checkpoints.items()},
-        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        **wall_time_record(timings, fresh),
         "objects_known": list(known),
     })

@@ -26,6 +26,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from cnvae_suite.bench.provenance import fresh_run
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 
@@ -98,6 +99,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     run_dir = Path(options.runs_dir) / f"fourdof_{profile.name}"
     results_dir = Path(options.results_dir or (Path("results") if profile.name == "small" else run_dir / "results"))
     guard_results(results_dir, RESULT_FILES, options.overwrite)
+    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     for model, (data_name, dof) in MODEL_DATA.items():
@@ -125,7 +127,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
                                   profile, options, env_meta)
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    from cnvae_suite.bench.provenance import run_metadata
+    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
 
     sidecar = run_metadata(list(options.command), {
         "profile": asdict(profile),
@@ -133,7 +135,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "workers": options.workers,
         "checkpoints": {k: str(v) for k, v in checkpoints.items()},
         "manifest": str(run_dir / "manifest.json"),
-        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        **wall_time_record(timings, fresh),
         "objects": list(profile.objects),
         "elongated": [n for n in profile.objects if n in ELONGATED],
         "latent_4dof": latent,

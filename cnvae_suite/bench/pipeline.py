@@ -1,7 +1,8 @@
 """The whole pipeline with one call: collect -> train -> Table I -> trials -> Tables II and III.
 
 Every stage skips what is already done (data set, finished checkpoints, finished trials), so a
-killed run resumes by rerunning the same command.
+killed run resumes by rerunning the same command. The sidecars' wall_time_s then times only the
+resumed part, and their fresh_run is false (bench.provenance.fresh_run).
 
 Several training seeds (`train_seeds`): the same data set (collected with `seed`) and the same
 frozen trial manifest; NVAE and CNVAE are trained and run once per training seed. The models and
@@ -124,6 +125,9 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     if options.object_set is not None and profile.name == "paper":
         default_results = default_results / options.object_set
     results_dir = Path(options.results_dir or default_results)
+    from cnvae_suite.bench.provenance import fresh_run
+
+    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
 
@@ -159,10 +163,10 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     timings["media_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     _auto_condition(models["cnvae"], data_path, [r for r in rows if r.get("train_seed") in (None, seeds[0])], results_dir,
-                    _sidecar(options, profile, models_by_seed, timings, known, unseen))
+                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen))
     timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = _sidecar(options, profile, models_by_seed, timings, known, unseen)
+    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen)
     _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
     return sidecar
 
@@ -399,10 +403,10 @@ def run_method_trials(method: str, checkpoint: Path | None, manifest: list, stor
                       pool=pool)
 
 
-def _sidecar(options, profile, models_by_seed, timings, known, unseen) -> dict:
+def _sidecar(options, profile, models_by_seed, timings, fresh: bool, known, unseen) -> dict:
     from dataclasses import asdict
 
-    from cnvae_suite.bench.provenance import run_metadata
+    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
 
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
@@ -411,7 +415,7 @@ def _sidecar(options, profile, models_by_seed, timings, known, unseen) -> dict:
         "workers": options.workers,
         "checkpoints": {(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
                         for seed, models in models_by_seed.items() for k, v in models.items()},
-        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        **wall_time_record(timings, fresh),
         "objects_known": list(known),
         "objects_unseen": list(unseen),
     })

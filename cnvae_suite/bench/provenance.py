@@ -39,6 +39,19 @@ def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None)
     }
 
 
+def fresh_run(run_dir: str | Path) -> bool:
+    """Whether `run_dir` is missing or empty, so a command starting there does every stage itself.
+
+    Sidecars record it beside wall_time_s: a resumed or repeated run times only the work it did on
+    top of what the folder held (a finished checkpoint costs nothing), not the cost of the run.
+    """
+    run_dir = Path(run_dir)
+    return not run_dir.is_dir() or not any(run_dir.iterdir())
+
+
+def wall_time_record(timings: Mapping[str, float], fresh: bool) -> dict[str, Any]:
+    """A sidecar's stage times (seconds, 0.1 s) and whether they cover a whole run (see fresh_run)."""
+    return {"wall_time_s": {k: round(v, 1) for k, v in timings.items()}, "fresh_run": bool(fresh)}
 
 
 def utc_now() -> str:

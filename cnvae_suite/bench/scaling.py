@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench.provenance import fresh_run
 from cnvae_suite.bench.stats import wilson_interval
 from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM
 from cnvae_suite.errors import CnvaeError
@@ -218,6 +219,7 @@ def run_scaling(options: ScalingOptions) -> dict:
     run_dir = run_dir_for(options)
     results_dir = Path(options.results_dir or ("results" if options.size == "default" else run_dir / "results"))
     guard_results(results_dir, SCALING_FILES, options.overwrite)
+    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
 
@@ -290,7 +292,7 @@ def run_scaling(options: ScalingOptions) -> dict:
 
     table = scaling_table(points, rows, correlations, training, epochs, size, per_point_objects)
     sidecar = _sidecar(options, size, profile, points, names, objects_file, data_path, checkpoints, per_point_objects,
-                       timings)
+                       timings, fresh)
     write_scaling(table, results_dir, sidecar)
     print(scaling_markdown(table))
     return sidecar
@@ -468,8 +470,8 @@ def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
 
 
 def _sidecar(options: ScalingOptions, size: ScalingSize, profile, points, names, objects_file, data_path, checkpoints,
-             per_point_objects, timings) -> dict:
-    from cnvae_suite.bench.provenance import run_metadata
+             per_point_objects, timings, fresh: bool) -> dict:
+    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
 
     return run_metadata(list(options.command), {
         "size": asdict(size),
@@ -481,5 +483,5 @@ def _sidecar(options: ScalingOptions, size: ScalingSize, profile, points, names,
         "data": str(data_path),
         "checkpoints": {f"{p.key}/{m}": str(path) for (p, m), path in checkpoints.items()},
         "trial_objects": {p.key: objs for p, objs in per_point_objects.items()},
-        "wall_time_s": {k: round(v, 1) for k, v in timings.items()},
+        **wall_time_record(timings, fresh),
     })
