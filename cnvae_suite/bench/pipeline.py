@@ -20,6 +20,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Sequence
 
+from cnvae_suite.bench.provenance import fresh_run
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 
@@ -125,8 +126,6 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     if options.object_set is not None and profile.name == "paper":
         default_results = default_results / options.object_set
     results_dir = Path(options.results_dir or default_results)
-    from cnvae_suite.bench.provenance import fresh_run
-
     fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
