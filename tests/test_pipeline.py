@@ -114,7 +114,8 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
 def test_a_saved_manifest_is_remade_for_new_counts_and_refused_for_another_seed_or_max_steps(tmp_path):
     from dataclasses import replace
 
-    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, manifest_groups, trial_manifest
+    from cnvae_suite.bench.harness import manifest_groups
+    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, trial_manifest
     from cnvae_suite.envs.factory import default_env_meta
     from cnvae_suite.errors import CnvaeError
     from cnvae_suite.objects.specs import load_object_specs

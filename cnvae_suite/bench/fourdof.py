@@ -192,14 +192,14 @@ def latent_correlation(checkpoint: Path, data_path: Path) -> dict[str, Any]:
 
 def trial_manifest(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict) -> tuple[list, dict]:
     """The run's frozen 4-DoF manifest (made once from the seed, then read back) and its meta."""
-    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta, make_manifest, save_manifest
+    from cnvae_suite.bench.harness import check_manifest_meta, load_manifest, load_manifest_meta, make_manifest, save_manifest
     from cnvae_suite.envs.factory import make_env
 
     path = run_dir / "manifest.json"
     if path.exists():
         meta = load_manifest_meta(path)
-        if meta.get("env_meta") != env_meta or list(meta.get("objects", [])) != list(profile.objects):
-            raise CnvaeError(f"{path} was made for another env or object list; move it away to make a new one")
+        check_manifest_meta(path, meta, {"seed": options.seed, "max_steps": profile.max_steps, "env_meta": env_meta,
+                                         "objects": list(profile.objects)})
         return load_manifest(path), meta
     manifest = []
     for name in profile.objects:

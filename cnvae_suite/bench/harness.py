@@ -176,6 +176,25 @@ def load_manifest_meta(path: str | os.PathLike) -> dict[str, Any]:
     return _read_manifest(path)[1]
 
 
+def check_manifest_meta(path: str | os.PathLike, saved: Mapping[str, Any], wanted: Mapping[str, Any]) -> None:
+    """CnvaeError naming the first key of `wanted` (seed, max_steps, env_meta, ...) whose value the saved
+    manifest's meta does not share: its finished trials would not be this run's."""
+    for key, value in wanted.items():
+        if saved.get(key) != value:
+            shown = "" if key == "env_meta" else f" {saved.get(key)!r} ({value!r} now)"
+            raise CnvaeError(f"trial manifest {path} was made with another {key}{shown}, so its finished trials are "
+                             f"not this run's; use another --runs-dir, or move that run folder away")
+
+
+def manifest_groups(manifest: Sequence[TrialSpec]) -> list[tuple[str, str, str, str, int]]:
+    """(task, object_set, object_name, condition, n_trials) per group of a manifest, in its order."""
+    counts: dict[tuple[str, str, str, str], int] = {}
+    for spec in manifest:
+        key = (spec.task, spec.object_set, spec.object_name, spec.condition)
+        counts[key] = counts.get(key, 0) + 1
+    return [(*key, n) for key, n in counts.items()]
+
+
 def _read_manifest(path: str | os.PathLike) -> tuple[list[TrialSpec], dict[str, Any]]:
     path = Path(path)
     advice = "delete it to generate a new one from the seed"

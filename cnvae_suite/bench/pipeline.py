@@ -292,7 +292,8 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
     another --trials-per-object) is remade from the seed: trial i of a group is the same trial
     whatever the count (harness.make_manifest), so the rows already run stay valid and are reused.
     """
-    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta, make_manifest, save_manifest
+    from cnvae_suite.bench.harness import (check_manifest_meta, load_manifest, load_manifest_meta, make_manifest,
+                                           manifest_groups, save_manifest)
     from cnvae_suite.envs.factory import make_env
 
     manifest_path = run_dir / "manifest.json"
@@ -303,7 +304,8 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
     meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps}
     if manifest_path.exists():
         saved = load_manifest(manifest_path)
-        _check_manifest_meta(manifest_path, load_manifest_meta(manifest_path), meta)
+        check_manifest_meta(manifest_path, load_manifest_meta(manifest_path),
+                            {key: meta[key] for key in ("seed", "max_steps", "env_meta")})
         if manifest_groups(saved) == groups:
             return saved
         print(f"[trials] {manifest_path} holds other trial counts than profile {profile.name!r}: remade from seed "
@@ -322,25 +324,6 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
         env.close()
     save_manifest(manifest_path, manifest, meta)
     return manifest
-
-
-def manifest_groups(manifest) -> list[tuple]:
-    """(task, object_set, object_name, condition, n_trials) per group of a manifest, in its order."""
-    counts: dict[tuple, int] = {}
-    for spec in manifest:
-        key = (spec.task, spec.object_set, spec.object_name, spec.condition)
-        counts[key] = counts.get(key, 0) + 1
-    return [(*key, n) for key, n in counts.items()]
-
-
-def _check_manifest_meta(path: Path, saved: dict, wanted: dict) -> None:
-    """CnvaeError if the saved manifest was made with another seed, env or max_steps than this run."""
-    for key, what in (("seed", "seed"), ("max_steps", "max_steps"), ("env_meta", "env (env_meta)")):
-        if saved.get(key) != wanted[key]:
-            shown = "another one" if key == "env_meta" else repr(saved.get(key))
-            now = "" if key == "env_meta" else f" ({wanted[key]!r} now)"
-            raise CnvaeError(f"trial manifest {path} was made with {what} {shown}{now}, so its finished trials are not "
-                             f"this run's; use another --runs-dir, or move that run folder away")
 
 
 def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
