@@ -62,6 +62,43 @@ def test_the_automatic_condition_runs_in_the_benchmark_and_its_picks_are_reporte
     assert {t["object"] for t in sidecar["trials"]} == {r["object_name"] for r in auto}
 
 
+def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_trials_condition(smoke_run):
+    """cnvae.auto is cnvae once its pick is the trial's condition (Method.same_rollout_as); the run
+    takes cnvae's row there, and a trial rolled out anew gives the row the run stored."""
+    from dataclasses import asdict, replace
+
+    from cnvae_suite.bench import trial
+    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta
+    from cnvae_suite.bench.pipeline import get_profile
+
+    tmp, _ = smoke_run
+    run = tmp / "runs" / "smoke"
+    rows = [json.loads(line) for line in (run / "trials.jsonl").read_text().splitlines()]
+    auto = {r["trial_id"]: r for r in rows if r["method"] == "cnvae.auto"}
+    specs = load_manifest(run / "manifest.json")
+    assert set(auto) == {spec.trial_id for spec in specs}
+    settings = trial.TrialSettings(method="cnvae.auto", method_ref="cnvae.auto",
+                                   env_meta=load_manifest_meta(run / "manifest.json")["env_meta"],
+                                   checkpoint=str(run / "models" / "cnvae" / "checkpoint.pt"),
+                                   max_steps=get_profile("smoke").max_steps)
+    trial.init_worker(trial.settings_dict(settings))
+    for spec in specs:  # no reuse: every trial rolled out gives its stored row
+        row = {"method": "cnvae.auto", **asdict(spec), **trial.run_trial(spec)}
+        assert json.loads(json.dumps(row)) == auto[spec.trial_id]
+    trial.init_worker(trial.settings_dict(replace(settings, method="cnvae", method_ref="cnvae")))
+    for spec in specs:  # cnvae given the auto pick rolls out the same
+        picked = auto[spec.trial_id]["condition_used"]
+        given = replace(spec, object_set="unseen", condition=picked)  # a known object's condition is itself
+        assert trial.run_trial(given) == trial.trial_result(auto[spec.trial_id])
+    marked = {spec.trial_id: {"marked": spec.trial_id} for spec in specs}
+    trial.init_worker(trial.settings_dict(replace(settings, reuse_results=marked)))
+    for spec in specs:  # the stored row is taken where the pick is the trial's condition, and only there
+        picked = auto[spec.trial_id]["condition_used"]
+        other = next(name for name in ("mustard_bottle", "tomato_soup_can") if name != picked)
+        assert trial.run_trial(replace(spec, object_set="unseen", condition=picked)) == {"marked": spec.trial_id}
+        assert trial.run_trial(replace(spec, object_set="unseen", condition=other)) == trial.trial_result(auto[spec.trial_id])
+
+
 def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):
     _, done = smoke_run
     log = done.stdout + done.stderr
@@ -99,12 +136,11 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
     second = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
     assert {r["method"] for r in second} == {"nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"}  # no oracle, no auto
     assert "cnvae.auto" in {r["method"] for r in first} and "oracle" in {r["method"] for r in first}
-    # The one-goal protocol positions for every seed and grasps for the first seed only.
-    for method in ("nvae.one_goal", "cnvae.one_goal"):
+    # Every learned method positions for every seed and grasps for the first seed only.
+    for method in ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"):
         assert {r["task"] for r in first if r["method"] == method} == {"positioning", "grasping"}
         assert {r["task"] for r in second if r["method"] == method} == {"positioning"}
-    assert {r["task"] for r in second if r["method"] == "cnvae"} == {"positioning", "grasping"}
-    ids = {r["trial_id"] for r in first if r["method"] == "cnvae"}
+    ids = {r["trial_id"] for r in first if r["method"] == "cnvae" and r["task"] == "positioning"}
     assert ids == {r["trial_id"] for r in second if r["method"] == "cnvae"}  # the same frozen manifest
     sidecar = json.loads((tmp_path / "results" / "table2_positioning.json").read_text())
     assert sidecar["train_seeds"] == [0, 1] and "seed1/cnvae" in sidecar["checkpoints"]

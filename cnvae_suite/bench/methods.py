@@ -65,6 +65,11 @@ class Method:
     uses_camera: bool = True  # render the eye-in-hand image into obs (the oracle does not need it)
     title: str | None = None  # column title in Tables II/III
     ref: str = ""  # how worker processes find it again
+    # A registered method this one rolls out exactly as, once its policy's first action reports
+    # (last_info["condition"]) the trial's own condition: cnvae.auto, whose pick then is the
+    # hand-picked condition, is cnvae from there on. A run that has that method's rows for the same
+    # checkpoint takes them instead of rolling out again (bench/trial.py, TrialSettings.reuse_results).
+    same_rollout_as: str | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -77,9 +82,9 @@ _REGISTRY: dict[str, Method] = {}
 
 
 def register_method(name: str, factory: Callable[[MethodContext], Policy], *, needs_artifact: bool = False,
-                    uses_camera: bool = True, title: str | None = None) -> Method:
+                    uses_camera: bool = True, title: str | None = None, same_rollout_as: str | None = None) -> Method:
     """Add a method under ``name`` (in this process; worker processes import it again by ``ref``)."""
-    method = Method(name, factory, needs_artifact, uses_camera, title, ref=name)
+    method = Method(name, factory, needs_artifact, uses_camera, title, ref=name, same_rollout_as=same_rollout_as)
     _REGISTRY[name] = method
     return method
 
@@ -227,6 +232,6 @@ def _register_builtins() -> None:
         register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
                         title=latent_method_title(name))
     register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
-                    title="Conditional NewtonianVAE, automatic condition")
+                    title="Conditional NewtonianVAE, automatic condition", same_rollout_as="cnvae")
     for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
         register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)

@@ -9,9 +9,9 @@ frozen trial manifest; NVAE and CNVAE are trained and run once per training seed
 trials of training seed == `seed` keep the single-seed paths (runs/<profile>/models/<model>,
 trials.jsonl), so a single-seed run resumes into a multi-seed one; the others live under
 runs/<profile>/models/seed<k>/<model> and trials_seed<k>.jsonl. The oracle learns nothing and
-runs once; the FIRST_SEED_ONLY tasks of a method (the automatic condition, the one-goal grasps)
-run for the first training seed only. Tables pool every seed's trials (counts, Wilson CI) and add the mean and spread over
-seeds; the sidecars hold the per-seed values.
+runs once; the grasps (Table III) and the automatic condition run for the first training seed
+only (FIRST_SEED_ONLY_TASKS, FIRST_SEED_ONLY_METHODS). Tables pool every seed's trials (counts,
+Wilson CI) and add the mean and spread over seeds; the sidecars hold the per-seed values.
 """
 from __future__ import annotations
 
@@ -41,6 +41,7 @@ class Profile:
     table1_objects: tuple[str, ...] | None = None  # None: the specs' table1 set
     early_stop_patience: int = 0  # stop a training on a plateau of held-out |r| and loss (TrainConfig); 0: every epoch
     table1_early_stop_patience: int = 0  # the same for the Table I models
+    eval_every: int = 1  # held-out |r| every this many epochs (and at the last) where no plateau rule reads it
 
 
 # Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
@@ -52,15 +53,14 @@ RESULT_FILES = (
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
 )
-# Trials run for the first training seed only, per method and task: the automatic condition
-# (its report, results/auto_condition.*, reads that seed) and the one-goal protocol's grasps
-# (Table III, 100% for both models on the YCB set at 3 seeds, c76ff19). The one-goal positioning
-# (Table II), where the goal protocols part the models, runs for every seed.
-FIRST_SEED_ONLY: dict[str, tuple[str, ...]] = {
-    "cnvae.auto": ("positioning", "grasping"),
-    "nvae.one_goal": ("grasping",),
-    "cnvae.one_goal": ("grasping",),
-}
+# What runs for the first training seed only: every method's grasps (Table III) and every trial of
+# the automatic condition (its report, results/auto_condition.*, reads that seed). Positioning
+# (Table II, where the goal protocols part the models) runs for every seed. The grasps add the
+# scripted grasp to a positioning (about 730 physics substeps, two thirds of the trial time) and
+# forgive nearly all of it: at 3 seeds CNVAE grasped 900/900 and NVAE 899/900 (005f156), both
+# one-goal models 900/900 (c76ff19). The grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
+FIRST_SEED_ONLY_TASKS = ("grasping",)
+FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
 
 PROFILES = {
@@ -72,7 +72,9 @@ PROFILES = {
     # The 10-object models train every epoch: CNVAE's held-out |r| climbs to 0.99 by epoch 30 and
     # stays (3 seeds at c76ff19: 0.991, 0.989, 0.990 at epoch 30; 0.989, 0.992, 0.988 at 40), while
     # a plateau rule stopped it at 0.986-0.990. The two-object models stop on a plateau.
-    "paper": Profile("paper", None, 30, 15, 30, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5),
+    # Their held-out |r| is logged every 5 epochs: 0.3 s an epoch, and it changes no weight.
+    "paper": Profile("paper", None, 30, 15, 30, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5,
+                     eval_every=5),
 }
 
 
@@ -225,10 +227,10 @@ def train_job(out_dir: Path, data_path: Path, model: str, objects, profile: Prof
     from cnvae_suite.world_model.train_many import TrainJob
 
     epochs = (profile.table1_epochs or profile.epochs) if objects else profile.epochs
+    patience = profile.table1_early_stop_patience if objects else profile.early_stop_patience
     config = TrainConfig.for_variant(variant, model=model, seed=options.seed if seed is None else seed, epochs=epochs,
-                                     objects=list(objects),
-                                     early_stop_patience=profile.table1_early_stop_patience if objects else profile.early_stop_patience,
-                                     **(fields or {}))
+                                     objects=list(objects), early_stop_patience=patience,
+                                     eval_every=1 if patience else profile.eval_every, **(fields or {}))
     return TrainJob(config, str(data_path), str(out_dir))
 
 
@@ -328,9 +330,10 @@ def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, opti
 
 def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
     """Every built-in method on the frozen manifest, once per training seed (the oracle once; the
-    FIRST_SEED_ONLY tasks of a method for the first seed only); rows of the learned methods carry
+    grasps and the automatic condition for the first seed only); rows of the learned methods carry
     their `train_seed`."""
-    from cnvae_suite.bench.methods import method_model
+    from cnvae_suite.bench.methods import method_model, resolve_method
+    from cnvae_suite.bench.trial import trial_result
 
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
@@ -338,15 +341,20 @@ def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, o
     runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
     with trial_pool(options) as pool:  # one set of workers (and envs) for every method
         for method, seed in runs:
-            later_seed_skips = FIRST_SEED_ONLY.get(method, ()) if seed not in (None, first) else ()
-            specs = [spec for spec in manifest if spec.task not in later_seed_skips]
+            specs = manifest
+            if seed not in (None, first):
+                specs = [] if method in FIRST_SEED_ONLY_METHODS else [s for s in manifest if s.task not in FIRST_SEED_ONLY_TASKS]
             if not specs:
                 continue
             checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
             label = "" if seed is None else f" (training seed {seed})"
+            # cnvae.auto takes cnvae's row (same checkpoint) wherever it picks the hand-picked condition
+            same_as = resolve_method(method).same_rollout_as
+            reuse = {row["trial_id"]: trial_result(row) for row in rows
+                     if same_as and row["method"] == same_as and row.get("train_seed") == seed} or None
             rows += [row if seed is None else {**row, "train_seed": seed} for row in
                      run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), profile, options,
-                                       env_meta, label, pool=pool)]
+                                       env_meta, label, pool=pool, reuse_results=reuse)]
     return rows
 
 
@@ -363,8 +371,10 @@ def trial_pool(options):
 
 
 def run_method_trials(method: str, checkpoint: Path | None, manifest: list, store_path: Path, profile: Profile, options,
-                      env_meta: dict, label: str = "", pool=None) -> list[dict]:
-    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order."""
+                      env_meta: dict, label: str = "", pool=None, reuse_results: dict | None = None) -> list[dict]:
+    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order.
+
+    `reuse_results`: trial_id -> result of the method's same_rollout_as on `checkpoint` (TrialSettings)."""
     from cnvae_suite.bench.harness import TrialStore, run_trials
     from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
 
@@ -377,8 +387,10 @@ def run_method_trials(method: str, checkpoint: Path | None, manifest: list, stor
         max_steps=profile.max_steps,
         objects_file=tuple(options.objects_file),
         ycb_root=options.ycb_root,
+        reuse_results=reuse_results,
     )
-    print(f"[trials] {method}{label}: {len(manifest)} trials")
+    reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
+    print(f"[trials] {method}{label}: {len(manifest)} trials{reused}")
     return run_trials(method, manifest, run_trial, store, workers=options.workers,
                       executor=options.executor, ray_address=options.ray_address,
                       worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress,

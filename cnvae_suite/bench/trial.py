@@ -9,7 +9,7 @@ same (envs.factory.check_same_rendering).
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,9 @@ class TrialSettings:
     ycb_root: str | None = None
     torch_threads: int = 1
     perturbation: dict | None = None  # {"factor", "level", "seed"} for every trial (envs.perturbations); None: none
+    # trial_id -> result of the method's same_rollout_as on the same checkpoint and settings
+    # (trial_result): taken where the first action's condition is the trial's; None: roll out every trial
+    reuse_results: dict | None = None
 
 
 _CACHE: dict[str, Any] = {}
@@ -116,14 +119,19 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
     return envs[key]
 
 
-def run_positioning(env, policy, max_steps: int, start_offset_xy_m) -> tuple[dict, list[float]]:
-    """Reset to the start offset and run the policy until it stops or max_steps; returns result + error trace."""
+def start_positioning(env, policy, start_offset_xy_m) -> tuple[dict, np.ndarray]:
+    """Reset to the start offset and take the policy's first action: (first obs, that action)."""
     obs = env.reset(start_offset_xy_m=start_offset_xy_m)
     policy.reset()
+    return obs, policy(obs)
+
+
+def run_positioning(env, policy, max_steps: int, obs: dict, action: np.ndarray) -> tuple[dict, list[float]]:
+    """From start_positioning's (obs, action), run the policy until it stops or max_steps; returns result + error trace."""
     errors_m = [env.pregrasp_error_m()]
     steps = 0
     for steps in range(1, max_steps + 1):
-        obs, _, _, _ = env.step(policy(obs))
+        obs, _, _, _ = env.step(action if steps == 1 else policy(obs))
         errors_m.append(env.pregrasp_error_m())
         if policy.done(obs):
             break
@@ -147,12 +155,28 @@ def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
     context = MethodContext(object_name=spec.object_name, condition=spec.condition,
                             artifact=settings.checkpoint, max_step_m=env.controller.max_step_m)
     policy = _CACHE["method"].factory(context)
-    result, errors_m = run_positioning(env, policy, settings.max_steps, spec.start_offset_xy_m)
+    obs, action = start_positioning(env, policy, spec.start_offset_xy_m)
+    reused = (settings.reuse_results or {}).get(spec.trial_id)
+    if reused is not None and _condition_used(policy) == spec.condition:
+        return dict(reused)  # the same rollout as the method it equals from here on (Method.same_rollout_as)
+    result, errors_m = run_positioning(env, policy, settings.max_steps, obs, action)
     result["error_trace_m"] = [round(e, 6) for e in errors_m]
-    used = getattr(policy, "last_info", None)
-    if isinstance(used, dict) and used.get("condition") is not None:
-        result["condition_used"] = used["condition"]  # the one it ran with: the pick under "auto"
+    used = _condition_used(policy)
+    if used is not None:
+        result["condition_used"] = used  # the one it ran with: the pick under "auto"
     return grasp_if_grasping(env, spec.task, result)
+
+
+def _condition_used(policy) -> str | None:
+    """The condition a policy reports it runs with (last_info["condition"]), None if it reports none."""
+    info = getattr(policy, "last_info", None)
+    return info.get("condition") if isinstance(info, dict) else None
+
+
+def trial_result(row: dict) -> dict:
+    """What run_trial returned for a stored row: the row without its method, spec fields and train_seed."""
+    spec_fields = {f.name for f in fields(TrialSpec)}
+    return {k: v for k, v in row.items() if k not in spec_fields and k not in ("method", "train_seed")}
 
 
 def grasp_if_grasping(env, task: str, result: dict) -> dict:
