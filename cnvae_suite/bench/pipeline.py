@@ -55,10 +55,10 @@ RESULT_FILES = (
 )
 # What runs for the first training seed only: every method's grasps (Table III) and every trial of
 # the automatic condition (its report, results/auto_condition.*, reads that seed). Positioning
-# (Table II, where the goal protocols part the models) runs for every seed. The grasps add the
-# scripted grasp to a positioning (about 730 physics substeps, two thirds of the trial time) and
-# forgive nearly all of it: at 3 seeds CNVAE grasped 900/900 and NVAE 899/900 (005f156), both
-# one-goal models 900/900 (c76ff19). The grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
+# (Table II, where the goal protocols part the models) runs for every seed. A grasp is a
+# positioning plus about 730 physics substeps of scripted grasp, and it forgives nearly every
+# positioning error: at 3 seeds CNVAE grasped 900/900 and NVAE 899/900 (005f156), both one-goal
+# models 900/900 (c76ff19). NVAE's and CNVAE's grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
 FIRST_SEED_ONLY_TASKS = ("grasping",)
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
