@@ -53,6 +53,7 @@ class FourDoFProfile:
     max_steps: int = 40
     table1_epochs: int | None = None
     early_stop_patience: int = 0
+    eval_every: int = 1  # held-out |r| every epoch
 
 
 PROFILES = {
