@@ -68,7 +68,7 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
     from dataclasses import asdict, replace
 
     from cnvae_suite.bench import trial
-    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta
+    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta, row_result
     from cnvae_suite.bench.pipeline import get_profile
 
     tmp, _ = smoke_run
@@ -89,14 +89,14 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
     for spec in specs:  # cnvae given the auto pick rolls out the same
         picked = auto[spec.trial_id]["condition_used"]
         given = replace(spec, object_set="unseen", condition=picked)  # a known object's condition is itself
-        assert trial.run_trial(given) == trial.trial_result(auto[spec.trial_id])
+        assert trial.run_trial(given) == row_result(auto[spec.trial_id])
     marked = {spec.trial_id: {"marked": spec.trial_id} for spec in specs}
     trial.init_worker(trial.settings_dict(replace(settings, reuse_results=marked)))
     for spec in specs:  # the stored row is taken where the pick is the trial's condition, and only there
         picked = auto[spec.trial_id]["condition_used"]
         other = next(name for name in ("mustard_bottle", "tomato_soup_can") if name != picked)
         assert trial.run_trial(replace(spec, object_set="unseen", condition=picked)) == {"marked": spec.trial_id}
-        assert trial.run_trial(replace(spec, object_set="unseen", condition=other)) == trial.trial_result(auto[spec.trial_id])
+        assert trial.run_trial(replace(spec, object_set="unseen", condition=other)) == row_result(auto[spec.trial_id])
 
 
 def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):

@@ -531,6 +531,12 @@ def _collect(
     return True, None
 
 
+def row_result(row: Mapping[str, Any]) -> dict[str, Any]:
+    """What the trial function returned for a stored row: the row without its method and spec fields."""
+    spec_fields = {f.name for f in dataclasses.fields(TrialSpec)}
+    return {k: v for k, v in row.items() if k != "method" and k not in spec_fields}
+
+
 def _record(method: str, spec: TrialSpec, result: Any, store: TrialStore) -> None:
     if not isinstance(result, Mapping):
         raise TrialError(

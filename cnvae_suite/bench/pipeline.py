@@ -332,11 +332,12 @@ def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, o
     """Every built-in method on the frozen manifest, once per training seed (the oracle once; the
     grasps and the automatic condition for the first seed only); rows of the learned methods carry
     their `train_seed`."""
+    from cnvae_suite.bench.harness import row_result
     from cnvae_suite.bench.methods import method_model, resolve_method
-    from cnvae_suite.bench.trial import trial_result
 
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
+    stored: dict[tuple[str, int | None], list[dict]] = {}  # (method, seed) -> its rows as stored
     first = next(iter(models_by_seed))
     runs = [(m, seed) for m in BUILTIN_METHODS for seed in ([None] if method_model(m) is None else models_by_seed)]
     with trial_pool(options) as pool:  # one set of workers (and envs) for every method
@@ -350,11 +351,10 @@ def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, o
             label = "" if seed is None else f" (training seed {seed})"
             # cnvae.auto takes cnvae's row (same checkpoint) wherever it picks the hand-picked condition
             same_as = resolve_method(method).same_rollout_as
-            reuse = {row["trial_id"]: trial_result(row) for row in rows
-                     if same_as and row["method"] == same_as and row.get("train_seed") == seed} or None
-            rows += [row if seed is None else {**row, "train_seed": seed} for row in
-                     run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), profile, options,
-                                       env_meta, label, pool=pool, reuse_results=reuse)]
+            reuse = {row["trial_id"]: row_result(row) for row in stored.get((same_as, seed), [])} or None
+            stored[method, seed] = run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), profile,
+                                                     options, env_meta, label, pool=pool, reuse_results=reuse)
+            rows += [row if seed is None else {**row, "train_seed": seed} for row in stored[method, seed]]
     return rows
 
 

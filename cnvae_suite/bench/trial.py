@@ -9,7 +9,7 @@ same (envs.factory.check_same_rendering).
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -34,7 +34,7 @@ class TrialSettings:
     torch_threads: int = 1
     perturbation: dict | None = None  # {"factor", "level", "seed"} for every trial (envs.perturbations); None: none
     # trial_id -> result of the method's same_rollout_as on the same checkpoint and settings
-    # (trial_result): taken where the first action's condition is the trial's; None: roll out every trial
+    # (harness.row_result): taken where the first action's condition is the trial's; None: roll out every trial
     reuse_results: dict | None = None
 
 
@@ -172,11 +172,6 @@ def _condition_used(policy) -> str | None:
     info = getattr(policy, "last_info", None)
     return info.get("condition") if isinstance(info, dict) else None
 
-
-def trial_result(row: dict) -> dict:
-    """What run_trial returned for a stored row: the row without its method, spec fields and train_seed."""
-    spec_fields = {f.name for f in fields(TrialSpec)}
-    return {k: v for k, v in row.items() if k not in spec_fields and k not in ("method", "train_seed")}
 
 
 def grasp_if_grasping(env, task: str, result: dict) -> dict:
