@@ -1,13 +1,16 @@
 """cnvae-suite: Conditional NewtonianVAE pre-grasp positioning benchmark for robosuite.
 
 Importing this package registers the tasks ``PreGraspPositioning``, ``PreGraspGrasping`` and
-``PreGrasp4DoF`` and the composite controllers ``PLANAR_XY``, ``POSE_4DOF`` and ``CNVAE`` with robosuite.
+``PreGrasp4DoF`` and the composite controllers ``PLANAR_XY``, ``POSE_4DOF`` and ``CNVAE`` with robosuite,
+and runs numpy's BLAS and OpenMP (so torch) on one thread in this process and its children
+(runtime.pin_numeric_threads): every number is then the same on any machine, executor and worker count.
 
 The pipeline's stages, each a subpackage that imports only from the stages before it:
 objects -> envs -> data -> world_model -> policies -> bench -> cli.
 """
-from cnvae_suite.runtime import configure_headless_rendering
+from cnvae_suite.runtime import configure_headless_rendering, pin_numeric_threads
 
+pin_numeric_threads()  # before numpy or torch start their thread pools: numbers independent of the machine
 configure_headless_rendering()
 
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402  (registers the tasks, PLANAR_XY)

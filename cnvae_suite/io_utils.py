@@ -1,4 +1,8 @@
-"""Atomic file writes: a reader never sees a partly written output."""
+"""Atomic file writes (a reader never sees a partly written output) and which outputs are ours.
+
+Outputs get the permissions the umask gives a new file (0644 under the usual 022), so a run folder
+on shared storage stays readable by the other users and nodes of a cluster.
+"""
 from __future__ import annotations
 
 import contextlib
@@ -17,6 +21,7 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     target = Path(path)
     target.parent.mkdir(parents=True, exist_ok=True)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=".tmp", dir=target.parent)
+    os.fchmod(fd, 0o666 & ~current_umask())  # mkstemp makes 0600; an output is a normal file
     os.close(fd)
     tmp = Path(tmp_name)
     try:
@@ -25,6 +30,13 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     finally:
         if tmp.exists():
             tmp.unlink()
+
+
+def current_umask() -> int:
+    """This process's umask (read by setting it and restoring it at once)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
 
 
 def write_text_atomic(path: str | os.PathLike, text: str) -> None:
@@ -51,6 +63,30 @@ def refuse_foreign_output(path: str | os.PathLike, is_ours: Callable[[Path], boo
     raise CnvaeError(f"{target} is an existing {kind} that cnvae-suite did not write; move it away or pass {flag} to replace it")
 
 
+# A results folder's record of the files cnvae-suite claimed there: a command adds its output
+# names before it writes any of them, so a run killed half way (a table written, its sidecar not
+# yet) still knows those files as its own, and a stranger's file of another name is still refused.
+OUTPUTS_LEDGER = ".cnvae-suite-outputs.json"
+LEDGER_FORMAT = "cnvae-suite outputs"
+
+
+def claimed_outputs(folder: str | os.PathLike) -> set[str] | None:
+    """The file names cnvae-suite claimed in ``folder``; None where it has no readable ledger."""
+    try:
+        data = json.loads((Path(folder) / OUTPUTS_LEDGER).read_text())
+    except (OSError, ValueError):
+        return None
+    if not isinstance(data, dict) or data.get("format") != LEDGER_FORMAT or not isinstance(data.get("files"), list):
+        return None
+    return {name for name in data["files"] if isinstance(name, str)}
+
+
+def claim_outputs(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]") -> None:
+    """Record ``names`` in ``folder``'s ledger as files cnvae-suite writes there (atomically)."""
+    files = sorted((claimed_outputs(folder) or set()) | set(names))
+    write_json_atomic(Path(folder) / OUTPUTS_LEDGER, {"format": LEDGER_FORMAT, "files": files})
+
+
 def is_sidecar_dir(folder: Path) -> bool:
     """Whether ``folder`` holds a results sidecar (JSON with a git_commit) that cnvae-suite wrote."""
     for sidecar in Path(folder).glob("*.json"):
@@ -63,12 +99,18 @@ def is_sidecar_dir(folder: Path) -> bool:
 
 
 def guard_results(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]", overwrite: bool) -> None:
-    """Refuse to write result files ``names`` into ``folder`` over files that cnvae-suite did not write
-    (a results folder is ours when it holds one of our sidecars)."""
+    """Refuse to write result files ``names`` into ``folder`` over files that cnvae-suite did not write,
+    then claim them (OUTPUTS_LEDGER) before any is written.
+
+    A file is ours when the folder's ledger lists it; a folder without a ledger (written before
+    there was one) is ours when it holds one of our sidecars.
+    """
     folder = Path(folder)
-    ours = is_sidecar_dir(folder) if folder.is_dir() else False
+    claimed = claimed_outputs(folder) if folder.is_dir() else set()
+    legacy_ours = claimed is None and folder.is_dir() and is_sidecar_dir(folder)
     for name in names:
-        refuse_foreign_output(folder / name, lambda _path: ours, overwrite)
+        refuse_foreign_output(folder / name, lambda _path, name=name: legacy_ours or name in (claimed or set()), overwrite)
+    claim_outputs(folder, names)
 
 
 def write_png_atomic(figure, path: str | os.PathLike, dpi: int = 100) -> Path:

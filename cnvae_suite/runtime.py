@@ -1,8 +1,21 @@
-"""Process-wide settings for headless runs: EGL rendering and a quiet robosuite log."""
+"""Process-wide settings: one numeric thread, EGL rendering and a quiet robosuite log."""
 from __future__ import annotations
 
 import logging
 import os
+import sys
+
+import threadpoolctl
+
+# Every process that computes a number (the command, spawned workers, Ray actors) runs its
+# numeric libraries on this many threads. numpy's OpenBLAS gives other low digits with 1 thread
+# than with 2 or more (an oracle trial's final error 0.00046198939541 vs ...886), which then move
+# rendered pixels, data sets and models; a fixed count makes a row the same on every executor,
+# worker count and core count. Torch's intra-op threads follow OpenMP's; training sets its own
+# (TrainConfig.num_threads, recorded in the checkpoint).
+NUMERIC_THREADS = 1
+THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
+                   "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
 
 # robosuite's log lines that say nothing about a cnvae-suite run: its import-time notices (no
 # private macro file, optional robosuite_models and mink not installed) and one INFO line per
@@ -37,3 +50,19 @@ def configure_headless_rendering() -> None:
     logger = logging.getLogger("robosuite_logs")
     if not any(isinstance(f, RobosuiteNoiseFilter) for f in logger.filters):
         logger.addFilter(RobosuiteNoiseFilter())
+
+
+def pin_numeric_threads() -> None:
+    """Run BLAS and OpenMP on NUMERIC_THREADS threads in this process and every process it starts.
+
+    The environment variables reach libraries loaded later and child processes (spawned workers
+    inherit them; a user's exported OMP_NUM_THREADS is overridden on purpose, since the numbers
+    must not depend on it); threadpoolctl resets the pools of libraries already loaded (numpy
+    imported before cnvae_suite, torch). cnvae_suite/__init__.py calls it before anything else.
+    """
+    for name in THREAD_ENV_VARS:
+        os.environ[name] = str(NUMERIC_THREADS)
+    threadpoolctl.threadpool_limits(limits=NUMERIC_THREADS)
+    torch = sys.modules.get("torch")
+    if torch is not None and hasattr(torch, "set_num_threads"):
+        torch.set_num_threads(NUMERIC_THREADS)

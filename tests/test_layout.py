@@ -8,7 +8,7 @@ import cnvae_suite
 
 PACKAGE = Path(cnvae_suite.__file__).resolve().parent
 # Shared helpers (one error type, atomic writes, process settings) sit below every stage.
-STAGES = {"errors": 0, "io_utils": 0, "runtime": 0, "parallel": 0, "objects": 1, "envs": 2, "data": 3,
+STAGES = {"errors": 0, "io_utils": 0, "runtime": 0, "parallel": 0, "faults": 0, "objects": 1, "envs": 2, "data": 3,
           "world_model": 4, "policies": 5, "bench": 6, "cli": 7, "__main__": 7}
 
 

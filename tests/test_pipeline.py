@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import os
+import signal
+import stat
 import subprocess
 import sys
 from pathlib import Path
@@ -16,10 +18,10 @@ pytestmark = needs_ycb
 STAGES = ("collect_s", "train_s", "table1_s", "trials_s", "media_s", "total_s")
 
 
-def benchmark(tmp: Path, *extra: str) -> subprocess.CompletedProcess:
+def benchmark(tmp: Path, *extra: str, env: dict | None = None) -> subprocess.CompletedProcess:
     command = [sys.executable, "-m", "cnvae_suite", "benchmark", "--profile", "smoke", "--workers", "2",
                "--runs-dir", str(tmp / "runs"), "--results-dir", str(tmp / "results"), "--no-progress", *extra]
-    return subprocess.run(command, capture_output=True, text=True, timeout=900, env={**os.environ})
+    return subprocess.run(command, capture_output=True, text=True, timeout=900, env={**os.environ, **(env or {})})
 
 
 @pytest.fixture(scope="module")
@@ -46,9 +48,9 @@ def test_the_pipeline_writes_every_table_and_picture_with_each_stage_timed(smoke
 def test_the_automatic_condition_runs_in_the_benchmark_and_its_picks_are_reported(smoke_run):
     tmp, _ = smoke_run
     results = tmp / "results"
-    from cnvae_suite.bench.tables import DEFAULT_METHOD_TITLES
+    from cnvae_suite.bench.methods import registered_title
 
-    title = DEFAULT_METHOD_TITLES["cnvae.auto"]
+    title = registered_title("cnvae.auto")
     assert f"{title}: Successes" in (results / "table2_positioning.csv").read_text()
     assert f"{title}: Successes" in (results / "table3_grasping.csv").read_text()
     rows = [json.loads(line) for line in (tmp / "runs" / "smoke" / "trials.jsonl").read_text().splitlines()]
@@ -115,6 +117,97 @@ def test_a_rerun_resumes_without_redoing_and_gives_the_same_tables(smoke_run):
     assert "exists: skipped" in again.stdout and "is finished: skipped" in again.stdout
     assert (tmp / "results" / "table2_positioning.csv").read_text() == before
     assert json.loads(sidecar.read_text())["fresh_run"] is False  # only what this rerun did is timed
+
+
+TABLE_FILES = [f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping")
+               for ext in ("csv", "md")] + ["auto_condition.csv"]
+# Where the run is killed (faults.POINTS), in stage order; "train:2": at a model's second epoch.
+KILL_POINTS = ("collect", "train:2", "table1", "trials:3", "tables", "media")
+
+
+def test_a_run_killed_in_any_stage_finishes_with_the_same_command_and_the_same_tables(smoke_run, tmp_path):
+    run, results = tmp_path / "runs" / "smoke", tmp_path / "results"
+    for point in KILL_POINTS:
+        killed = benchmark(tmp_path, env={"CNVAE_KILL_AT": point})
+        assert killed.returncode == -signal.SIGKILL, (point, killed.returncode, killed.stderr[-3000:])
+        if point == "collect":
+            assert not (run / "data.hdf5").exists() and list(run.glob("data.hdf5.parts/*.npz"))
+        if point == "trials:3":
+            assert len((run / "trials.jsonl").read_text().splitlines()) == 3
+        if point == "tables":  # Table II written, Table III and Table I's sidecar not yet
+            assert (results / "table2_positioning.json").exists() and not (results / "table3_grasping.csv").exists()
+            assert not (results / "table1_correlation.json").exists()
+    done = benchmark(tmp_path)
+    assert done.returncode == 0, done.stderr[-3000:]
+    reference = smoke_run[0] / "results"
+    for name in TABLE_FILES:
+        assert (results / name).read_text() == (reference / name).read_text(), name
+    trials = [json.loads(line) for line in (run / "trials.jsonl").read_text().splitlines()]
+    untouched = [json.loads(line) for line in (smoke_run[0] / "runs" / "smoke" / "trials.jsonl").read_text().splitlines()]
+    assert sorted(trials, key=lambda r: (r["method"], r["trial_id"])) == sorted(untouched, key=lambda r: (r["method"], r["trial_id"]))
+
+
+def test_every_output_gets_the_umasks_permissions(smoke_run):
+    tmp, _ = smoke_run
+    mask = os.umask(0o022)
+    os.umask(mask)
+    run, results = tmp / "runs" / "smoke", tmp / "results"
+    outputs = [run / "data.hdf5", run / "manifest.json", run / "trials.jsonl", run / "models" / "cnvae" / "checkpoint.pt",
+               results / "table2_positioning.csv", results / "table2_positioning.json", results / "trial_cnvae.gif",
+               results / "positioning_error_over_steps.png"]
+    assert {path.name: stat.S_IMODE(path.stat().st_mode) for path in outputs} == {path.name: 0o666 & ~mask for path in outputs}
+
+
+@pytest.fixture
+def copied_run(smoke_run, tmp_path):
+    """A copy of the smoke run's folders, to add methods to without touching the shared run."""
+    import shutil
+
+    for folder in ("runs", "results"):
+        shutil.copytree(smoke_run[0] / folder, tmp_path / folder)
+    return tmp_path
+
+
+def evaluate(run: Path, *extra: str) -> int:
+    from cnvae_suite.cli import main
+
+    return main(["evaluate", "trials", "--manifest", str(run / "runs" / "smoke" / "manifest.json"), "--results-dir",
+                 str(run / "results"), "--workers", "1", "--no-progress", *extra])
+
+
+def test_a_method_added_to_the_tables_keeps_the_benchmarks_provenance_and_titles(copied_run):
+    results = copied_run / "results"
+    before = {stem: json.loads((results / f"{stem}.json").read_text()) for stem in ("table2_positioning", "table3_grasping")}
+    headers = (results / "table2_positioning.csv").read_text().splitlines()[0].split(",")
+    assert evaluate(copied_run, "--method", "oracle", "--name", "oracle_again") == 0
+    assert evaluate(copied_run, "--method", "cnvae.auto", "--checkpoint",
+                    str(copied_run / "runs" / "smoke" / "models" / "cnvae" / "checkpoint.pt")) == 0  # its rows exist
+    for stem, old in before.items():
+        new = json.loads((results / f"{stem}.json").read_text())
+        for key in ("command", "git_commit", "per_seed", "train_seeds", "wall_time_s", "checkpoints", "profile"):
+            assert new[key] == old[key], (stem, key)
+        added = new["evaluated_methods"]
+        assert set(added) == {"oracle_again", "cnvae.auto"}
+        assert added["oracle_again"]["command"][:3] == ["cnvae-suite", "evaluate", "trials"]
+        assert added["oracle_again"]["git_commit"] and added["cnvae.auto"]["checkpoint"].endswith("checkpoint.pt")
+    table2 = (results / "table2_positioning.csv").read_text().splitlines()[0].split(",")
+    assert set(headers) <= set(table2)  # every column title the benchmark wrote, the automatic condition's too
+    assert "oracle_again: Successes" in table2 and "Oracle (true state): Successes" in table2
+
+
+def test_a_failed_evaluation_leaves_the_tables_as_they_were(copied_run, monkeypatch):
+    from cnvae_suite.bench import tables
+    from cnvae_suite.errors import CnvaeError
+
+    results = copied_run / "results"
+    before = {path.name: path.read_bytes() for path in results.iterdir()}
+
+    def broken(*args, **kwargs):
+        raise CnvaeError("Table III cannot be built")
+
+    monkeypatch.setattr(tables, "grasping_table", broken)
+    assert evaluate(copied_run, "--method", "oracle", "--name", "oracle_again") == 2
+    assert {path.name: path.read_bytes() for path in results.iterdir()} == before
 
 
 def test_results_over_a_foreign_file_are_refused_unless_overwrite(tmp_path):

@@ -46,7 +46,8 @@ def files_with_times(folder):
 def test_the_smoke_run_writes_a_row_per_point_model_and_goal_on_both_axes(smoke_run):
     _, run_dir, sidecar = smoke_run
     results = run_dir / "results"
-    assert sorted(p.name for p in results.iterdir()) == ["scaling.csv", "scaling.json", "scaling.md", "scaling.png"]
+    assert sorted(p.name for p in results.iterdir()) == [".cnvae-suite-outputs.json", "scaling.csv", "scaling.json",
+                                                         "scaling.md", "scaling.png"]
     table = pd.read_csv(results / "scaling.csv")
     # smoke: objects 2, 3 at 2 episodes per object; episodes 1, 2 at 2 objects; (2, 2) is on both axes
     assert sorted(zip(table["point"], table["model"], table["goal"])) == sorted(

@@ -171,13 +171,34 @@ def test_truncated_checkpoint_is_a_one_line_error(cnvae_path, tmp_path):
     cut.write_bytes(data[: len(data) // 3])
     with pytest.raises(CnvaeError, match="truncated") as info:
         load_world_model(cut)
-    assert "\n" not in str(info.value)
+    assert "\n" not in str(info.value) and "weights_only" not in str(info.value)
     with pytest.raises(CnvaeError, match="does not exist"):
         load_world_model(tmp_path / "missing.pt")
     other = tmp_path / "other.pt"
     torch.save({"weights": torch.zeros(2)}, other)
     with pytest.raises(CnvaeError, match="not a cnvae-suite checkpoint"):
         load_world_model(other)
+
+
+class _Foreign:
+    """An object torch's safe loader refuses to rebuild."""
+
+
+def test_a_foreign_or_damaged_checkpoint_gets_one_line_and_no_advice_to_turn_off_the_safe_loader(cnvae_path, tmp_path):
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"model": _Foreign()}, foreign)
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(b"not a checkpoint at all\n")
+    flipped = tmp_path / "flipped.pt"
+    data = bytearray(cnvae_path.read_bytes())
+    data[len(data) // 2] ^= 0xFF  # one byte inside the weights: the archive is whole, an entry is not
+    flipped.write_bytes(bytes(data))
+    for path, said in ((foreign, "Python objects beyond tensors"), (garbage, "not a torch checkpoint"),
+                       (flipped, "damaged")):
+        with pytest.raises(CnvaeError, match=said) as info:
+            load_world_model(path)
+        message = str(info.value)
+        assert str(path) in message and "\n" not in message and "weights_only" not in message, message
 
 
 def test_wrong_condition_size_in_a_checkpoint_is_a_one_line_error(cnvae_path, tmp_path):

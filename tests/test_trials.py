@@ -134,15 +134,18 @@ def test_corrupt_manifest_errors_clearly(tmp_path, corrupt, words):
 # --- results store --------------------------------------------------------------------------
 
 
-def test_store_drops_a_torn_last_line_and_keeps_appending(tmp_path):
+def test_store_drops_a_torn_last_line_says_so_in_one_line_and_keeps_appending(tmp_path, capsys):
     path = tmp_path / "results.jsonl"
     store = TrialStore(path)
     store.append({"method": "cnvae", "trial_id": "a", "success": True})
     store.append({"method": "cnvae", "trial_id": "b", "success": False})
+    assert capsys.readouterr().err == ""
     with open(path, "ab") as handle:
         handle.write(b'{"method": "cnvae", "trial_id": "c", "succ')  # killed mid-write
     reopened = TrialStore(path)
     assert reopened.torn_line_dropped
+    said = capsys.readouterr().err.strip().splitlines()
+    assert len(said) == 1 and str(path) in said[0] and "trial 'c' of method 'cnvae'" in said[0], said
     assert reopened.done_keys() == {("cnvae", "a"), ("cnvae", "b")}
     reopened.append({"method": "cnvae", "trial_id": "c", "success": True})
     lines = path.read_text().splitlines()

@@ -17,6 +17,8 @@ import math
 import numbers
 import os
 import pickle
+import re
+import sys
 import traceback
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
@@ -26,6 +28,7 @@ import numpy as np
 from tqdm import tqdm
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import write_json_atomic
 from cnvae_suite.parallel import WorkerLost, check_executor, make_executor
 
@@ -226,7 +229,8 @@ class TrialStore:
 
     Each row is `{"method": ..., "trial_id": ..., **fields}`. Appends are flushed and fsync'd, so a
     kill loses at most the row being written; on open, a torn last line (no newline, not valid JSON)
-    is dropped and truncated away (`torn_line_dropped` tells). One run at a time per file.
+    is dropped and truncated away, with one line on stderr naming the file and the trial it held
+    (`torn_line_dropped` tells too). One run at a time per file.
     """
 
     def __init__(self, path: str | os.PathLike):
@@ -251,6 +255,8 @@ class TrialStore:
             except (json.JSONDecodeError, UnicodeDecodeError):
                 if not complete:  # the last write of a killed run
                     self.torn_line_dropped = True
+                    print(f"cnvae-suite: {self.path}: dropped its torn last line ({_torn_row_name(raw)}, cut off "
+                          f"by a killed run); that trial runs again", file=sys.stderr)
                     break
                 raise CnvaeError(
                     f"results file {self.path} line {line_no} is not valid JSON; only a torn last line is "
@@ -282,7 +288,7 @@ class TrialStore:
 
     def _write_bytes(self, payload: bytes) -> None:
         created = not self.path.exists()
-        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o644)
+        fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)  # the umask applies
         try:
             view = memoryview(payload)
             while view:
@@ -315,6 +321,7 @@ class TrialStore:
         stored = json.loads(line)
         self._write_bytes(line.encode() + b"\n")
         self._add(stored, "new row", len(self._rows) + 1)
+        kill_point("trials")
         return copy.deepcopy(stored)
 
     def done_keys(self) -> set[tuple[str, str]]:
@@ -703,6 +710,16 @@ def _stable_words(text: str) -> list[int]:
     """Eight 32-bit words of sha256(text): the same on every machine and Python run, unlike hash()."""
     digest = hashlib.sha256(text.encode()).digest()
     return [int.from_bytes(digest[i:i + 4], "little") for i in range(0, 32, 4)]
+
+
+def _torn_row_name(raw: bytes) -> str:
+    """Which trial a torn results line held, as far as its bytes tell ("trial ... of method ...")."""
+    text = raw.decode("utf-8", errors="replace")
+    found = {key: re.search(rf'"{key}": "((?:[^"\\]|\\.)*)"', text) for key in ("trial_id", "method")}
+    method = f" of method {found['method'].group(1)!r}" if found["method"] else ""
+    if found["trial_id"]:
+        return f"trial {found['trial_id'].group(1)!r}{method}"
+    return f"a trial{method} whose id was cut off"
 
 
 def _jsonable(value: Any) -> Any:

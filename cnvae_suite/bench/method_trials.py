@@ -78,8 +78,12 @@ def method_order(rows: list[dict]) -> list[str]:
 
 def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: MethodTrialsOptions,
                         titles: dict[str, str]) -> dict[str, Path]:
-    """Tables II and III over every method with rows for this manifest."""
-    from cnvae_suite.bench.provenance import run_metadata
+    """Tables II and III over every method with rows for this manifest; nothing is written unless both build.
+
+    Each table's sidecar keeps what its earlier sidecar recorded (a benchmark's per-seed values,
+    seeds, stage times and checkpoints) and adds, under ``evaluated_methods``, this method's own
+    command, commit, checkpoint and title beside those of the methods evaluated before it.
+    """
     from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, write_table
     from cnvae_suite.objects.specs import load_object_specs
 
@@ -91,21 +95,47 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     unseen = list(dict.fromkeys(s.object_name for s in manifest if s.object_set == "unseen"))
     display = {name: catalog[name].display_name if name in catalog else name for name in known + unseen}
     complete = [m for m in methods if {r["trial_id"] for r in rows if r["method"] == m} == ids]
-    sidecar = run_metadata(list(options.command), {"manifest": str(options.manifest), "methods": methods,
-                                                    "methods_complete": complete, "checkpoint": options.checkpoint})
-    paths = {}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
-    if positioning:
-        table2 = positioning_table(positioning, [m for m in methods if any(r["method"] == m for r in positioning)],
-                                   display, known, method_titles=titles, thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
-        paths.update({f"table2_{k}": v for k, v in write_table(table2, results_dir, "table2_positioning", sidecar).items()})
-    if grasping:
-        on_unseen = [m for m in methods if any(r["method"] == m and r["object_set"] == "unseen" for r in grasping)]
-        table3 = grasping_table(grasping, display, known, unseen,
-                                methods=[m for m in methods if any(r["method"] == m for r in grasping)],
-                                methods_on_unseen=on_unseen, method_titles=titles, thresholds_mm=TIGHT_THRESHOLDS_MM,
-                                paper=True)
-        paths.update({f"table3_{k}": v for k, v in write_table(table3, results_dir, "table3_grasping", sidecar).items()})
+    tables = {}
+    for stem, task_rows in (("table2_positioning", positioning), ("table3_grasping", grasping)):
+        if not task_rows:
+            continue
+        sidecar = _merged_sidecar(results_dir / f"{stem}.json", options, titles, methods, complete)
+        shown = [m for m in methods if any(r["method"] == m for r in task_rows)]
+        all_titles = {m: record.get("title") for m, record in sidecar["evaluated_methods"].items()}
+        if stem == "table2_positioning":
+            table = positioning_table(task_rows, shown, display, known, method_titles=all_titles,
+                                      thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+        else:
+            on_unseen = [m for m in methods if any(r["method"] == m and r["object_set"] == "unseen" for r in task_rows)]
+            table = grasping_table(task_rows, display, known, unseen, methods=shown, methods_on_unseen=on_unseen,
+                                   method_titles=all_titles, thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+        tables[stem] = (table, sidecar)
+    paths = {}
+    for stem, (table, sidecar) in tables.items():  # every table built: only now is any file replaced
+        prefix = stem.split("_")[0]
+        paths.update({f"{prefix}_{k}": v for k, v in write_table(table, results_dir, stem, sidecar).items()})
     return paths
 
+
+def _merged_sidecar(path: Path, options: MethodTrialsOptions, titles: dict[str, str], methods: list[str],
+                    complete: list[str]) -> dict:
+    """The table's earlier sidecar (if cnvae-suite wrote one), with this run's method added to its
+    ``evaluated_methods``; a new run's metadata where there was none."""
+    import json
+
+    from cnvae_suite.bench.provenance import run_metadata
+
+    try:
+        previous = json.loads(path.read_text())
+    except (OSError, ValueError):
+        previous = None
+    if not isinstance(previous, dict) or "git_commit" not in previous:
+        previous = run_metadata(list(options.command), {"manifest": str(options.manifest)})
+    evaluated = dict(previous.get("evaluated_methods") or {})
+    for name, title in titles.items():
+        evaluated[name] = run_metadata(list(options.command), {
+            "method_ref": options.method, "title": title, "checkpoint": options.checkpoint,
+            "manifest": str(options.manifest)})
+    return {**previous, "methods": methods, "methods_complete": complete, "evaluated_methods": evaluated}

@@ -97,6 +97,14 @@ def registered_methods() -> list[str]:
     return names
 
 
+def registered_title(name: str) -> str | None:
+    """The table title of the method registered under ``name`` (None for a name not registered here):
+    the one title every table gives a built-in method."""
+    _register_builtins()
+    method = _REGISTRY.get(name)
+    return None if method is None else method.title
+
+
 def resolve_method(ref: str, name: str | None = None) -> Method:
     """The method a reference names (see the module docstring); ``name`` renames it."""
     _register_builtins()
@@ -112,7 +120,10 @@ def resolve_method(ref: str, name: str | None = None) -> Method:
             raise CnvaeError(f"method {ref!r} is unknown; known: {', '.join(registered_methods())}, "
                              "or give package.module:factory")
         method = _as_method(points[0].load(), ref, default_name=ref)
-    return replace(method, name=name) if name else method
+    if not name or name == method.name:
+        return method
+    # A built-in under another name is another column: its registered title would name two columns.
+    return replace(method, name=name, title=name if ref in _REGISTRY else method.title)
 
 
 def _import_attribute(ref: str) -> Any:
@@ -232,6 +243,6 @@ def _register_builtins() -> None:
         register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
                         title=latent_method_title(name))
     register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
-                    title="Conditional NewtonianVAE, automatic condition", same_rollout_as="cnvae")
+                    title=f"{MODEL_TITLES['cnvae']}, automatic condition", same_rollout_as="cnvae")
     for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
         register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)

@@ -22,6 +22,7 @@ from typing import Sequence
 
 from cnvae_suite.bench.provenance import fresh_run
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import guard_results
 
 
@@ -152,6 +153,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     timings["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     table1_df = _table1(models_by_seed, data_path, table1, results_dir, options)
+    kill_point("table1")
     timings["table1_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     from cnvae_suite.data.dataset import load_dataset
@@ -162,13 +164,14 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     t0 = time.perf_counter()
     _media([r for r in rows if r.get("train_seed") in (None, seeds[0])], models, results_dir, known, options, env_meta)
     timings["media_s"] = time.perf_counter() - t0
+    tables = _build_tables(rows, catalog, known, unseen)  # before any table file is replaced
     t0 = time.perf_counter()
     _auto_condition(models["cnvae"], data_path, [r for r in rows if r.get("train_seed") in (None, seeds[0])], results_dir,
                     _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen))
     timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen)
-    _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df)
+    _write_tables(tables, rows, results_dir, sidecar, table1_df)
     return sidecar
 
 
@@ -262,8 +265,9 @@ def train_models(jobs: dict, options) -> dict:
 
 
 def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, results_dir, options):
+    """Table I (written with the other tables once the run succeeds) and the Fig. 3 traversals."""
     from cnvae_suite.bench.fig3 import traversal_figures
-    from cnvae_suite.bench.table1 import correlation_table, seed_summary_rows, write_correlation_table
+    from cnvae_suite.bench.table1 import correlation_table, seed_summary_rows
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.world_model.checkpoint import load_world_model
 
@@ -279,7 +283,6 @@ def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, resul
         table["model"] = [name for name, _ in keys]
         table.insert(1, "train_seed", [seed for _, seed in keys])
         table = seed_summary_rows(table)
-    write_correlation_table(table, results_dir, paper=True)
     first = {name: loaded[name if len(seeds) == 1 else f"{name}@seed{seeds[0]}"] for name in models_by_seed[seeds[0]]}
     traversal_figures({k: v for k, v in first.items() if k.endswith("_table1")}, results_dir)
     print(table.to_string(index=False))
@@ -415,26 +418,37 @@ def _sidecar(options, profile, models_by_seed, timings, fresh: bool, known, unse
     })
 
 
-def _write_tables(rows, catalog, known, unseen, results_dir, sidecar, table1_df) -> None:
-    """Tables I-III's files: tighter thresholds, the spread over seeds and the paper's numbers beside ours;
-    per-seed values in every sidecar."""
-    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, seed_summary, write_table
-    from cnvae_suite.io_utils import write_json_atomic
+def _build_tables(rows, catalog, known, unseen) -> dict:
+    """Tables II and III (tighter thresholds, the spread over seeds, the paper's numbers beside ours)."""
+    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table
 
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
-    table2 = positioning_table(positioning, TABLE_METHODS, display, list(known), thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
-    table3 = grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS,
-                            thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+    return {
+        "table2_positioning": positioning_table(positioning, TABLE_METHODS, display, list(known),
+                                                thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True),
+        "table3_grasping": grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS,
+                                          thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True),
+    }
+
+
+def _write_tables(tables: dict, rows, results_dir, sidecar, table1_df) -> None:
+    """Tables I-III's files, once the run has succeeded; per-seed values in every sidecar, Table I's last."""
+    from cnvae_suite.bench.table1 import write_correlation_table
+    from cnvae_suite.bench.tables import seed_summary, write_table
+    from cnvae_suite.io_utils import write_json_atomic
+
     columns = [c for c in ("model", "train_seed", "abs_corr_x", "abs_corr_y", "abs_corr_x_seed_std", "abs_corr_y_seed_std") if c in table1_df]
     sidecar = {**sidecar, "per_seed": seed_summary(rows, TABLE_METHODS),
                "table1_per_seed": table1_df[columns].astype(object).where(table1_df[columns].notna(), None).to_dict("records")}
-    write_table(table2, results_dir, "table2_positioning", sidecar)
-    write_table(table3, results_dir, "table3_grasping", sidecar)
+    write_correlation_table(table1_df, results_dir, paper=True)
+    for stem, table in tables.items():
+        write_table(table, results_dir, stem, sidecar)
+        kill_point("tables")
     write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)
-    print(table2.to_markdown(index=False))
-    print(table3.to_markdown(index=False))
+    for table in tables.values():
+        print(table.to_markdown(index=False))
 
 
 def _auto_condition(checkpoint: Path, data_path: Path, rows: list[dict], results_dir: Path, sidecar: dict) -> None:
@@ -452,6 +466,7 @@ def _media(rows, models, results_dir, known, options, env_meta) -> None:
     from cnvae_suite.bench.media import error_plot, trial_video
 
     error_plot(rows, Path(results_dir) / "positioning_error_over_steps.png")
+    kill_point("media")
     for method in ("nvae", "cnvae"):
         trial_video(method, models[method], known[0], Path(results_dir) / f"trial_{method}.gif",
                     env_meta, seed=options.seed, objects_file=options.objects_file, ycb_root=options.ycb_root)

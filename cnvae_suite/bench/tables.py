@@ -22,17 +22,12 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench import paper_numbers
-from cnvae_suite.bench.methods import LATENT_METHODS, latent_method_title
+from cnvae_suite.bench.methods import registered_title
 from cnvae_suite.bench.provenance import utc_now
 from cnvae_suite.bench.stats import wilson_interval
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
 
-DEFAULT_METHOD_TITLES = {
-    **{name: latent_method_title(name) for name in LATENT_METHODS},
-    "cnvae.auto": "Conditional NewtonianVAE (Proposed), automatic condition",
-    "oracle": "Oracle (true state)",
-}
 REQUIRED_ROW_FIELDS = ("method", "trial_id", "task", "object_name", "object_set", "condition", "success", "final_error_m")
 SUCCESSES = "Successes"
 ERROR_MM = "Error (x10^-3 m)"
@@ -417,8 +412,8 @@ def _titles(methods: Sequence[str], method_titles: Mapping[str, str] | None) -> 
         raise CnvaeError(f"methods is the string {methods!r}; expected a list of method keys such as ['nvae', 'cnvae']")
     if len(set(methods)) != len(methods):
         raise CnvaeError(f"methods lists a method twice: {list(methods)}")
-    titles = {**DEFAULT_METHOD_TITLES, **dict(method_titles or {})}
-    return {m: titles.get(m, m) for m in methods}
+    given = dict(method_titles or {})
+    return {m: given.get(m) or registered_title(m) or m for m in methods}
 
 
 def _display(name: str, display_names: Mapping[str, str]) -> str:

@@ -6,6 +6,7 @@ import importlib
 import sys
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.faults import arm_for_this_run
 
 # Each module defines register(subparsers) and sets `func` on its parser(s).
 SUBCOMMAND_MODULES = (
@@ -43,6 +44,9 @@ def main(argv: list[str] | None = None) -> int:
     """Parse arguments, run the subcommand, turn CnvaeError into a one-line message."""
     parser = build_parser()
     args = parser.parse_args(argv)
+    # What sidecars record as the command: the arguments parsed, also when main() is called in-process.
+    args.command_line = ["cnvae-suite", *(sys.argv[1:] if argv is None else argv)]
+    arm_for_this_run()
     if not getattr(args, "func", None):
         parser.print_help()
         return 2

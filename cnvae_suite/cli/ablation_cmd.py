@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 
 from cnvae_suite.cli.options import require_at_least_one
-import sys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -42,7 +41,7 @@ def run(args: argparse.Namespace) -> int:
     bench = BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir, results_dir=args.results_dir,
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, epochs=args.epochs, progress=not args.no_progress,
-        overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
+        overwrite=args.overwrite, command=args.command_line,
     )
     sidecar = run_ablation(AblationOptions(benchmark=bench, trials_per_object=args.trials_per_object,
                                            early_stop_patience=args.early_stop_patience))

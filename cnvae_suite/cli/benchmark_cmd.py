@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 
 from cnvae_suite.cli.options import add_executor_options, require_at_least_one
-import sys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -46,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
         results_dir=args.results_dir, objects_file=tuple(args.objects_file), object_set=args.object_set, ycb_root=args.ycb_root,
         train_seeds=args.train_seeds,
         epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, executor=args.executor,
-        ray_address=args.ray_address, command=["cnvae-suite", *sys.argv[1:]],
+        ray_address=args.ray_address, command=args.command_line,
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0

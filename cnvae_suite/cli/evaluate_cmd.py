@@ -90,7 +90,6 @@ def correlation_handler(args: argparse.Namespace) -> int:
         correlation_table,
         write_correlation_table,
     )
-    import sys
 
     from cnvae_suite.bench.provenance import run_metadata
     from cnvae_suite.data.dataset import load_dataset
@@ -104,7 +103,7 @@ def correlation_handler(args: argparse.Namespace) -> int:
     table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence)
     csv_path, md_path = write_correlation_table(table, args.out, args.stem)
     write_json_atomic(Path(args.out) / f"{args.stem}.json", run_metadata(
-        ["cnvae-suite", *sys.argv[1:]], {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.seed}))
+        args.command_line, {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.seed}))
     print(correlation_markdown(table))
     print(f"wrote {csv_path} and {md_path}")
     return 0
@@ -128,7 +127,6 @@ def traversal_handler(args: argparse.Namespace) -> int:
 
 def auto_condition_handler(args: argparse.Namespace) -> int:
     """Write results/auto_condition.{csv,md,json} and print the summary."""
-    import sys
 
     from cnvae_suite.bench.auto_condition import RESULT_STEM, auto_condition_report, write_auto_condition
     from cnvae_suite.bench.provenance import run_metadata
@@ -141,7 +139,7 @@ def auto_condition_handler(args: argparse.Namespace) -> int:
     unseen = load_dataset(args.unseen_data) if args.unseen_data else None
     report = auto_condition_report(world_model, load_dataset(args.data), unseen)
     csv_path, md_path = write_auto_condition(report, world_model, args.out)
-    write_json_atomic(Path(args.out) / f"{RESULT_STEM}.json", run_metadata(["cnvae-suite", *sys.argv[1:]], {
+    write_json_atomic(Path(args.out) / f"{RESULT_STEM}.json", run_metadata(args.command_line, {
         "checkpoint": str(args.checkpoint), "data": str(args.data),
         "unseen_data": str(args.unseen_data) if args.unseen_data else None, "epoch": world_model.epoch,
         "summary": report["summary"].to_dict(orient="records")}))
@@ -152,7 +150,6 @@ def auto_condition_handler(args: argparse.Namespace) -> int:
 
 def trials_handler(args: argparse.Namespace) -> int:
     """Run a method on a manifest and write Tables II/III."""
-    import sys
 
     from cnvae_suite.bench.method_trials import MethodTrialsOptions, evaluate_method
 
@@ -161,7 +158,7 @@ def trials_handler(args: argparse.Namespace) -> int:
         manifest=args.manifest, method=args.method, name=args.name, checkpoint=args.checkpoint,
         trials_file=args.trials_file, results_dir=args.results_dir, workers=args.workers, max_steps=args.max_steps,
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, progress=not args.no_progress,
-        command=["cnvae-suite", *sys.argv[1:]], overwrite=args.overwrite, executor=args.executor, ray_address=args.ray_address,
+        command=args.command_line, overwrite=args.overwrite, executor=args.executor, ray_address=args.ray_address,
     ))
     for path in paths.values():
         print(f"wrote {path}")

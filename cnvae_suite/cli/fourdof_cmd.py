@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from cnvae_suite.cli.options import add_executor_options, require_at_least_one
 
@@ -38,7 +37,7 @@ def run(args: argparse.Namespace) -> int:
     sidecar = run_fourdof(FourDoFOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
         runs_dir=args.runs_dir, results_dir=args.results_dir, objects_file=tuple(args.objects_file), ycb_root=args.ycb_root,
-        epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
+        epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, command=args.command_line,
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0

@@ -2,7 +2,6 @@
 from __future__ import annotations
 
 import argparse
-import sys
 
 from cnvae_suite.cli.options import add_executor_options, require_at_least_one
 from cnvae_suite.errors import CnvaeError
@@ -67,7 +66,7 @@ def run(args: argparse.Namespace) -> int:
         trials_per_object=args.trials_per_object, update_budget=args.update_budget, seed=args.seed,
         workers=args.workers, executor=args.executor, ray_address=args.ray_address, runs_dir=args.runs_dir,
         results_dir=args.results_dir, ycb_root=args.ycb_root, progress=not args.no_progress, overwrite=args.overwrite,
-        command=["cnvae-suite", *sys.argv[1:]],
+        command=args.command_line,
     ))
     print(f"wall time: {sidecar['wall_time_s']}")
     return 0

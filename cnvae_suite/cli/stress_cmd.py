@@ -4,7 +4,6 @@ from __future__ import annotations
 import argparse
 
 from cnvae_suite.cli.options import require_at_least_one
-import sys
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -80,7 +79,7 @@ def run(args: argparse.Namespace) -> int:
         trials_per_object=args.trials_per_object, objects=args.objects, workers=args.workers,
         results_dir=args.results_dir, seed=args.seed, checkpoints=checkpoints, max_steps=args.max_steps,
         objects_file=tuple(args.objects_file), ycb_root=args.ycb_root, progress=not args.no_progress,
-        overwrite=args.overwrite, command=["cnvae-suite", *sys.argv[1:]],
+        overwrite=args.overwrite, command=args.command_line,
     ))
     for path in paths.values():
         print(f"wrote {path}")

@@ -21,6 +21,7 @@ from tqdm import tqdm
 
 from cnvae_suite.data.dataset import Episode, write_dataset
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import atomic_path
 from cnvae_suite.parallel import check_executor, make_executor
 
@@ -230,6 +231,7 @@ def collect_object_shards(object_name: str, shards: Path, config: CollectionConf
             with atomic_path(shard) as tmp:
                 with open(tmp, "wb") as handle:
                     np.savez(handle, **arrays)
+            kill_point("collect")
         if on_episode is not None:
             on_episode()
     if env is not None:

@@ -43,13 +43,46 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         # weights_only: a checkpoint is data, never code to run
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged zip/pickle
-        first_line = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CnvaeError(f"checkpoint {path} is truncated or not a torch file ({first_line})") from None
+        raise CnvaeError(f"checkpoint {path} {_load_failure(path, exc)}") from None
+    damaged = _damaged_entry(path)  # torch's reader does not check the archive's checksums
+    if damaged is not None:
+        raise CnvaeError(f"checkpoint {path} is damaged (its entry {damaged} fails its checksum); "
+                         "train it again, or resume its training run")
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise CnvaeError(f"checkpoint {path} is not a cnvae-suite checkpoint")
     if checkpoint.get("format_version") != CHECKPOINT_VERSION:
         raise CnvaeError(f"checkpoint {path} has format_version {checkpoint.get('format_version')}, this code reads {CHECKPOINT_VERSION}")
     return checkpoint
+
+
+def _load_failure(path: Path, exc: Exception) -> str:
+    """What is wrong with a file torch's safe loader refused, in our words: torch's own message
+    advises turning the safe loader off, which is never the fix for a damaged or foreign file."""
+    import pickle
+    import zipfile
+
+    with open(path, "rb") as handle:
+        head = handle.read(4)
+    if head != b"PK\x03\x04":
+        return "is not a torch checkpoint (not a torch zip archive); point at the checkpoint.pt a training run wrote"
+    if "Weights only load failed" in str(exc) or isinstance(exc, pickle.UnpicklingError):
+        return ("holds Python objects beyond tensors and plain data, so it is not a cnvae-suite checkpoint; "
+                "it was not loaded, since loading it would run code from the file")
+    try:
+        damaged = _damaged_entry(path)
+    except (zipfile.BadZipFile, OSError, EOFError):
+        return "is truncated or damaged (its zip archive is incomplete); train it again, or resume its training run"
+    if damaged is not None:
+        return f"is damaged (its entry {damaged} fails its checksum); train it again, or resume its training run"
+    return f"could not be read ({type(exc).__name__}); train it again, or resume its training run"
+
+
+def _damaged_entry(path: Path) -> str | None:
+    """The first entry of the zip archive at ``path`` whose CRC does not match, or None."""
+    import zipfile
+
+    with zipfile.ZipFile(path) as archive:
+        return archive.testzip()
 
 
 def write_checkpoint(path: Path, checkpoint: dict) -> None:

@@ -72,7 +72,8 @@ class TrainConfig:
     objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
     train_episodes_per_object: int = _help("train on the first this many non-held-out episodes of each object (0 = all)", default=0)
     precision: str = _help("auto (bf16 autocast where the CPU has native bf16) | fp32 | bf16", default="auto")
-    num_threads: int = _help("torch CPU threads (0 = torch's default)", default=0)
+    num_threads: int = _help("torch CPU threads of the run, recorded in the checkpoint (0 = the process's: one, "
+                             "as cnvae_suite pins it)", default=1)
     eval_every: int = _help("log held-out |correlation| every this many epochs (0 = never)", default=1)
     early_stop_patience: int = _help(
         "stop once neither held-out |r| nor the loss improved for this many epochs (0 = train every epoch)", default=0)

@@ -28,6 +28,7 @@ import numpy as np
 
 from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import refuse_foreign_output, write_json_atomic, write_text_atomic
 from cnvae_suite.world_model.checkpoint import (
     CHECKPOINT_FORMAT,
@@ -296,6 +297,7 @@ def _train(
             "optimizer_state": optimiser.state_dict(),
             "rng": _rng_state(shuffle_rng),
             "epoch": epoch,
+            "torch_threads": torch.get_num_threads(),  # the run's own setting (config.num_threads, else the pin)
             "history": history,
             "dataset": {"fingerprint": dataset.fingerprint, "path": str(dataset.path), "object_names": dataset.object_names},
             "env_meta": dataset.env_meta,
@@ -372,6 +374,7 @@ def _train(
                 if key != "epoch" and value != "":
                     tensorboard.add_scalar(key, value, epoch + 1)
         write_checkpoint(checkpoint_path, checkpoint(epoch + 1, None))
+        kill_point("train")
         _write_log(out_dir / LOG_NAME, history)
         reason = early_stop_reason(history, config)
         if reason is not None:

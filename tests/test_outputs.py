@@ -1,0 +1,69 @@
+"""What cnvae-suite writes: files it claimed are its own even before their sidecar exists, a
+stranger's file is refused, and every output gets the umask's permissions, still atomically."""
+from __future__ import annotations
+
+import json
+import os
+import stat
+
+import pytest
+
+from cnvae_suite.bench.harness import TrialStore
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import OUTPUTS_LEDGER, claimed_outputs, guard_results, write_json_atomic, write_text_atomic
+
+NAMES = ["table1_correlation.csv", "table1_correlation.md", "table1_correlation.json"]
+
+
+def test_a_half_written_results_folder_is_ours_and_a_strangers_file_is_still_refused(tmp_path):
+    results = tmp_path / "results"
+    guard_results(results, NAMES, overwrite=False)
+    assert claimed_outputs(results) == set(NAMES)
+    write_text_atomic(results / "table1_correlation.csv", "x\n")  # a run killed here wrote no sidecar yet
+    guard_results(results, NAMES, overwrite=False)  # the rerun takes it as its own
+    (results / "stress.csv").write_text("mine\n")
+    with pytest.raises(CnvaeError, match="stress.csv is an existing file that cnvae-suite did not write"):
+        guard_results(results, ["stress.csv"], overwrite=False)
+    assert (results / "stress.csv").read_text() == "mine\n" and "stress.csv" not in claimed_outputs(results)
+    guard_results(results, ["stress.csv"], overwrite=True)
+    assert "stress.csv" in claimed_outputs(results)
+
+
+def test_a_folder_from_before_the_ledger_is_ours_by_its_sidecar(tmp_path):
+    write_json_atomic(tmp_path / "table2_positioning.json", {"git_commit": "abc"})
+    (tmp_path / "table2_positioning.csv").write_text("old\n")
+    guard_results(tmp_path, ["table2_positioning.csv"], overwrite=False)
+    assert claimed_outputs(tmp_path) == {"table2_positioning.csv"}
+    stranger = tmp_path / "other"
+    stranger.mkdir()
+    (stranger / "table2_positioning.csv").write_text("mine\n")
+    with pytest.raises(CnvaeError, match="did not write"):
+        guard_results(stranger, ["table2_positioning.csv"], overwrite=False)
+    assert not (stranger / OUTPUTS_LEDGER).exists()
+
+
+@pytest.fixture
+def umask():
+    def set_mask(mask: int) -> None:
+        os.umask(mask)
+
+    previous = os.umask(0o022)
+    yield set_mask
+    os.umask(previous)
+
+
+def mode(path) -> int:
+    return stat.S_IMODE(os.stat(path).st_mode)
+
+
+def test_outputs_get_the_permissions_of_the_umask(tmp_path, umask):
+    umask(0o022)
+    write_text_atomic(tmp_path / "a.md", "a\n")
+    write_json_atomic(tmp_path / "a.json", {"a": 1})
+    TrialStore(tmp_path / "trials.jsonl").append({"method": "m", "trial_id": "t"})
+    assert [mode(tmp_path / n) for n in ("a.md", "a.json", "trials.jsonl")] == [0o644] * 3
+    umask(0o077)
+    write_text_atomic(tmp_path / "b.md", "b\n")
+    assert mode(tmp_path / "b.md") == 0o600
+    assert json.loads((tmp_path / "a.json").read_text()) == {"a": 1}
+    assert not [p.name for p in tmp_path.iterdir() if p.name.endswith(".tmp")]  # no temporary file left
