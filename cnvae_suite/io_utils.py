@@ -89,28 +89,35 @@ def claim_outputs(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]
 
 def is_sidecar_dir(folder: Path) -> bool:
     """Whether ``folder`` holds a results sidecar (JSON with a git_commit) that cnvae-suite wrote."""
-    for sidecar in Path(folder).glob("*.json"):
-        try:
-            if "git_commit" in json.loads(sidecar.read_text()):
-                return True
-        except (OSError, ValueError):
-            continue
-    return False
+    return any(_is_sidecar(sidecar) for sidecar in Path(folder).glob("*.json"))
+
+
+def _is_sidecar(path: Path) -> bool:
+    try:
+        return "git_commit" in json.loads(path.read_text())
+    except (OSError, ValueError, TypeError):
+        return False
 
 
 def guard_results(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]", overwrite: bool) -> None:
     """Refuse to write result files ``names`` into ``folder`` over files that cnvae-suite did not write,
     then claim them (OUTPUTS_LEDGER) before any is written.
 
-    A file is ours when the folder's ledger lists it; a folder without a ledger (written before
-    there was one) is ours when it holds one of our sidecars.
+    A file is ours when the folder's ledger lists it, or when a sidecar of its own stem (table.json
+    beside table.csv) is ours. A folder without a ledger (written before there was one) is ours as
+    a whole when it holds one of our sidecars; its files are then claimed with the first ledger.
     """
     folder = Path(folder)
     claimed = claimed_outputs(folder) if folder.is_dir() else set()
     legacy_ours = claimed is None and folder.is_dir() and is_sidecar_dir(folder)
+
+    def is_ours(path: Path) -> bool:
+        return legacy_ours or path.name in (claimed or set()) or _is_sidecar(path.with_name(path.name.split(".")[0] + ".json"))
+
     for name in names:
-        refuse_foreign_output(folder / name, lambda _path, name=name: legacy_ours or name in (claimed or set()), overwrite)
-    claim_outputs(folder, names)
+        refuse_foreign_output(folder / name, is_ours, overwrite)
+    adopted = [p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")] if legacy_ours else []
+    claim_outputs(folder, [*names, *adopted])
 
 
 def write_png_atomic(figure, path: str | os.PathLike, dpi: int = 100) -> Path:

@@ -29,11 +29,28 @@ def test_a_half_written_results_folder_is_ours_and_a_strangers_file_is_still_ref
     assert "stress.csv" in claimed_outputs(results)
 
 
+def test_a_second_command_into_a_folder_of_the_first_keeps_its_own_earlier_files(tmp_path):
+    """results/ holds the benchmark's tables and the 4-DoF command's: a ledger the benchmark starts
+    there must not turn the 4-DoF tables into a stranger's."""
+    write_json_atomic(tmp_path / "table2_4dof.json", {"git_commit": "abc"})
+    (tmp_path / "table2_4dof.csv").write_text("4-DoF\n")
+    (tmp_path / "fig.png").write_text("a figure of the first command\n")
+    guard_results(tmp_path, ["table2_positioning.csv"], overwrite=False)  # the first ledger adopts them
+    assert claimed_outputs(tmp_path) == {"table2_positioning.csv", "table2_4dof.json", "table2_4dof.csv", "fig.png"}
+    guard_results(tmp_path, ["table2_4dof.csv", "table2_4dof.json", "fig.png"], overwrite=False)
+    (tmp_path / "table3_4dof.json").write_text(json.dumps({"git_commit": "abc"}))  # ours by its sidecar
+    (tmp_path / "table3_4dof.md").write_text("x\n")
+    guard_results(tmp_path, ["table3_4dof.md"], overwrite=False)
+    (tmp_path / "notes.md").write_text("mine\n")  # came after the ledger, with no sidecar of ours
+    with pytest.raises(CnvaeError, match="notes.md"):
+        guard_results(tmp_path, ["notes.md"], overwrite=False)
+
+
 def test_a_folder_from_before_the_ledger_is_ours_by_its_sidecar(tmp_path):
     write_json_atomic(tmp_path / "table2_positioning.json", {"git_commit": "abc"})
     (tmp_path / "table2_positioning.csv").write_text("old\n")
     guard_results(tmp_path, ["table2_positioning.csv"], overwrite=False)
-    assert claimed_outputs(tmp_path) == {"table2_positioning.csv"}
+    assert claimed_outputs(tmp_path) == {"table2_positioning.csv", "table2_positioning.json"}
     stranger = tmp_path / "other"
     stranger.mkdir()
     (stranger / "table2_positioning.csv").write_text("mine\n")

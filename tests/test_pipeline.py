@@ -101,6 +101,18 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
         assert trial.run_trial(replace(spec, object_set="unseen", condition=other)) == row_result(auto[spec.trial_id])
 
 
+def test_the_run_ends_with_a_summary_a_person_reads_in_seconds(smoke_run):
+    tmp, done = smoke_run
+    lines = done.stdout.strip().splitlines()
+    start = max(i for i, line in enumerate(lines) if line.startswith("cnvae-suite benchmark: profile smoke, seed 0"))
+    summary = lines[start:]
+    assert len(summary) <= 15 and max(map(len, summary)) < 120, summary
+    oracle = next(line for line in summary if line.startswith("Oracle (true state)"))
+    assert oracle.split()[3:6] == ["2/2", "2/2", "2/2"], oracle  # < 70, < 10 and < 5 mm
+    assert any(line.startswith("Conditional NewtonianVAE (Proposed), automatic condition") for line in summary)
+    assert summary[-1].endswith(f"{tmp / 'results'}/")
+
+
 def test_the_run_prints_no_robosuite_noise_in_any_process(smoke_run):
     _, done = smoke_run
     log = done.stdout + done.stderr

@@ -21,6 +21,7 @@ from pathlib import Path
 from typing import Sequence
 
 from cnvae_suite.bench.provenance import fresh_run
+from cnvae_suite.bench.summary import benchmark_summary
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import guard_results
@@ -172,6 +173,10 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     timings["total_s"] = time.perf_counter() - started
     sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen)
     _write_tables(tables, rows, results_dir, sidecar, table1_df)
+    seeds_shown = ",".join(map(str, seeds))
+    print(benchmark_summary(rows, TABLE_METHODS, table1_df, results_dir,
+                            f"cnvae-suite benchmark: profile {profile.name}, seed {options.seed}, training seeds "
+                            f"{seeds_shown}, {timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})"))
     return sidecar
 
 
@@ -285,7 +290,6 @@ def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, resul
         table = seed_summary_rows(table)
     first = {name: loaded[name if len(seeds) == 1 else f"{name}@seed{seeds[0]}"] for name in models_by_seed[seeds[0]]}
     traversal_figures({k: v for k, v in first.items() if k.endswith("_table1")}, results_dir)
-    print(table.to_string(index=False))
     return table
 
 
@@ -447,8 +451,6 @@ def _write_tables(tables: dict, rows, results_dir, sidecar, table1_df) -> None:
         write_table(table, results_dir, stem, sidecar)
         kill_point("tables")
     write_json_atomic(Path(results_dir) / "table1_correlation.json", sidecar)
-    for table in tables.values():
-        print(table.to_markdown(index=False))
 
 
 def _auto_condition(checkpoint: Path, data_path: Path, rows: list[dict], results_dir: Path, sidecar: dict) -> None:

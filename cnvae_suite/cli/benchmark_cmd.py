@@ -40,14 +40,13 @@ def run(args: argparse.Namespace) -> int:
     get_profile(args.profile)
     require_at_least_one(args, "workers")
     _ensure_assets(args.ycb_root)
-    sidecar = run_benchmark(BenchmarkOptions(
+    run_benchmark(BenchmarkOptions(
         profile=args.profile, seed=args.seed, workers=args.workers, runs_dir=args.runs_dir,
         results_dir=args.results_dir, objects_file=tuple(args.objects_file), object_set=args.object_set, ycb_root=args.ycb_root,
         train_seeds=args.train_seeds,
         epochs=args.epochs, progress=not args.no_progress, overwrite=args.overwrite, executor=args.executor,
         ray_address=args.ray_address, command=args.command_line,
     ))
-    print(f"wall time: {sidecar['wall_time_s']}")
     return 0
 
 

@@ -1,0 +1,77 @@
+"""The lines a benchmark run ends with: read in seconds, under 120 characters each.
+
+Per method: positioning successes under 70, 10 and 5 mm, the mean error over the successes
+(training seeds pooled) and grasps of known and unseen objects; Table I's |r| per model; the
+folder the full tables went to. The full tables stay in the files.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import pandas as pd
+
+from cnvae_suite.bench.methods import registered_title
+from cnvae_suite.bench.tables import positioning_summary
+
+WIDTH = 119  # no summary line is longer
+TITLE_WIDTH = 56  # the longest built-in title
+TABLE1_MODELS = (("nvae", "NVAE"), ("cnvae", "CNVAE"))
+
+
+def benchmark_summary(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], table1: pd.DataFrame,
+                      results_dir: str | Path, header: str) -> str:
+    """The run's summary: ``header``, Table I, one line per method with trials, and where the files are."""
+    lines = [_clip(header), *_table1_lines(table1), _method_header()]
+    lines += [_method_line(method, rows) for method in methods if any(r["method"] == method for r in rows)]
+    lines.append(_clip(f"Tables I-III, figures and sidecars: {results_dir}/"))
+    return "\n".join(lines)
+
+
+def _method_header() -> str:
+    return (f"{'Positioning (Table II), grasping (Table III)':<{TITLE_WIDTH}} {'< 70 mm':>10} {'< 10 mm':>10} "
+            f"{'< 5 mm':>10} {'error mm':>8} {'grasps known':>12} {'unseen':>7}")
+
+
+def _method_line(method: str, rows: Iterable[Mapping[str, Any]]) -> str:
+    mine = [r for r in rows if r["method"] == method]
+    positioning = [r for r in mine if r["task"] == "positioning"]
+    cells = ["-"] * 4
+    if positioning:
+        found = positioning_summary(positioning)
+        n = found["trials"]
+        error = found["error_mm_mean"]
+        cells = [f"{found['successes']}/{n}", f"{found['below_10_mm']}/{n}", f"{found['below_5_mm']}/{n}",
+                 "-" if error != error else f"{error:.2f}"]
+    grasps = [_grasp_count([r for r in mine if r["task"] == "grasping" and r["object_set"] == group])
+              for group in ("known", "unseen")]
+    title = (registered_title(method) or method)[:TITLE_WIDTH]
+    return _clip(f"{title:<{TITLE_WIDTH}} {cells[0]:>10} {cells[1]:>10} {cells[2]:>10} {cells[3]:>8} "
+                 f"{grasps[0]:>12} {grasps[1]:>7}")
+
+
+def _grasp_count(rows: list[Mapping[str, Any]]) -> str:
+    return f"{sum(bool(r['success']) for r in rows)}/{len(rows)}" if rows else "-"
+
+
+def _table1_lines(table: pd.DataFrame) -> list[str]:
+    """"Table I |r| x/y ...": each model's |r| (the mean over training seeds where there are several)."""
+    if table is None or "model" not in table:
+        return []
+    parts = []
+    for suffix, label in (("", "trained objects"), ("_table1", "Table I's two objects")):
+        shown = []
+        for model, name in TABLE1_MODELS:
+            found = table[table["model"] == model + suffix]
+            if "train_seed" in found and len(found) > 1:
+                found = found[found["train_seed"].astype(str).str.startswith("mean")]
+            if len(found):
+                row = found.iloc[0]
+                shown.append(f"{name} {row['abs_corr_x']:.3f} / {row['abs_corr_y']:.3f}")
+        if shown:
+            parts.append(_clip(f"Table I, held-out |r| x / y, {label}: " + ", ".join(shown)))
+    return parts
+
+
+def _clip(line: str) -> str:
+    return line if len(line) <= WIDTH else line[: WIDTH - 3] + "..."
