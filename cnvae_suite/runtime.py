@@ -3,7 +3,6 @@ from __future__ import annotations
 
 import logging
 import os
-import sys
 
 import threadpoolctl
 
@@ -62,7 +61,4 @@ def pin_numeric_threads() -> None:
     """
     for name in THREAD_ENV_VARS:
         os.environ[name] = str(NUMERIC_THREADS)
-    threadpoolctl.threadpool_limits(limits=NUMERIC_THREADS)
-    torch = sys.modules.get("torch")
-    if torch is not None and hasattr(torch, "set_num_threads"):
-        torch.set_num_threads(NUMERIC_THREADS)
+    threadpoolctl.threadpool_limits(limits=NUMERIC_THREADS)  # torch's OpenMP pool included

@@ -84,6 +84,7 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     seeds, stage times and checkpoints) and adds, under ``evaluated_methods``, this method's own
     command, commit, checkpoint and title beside those of the methods evaluated before it.
     """
+    from cnvae_suite.bench.provenance import run_metadata
     from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, write_table
     from cnvae_suite.objects.specs import load_object_specs
 
@@ -97,11 +98,14 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     complete = [m for m in methods if {r["trial_id"] for r in rows if r["method"] == m} == ids]
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
+    records = {name: run_metadata(list(options.command), {"method_ref": options.method, "title": title,
+                                                          "checkpoint": options.checkpoint, "manifest": str(options.manifest)})
+               for name, title in titles.items()}  # this run's methods: one record for both tables
     tables = {}
     for stem, task_rows in (("table2_positioning", positioning), ("table3_grasping", grasping)):
         if not task_rows:
             continue
-        sidecar = _merged_sidecar(results_dir / f"{stem}.json", options, titles, methods, complete)
+        sidecar = _merged_sidecar(results_dir / f"{stem}.json", records, methods, complete, options)
         shown = [m for m in methods if any(r["method"] == m for r in task_rows)]
         all_titles = {m: record.get("title") for m, record in sidecar["evaluated_methods"].items()}
         if stem == "table2_positioning":
@@ -119,10 +123,10 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     return paths
 
 
-def _merged_sidecar(path: Path, options: MethodTrialsOptions, titles: dict[str, str], methods: list[str],
-                    complete: list[str]) -> dict:
-    """The table's earlier sidecar (if cnvae-suite wrote one), with this run's method added to its
-    ``evaluated_methods``; a new run's metadata where there was none."""
+def _merged_sidecar(path: Path, records: dict[str, dict], methods: list[str], complete: list[str],
+                    options: MethodTrialsOptions) -> dict:
+    """The table's earlier sidecar (if cnvae-suite wrote one) with ``records`` (method -> its run's
+    metadata) added to its ``evaluated_methods``; the metadata of this run (``options``) where there was none."""
     import json
 
     from cnvae_suite.bench.provenance import run_metadata
@@ -133,9 +137,5 @@ def _merged_sidecar(path: Path, options: MethodTrialsOptions, titles: dict[str, 
         previous = None
     if not isinstance(previous, dict) or "git_commit" not in previous:
         previous = run_metadata(list(options.command), {"manifest": str(options.manifest)})
-    evaluated = dict(previous.get("evaluated_methods") or {})
-    for name, title in titles.items():
-        evaluated[name] = run_metadata(list(options.command), {
-            "method_ref": options.method, "title": title, "checkpoint": options.checkpoint,
-            "manifest": str(options.manifest)})
+    evaluated = {**(previous.get("evaluated_methods") or {}), **records}
     return {**previous, "methods": methods, "methods_complete": complete, "evaluated_methods": evaluated}

@@ -44,10 +44,9 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
         checkpoint = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # torch raises many types for a damaged zip/pickle
         raise CnvaeError(f"checkpoint {path} {_load_failure(path, exc)}") from None
-    damaged = _damaged_entry(path)  # torch's reader does not check the archive's checksums
+    damaged = _checksum_failure(path)  # torch's reader does not check the archive's checksums
     if damaged is not None:
-        raise CnvaeError(f"checkpoint {path} is damaged (its entry {damaged} fails its checksum); "
-                         "train it again, or resume its training run")
+        raise CnvaeError(f"checkpoint {path} {damaged}")
     if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
         raise CnvaeError(f"checkpoint {path} is not a cnvae-suite checkpoint")
     if checkpoint.get("format_version") != CHECKPOINT_VERSION:
@@ -69,20 +68,19 @@ def _load_failure(path: Path, exc: Exception) -> str:
         return ("holds Python objects beyond tensors and plain data, so it is not a cnvae-suite checkpoint; "
                 "it was not loaded, since loading it would run code from the file")
     try:
-        damaged = _damaged_entry(path)
+        damaged = _checksum_failure(path)
     except (zipfile.BadZipFile, OSError, EOFError):
         return "is truncated or damaged (its zip archive is incomplete); train it again, or resume its training run"
-    if damaged is not None:
-        return f"is damaged (its entry {damaged} fails its checksum); train it again, or resume its training run"
-    return f"could not be read ({type(exc).__name__}); train it again, or resume its training run"
+    return damaged or f"could not be read ({type(exc).__name__}); train it again, or resume its training run"
 
 
-def _damaged_entry(path: Path) -> str | None:
-    """The first entry of the zip archive at ``path`` whose CRC does not match, or None."""
+def _checksum_failure(path: Path) -> str | None:
+    """What is wrong with the zip archive at ``path`` if an entry fails its CRC, else None."""
     import zipfile
 
     with zipfile.ZipFile(path) as archive:
-        return archive.testzip()
+        damaged = archive.testzip()
+    return None if damaged is None else f"is damaged (its entry {damaged} fails its checksum); train it again, or resume its training run"
 
 
 def write_checkpoint(path: Path, checkpoint: dict) -> None:
