@@ -66,8 +66,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cnvae_suite.world_model.config import TrainConfig, build_model  # noqa: E402
-from cnvae_suite.world_model.model import preprocess_images  # noqa: E402
+from cnvae_suite.world_model.config import TrainConfig, build_model # noqa: E402
+from cnvae_suite.world_model.model import preprocess_images # noqa: E402
 from cnvae_suite.world_model.training import train
 
 
@@ -182,8 +182,8 @@ def pipeline(config: TrainConfig, data: str | None, out: Path, two_objects: tupl
 
     Writes Table I for both settings and Fig. 3 for every model into `out`; returns wall times.
     """
-    from cnvae_suite.bench.fig3 import traversal_figures
-    from cnvae_suite.bench.table1 import correlation_table, write_correlation_table
+    from cnvae_suite.bench.report.fig3 import traversal_figures
+    from cnvae_suite.bench.report.table1 import correlation_table, write_correlation_table
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.world_model.checkpoint import load_world_model
 

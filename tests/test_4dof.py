@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 from conftest import needs_ycb
 
-import cnvae_suite  # noqa: F401  (registers the tasks and controllers)
+import cnvae_suite # noqa: F401 (registers the tasks and controllers)
 from cnvae_suite.data.dataset import Episode, fingerprint_arrays, load_dataset, write_dataset
 from cnvae_suite.envs.pose_4dof import yaw_matrix
 from cnvae_suite.errors import CnvaeError
@@ -242,7 +242,7 @@ def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_pat
 # -- the benchmark command ---------------------------------------------------------------------------------
 @needs_ycb
 def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path):
-    from cnvae_suite.bench.fourdof import METHODS, RESULT_FILES
+    from cnvae_suite.bench.experiments.fourdof import METHODS, RESULT_FILES
     from cnvae_suite.cli import main
 
     args = ["fourdof", "--profile", "smoke", "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results"),

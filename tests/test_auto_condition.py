@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 from synthetic_data import make_synthetic_episodes
 
-from cnvae_suite.bench.methods import MethodContext, resolve_method
+from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
 from cnvae_suite.cli import main
 from cnvae_suite.data.dataset import load_dataset, write_dataset
 from cnvae_suite.errors import CnvaeError
@@ -108,7 +108,7 @@ def test_evaluate_auto_condition_writes_confusion_and_unseen_picks(cnvae_path, w
     unseen_names = write_unseen_data(unseen_path)
     data, out = cnvae_path.parent.parent / "data.hdf5", tmp_path / "results"
     assert main(["evaluate", "auto-condition", "--checkpoint", str(cnvae_path), "--data", str(data),
-                 "--unseen-data", str(unseen_path), "--out", str(out)]) == 0
+                 "--unseen-data", str(unseen_path), "--results-dir", str(out)]) == 0
     table = pd.read_csv(out / "auto_condition.csv")
     known = table[(table["set"] == "known held-out") & (table["scorer"] == "likelihood")]
     assert list(known["object"]) == world_model.object_names and (known["accuracy"] >= 0.9).all()
@@ -123,4 +123,4 @@ def test_evaluate_auto_condition_writes_confusion_and_unseen_picks(cnvae_path, w
     assert "wrote" in capsys.readouterr().out
     # the unseen set is not the model's training data: one line, exit 2
     assert main(["evaluate", "auto-condition", "--checkpoint", str(cnvae_path), "--data", str(unseen_path),
-                 "--out", str(tmp_path / "other")]) == 2
+                 "--results-dir", str(tmp_path / "other")]) == 2

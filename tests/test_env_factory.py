@@ -49,7 +49,7 @@ def test_bad_records_are_one_line_errors():
 def test_a_trial_env_that_renders_unlike_the_training_data_is_refused(cnvae_path, tmp_path):
     import torch
 
-    from cnvae_suite.bench.trial import check_checkpoint_env
+    from cnvae_suite.bench.engine.trial import check_checkpoint_env
 
     stored = torch.load(cnvae_path, weights_only=True)
     stored["env_meta"] = default_env_meta(camera_supersample=1)

@@ -10,12 +10,8 @@ from synthetic_data import (
     render_frames,
 )
 
-from cnvae_suite.bench.fig3 import classify_objects, traversal_figure
-from cnvae_suite.bench.table1 import (
-    correlation_table,
-    parse_named_checkpoints,
-    write_correlation_table,
-)
+from cnvae_suite.bench.report.fig3 import classify_objects, traversal_figure
+from cnvae_suite.bench.report.table1 import correlation_table, parse_named_checkpoints, write_correlation_table
 from cnvae_suite.cli import main
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError
@@ -118,12 +114,12 @@ def test_evaluate_cli_writes_table_and_figures(cnvae_path, nvae_path, tmp_path, 
     data = cnvae_path.parent.parent / "data.hdf5"
     out = tmp_path / "results"
     assert main(["evaluate", "correlation", "--data", str(data), "--checkpoint", f"cnvae={cnvae_path}",
-                 "--checkpoint", f"nvae={nvae_path}", "--out", str(out), "--bootstrap", "50"]) == 0
+                 "--checkpoint", f"nvae={nvae_path}", "--results-dir", str(out), "--bootstrap", "50"]) == 0
     assert (out / "table1_correlation.csv").exists() and (out / "table1_correlation.md").exists()
-    assert main(["evaluate", "traversal", "--checkpoint", f"cnvae={cnvae_path}", "--out", str(out), "--grid", "5"]) == 0
+    assert main(["evaluate", "traversal", "--checkpoint", f"cnvae={cnvae_path}", "--results-dir", str(out), "--grid", "5"]) == 0
     assert (out / "fig3_traversal_cnvae.png").exists()
     capsys.readouterr()
-    assert main(["evaluate", "traversal", "--checkpoint", "nopath", "--out", str(out)]) == 2
+    assert main(["evaluate", "traversal", "--checkpoint", "nopath", "--results-dir", str(out)]) == 2
     err = capsys.readouterr().err
     assert "NAME=PATH" in err and err.count("\n") == 1
 

@@ -24,6 +24,7 @@ pytestmark = needs_ycb
 
 POSITIONING = "cnvae_suite/PreGraspPositioning-v0"
 GRASPING = "cnvae_suite/PreGraspGrasping-v0"
+POSE_4DOF = "cnvae_suite/PreGrasp4DoF-v0"
 IMAGE_KEY = "robot0_eye_in_hand_image"
 OBJECT = "mustard_bottle"
 HORIZON = 4
@@ -49,19 +50,31 @@ def _api_warnings(caught: list[warnings.WarningMessage]) -> list[str]:
 
 
 def test_ids_registered_and_idempotent():
-    assert set(GYMNASIUM_IDS.values()) == {POSITIONING, GRASPING}
+    assert set(GYMNASIUM_IDS.values()) == {POSITIONING, GRASPING, POSE_4DOF}
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         register_gymnasium_ids()
         register_gymnasium_ids()
-    for env_id in (POSITIONING, GRASPING):
+    for env_id in (POSITIONING, GRASPING, POSE_4DOF):
         assert gymnasium.spec(env_id).entry_point == "cnvae_suite.envs.gymnasium_env:PreGraspGymEnv"
 
 
 def test_import_cnvae_suite_registers_the_ids():
     code = "import gymnasium, cnvae_suite; print(sorted(i for i in gymnasium.registry if i.startswith('cnvae_suite/')))"
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout
-    assert out.strip() == str(sorted([GRASPING, POSITIONING]))
+    assert out.strip() == str(sorted([GRASPING, POSE_4DOF, POSITIONING]))
+
+
+def test_the_4dof_task_runs_through_gymnasium_with_a_4d_action():
+    env = gymnasium.make(POSE_4DOF, object="cracker_box", horizon=HORIZON)
+    try:
+        obs, info = env.reset(seed=3)
+        assert env.action_space.shape == (4,) and obs[IMAGE_KEY].dtype == np.uint8
+        before = info["pregrasp_error_m"]
+        obs, reward, terminated, truncated, info = env.step(np.array([0.5, -0.5, 0.0, 0.3], dtype=np.float32))
+        assert env.observation_space.contains(obs) and info["pregrasp_error_m"] != before
+    finally:
+        env.close()
 
 
 @pytest.mark.parametrize("fixture, task_name", [("positioning", "PreGraspPositioning"), ("grasping", "PreGraspGrasping")])

@@ -10,6 +10,9 @@ PACKAGE = Path(cnvae_suite.__file__).resolve().parent
 # Shared helpers (one error type, atomic writes, process settings) sit below every stage.
 STAGES = {"errors": 0, "io_utils": 0, "runtime": 0, "parallel": 0, "faults": 0, "objects": 1, "envs": 2, "data": 3,
           "world_model": 4, "policies": 5, "bench": 6, "cli": 7, "__main__": 7}
+# bench/ by job: the trial engine, then reporting (which may run a trial for a video), then the experiments.
+BENCH_STAGES = {"engine": 6.0, "report": 6.1, "experiments": 6.2}
+MAX_BENCH_MODULE_LINES = 450
 
 
 def module_name(path: Path) -> str:
@@ -34,8 +37,10 @@ def import_graph() -> dict[str, set[str]]:
     return {name: {m for m in imports_of(path) if m in modules and m != name} for name, path in modules.items()}
 
 
-def stage(module: str) -> int | None:
+def stage(module: str) -> float | None:
     parts = module.split(".")
+    if len(parts) > 2 and parts[1] == "bench":
+        return BENCH_STAGES.get(parts[2])
     return STAGES.get(parts[1]) if len(parts) > 1 else None
 
 
@@ -72,3 +77,11 @@ def test_the_import_graph_has_no_cycle():
         if state.get(node) is None and visit(node, [node]):
             break
     assert not cycle, f"import cycle: {' -> '.join(cycle)}"
+
+
+def test_bench_is_split_by_job_and_no_module_is_long():
+    bench = PACKAGE / "bench"
+    loose = sorted(p.name for p in bench.glob("*.py") if p.name != "__init__.py")
+    assert not loose, f"bench/ modules outside engine/, report/ and experiments/: {loose}"
+    long = {str(p.relative_to(PACKAGE)): n for p in bench.rglob("*.py") if (n := len(p.read_text().splitlines())) > MAX_BENCH_MODULE_LINES}
+    assert not long, f"bench modules over {MAX_BENCH_MODULE_LINES} lines: {long}"

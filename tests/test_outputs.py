@@ -8,7 +8,7 @@ import stat
 
 import pytest
 
-from cnvae_suite.bench.harness import TrialStore
+from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import OUTPUTS_LEDGER, claimed_outputs, guard_results, write_json_atomic, write_text_atomic
 

@@ -9,8 +9,8 @@ import pytest
 import torch
 from synthetic_data import make_synthetic_dataset, train_tiny_world_model
 
-from cnvae_suite.bench.methods import LATENT_METHODS, registered_methods, resolve_method
-from cnvae_suite.bench.table1 import correlation_table
+from cnvae_suite.bench.engine.methods import LATENT_METHODS, registered_methods, resolve_method
+from cnvae_suite.bench.report.table1 import correlation_table
 from cnvae_suite.cli import main
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError

@@ -23,7 +23,9 @@ TRIALS_RUN = textwrap.dedent(
     """
     import sys
     import trial_fns
-    from cnvae_suite.bench.harness import TrialStore, make_manifest, run_trials
+    from cnvae_suite.bench.engine.store import TrialStore
+    from cnvae_suite.bench.engine.manifest import make_manifest
+    from cnvae_suite.bench.engine.runner import run_trials
 
     if __name__ == "__main__":
         manifest = make_manifest([("positioning", "known", "mustard_bottle", "mustard_bottle", 2)], 0,

@@ -265,7 +265,7 @@ def test_bad_perturbations_are_one_line_errors(model_envs):
 
 
 def test_the_stress_command_runs_resumes_and_writes_its_outputs(tmp_path):
-    from cnvae_suite.bench.harness import TrialSpec, save_manifest
+    from cnvae_suite.bench.engine.manifest import TrialSpec, save_manifest
     from cnvae_suite.cli import main
 
     run = tmp_path / "runs" / "tiny"
@@ -297,12 +297,7 @@ def test_the_stress_command_runs_resumes_and_writes_its_outputs(tmp_path):
 
 
 def test_the_summary_names_where_the_oracle_holds_and_a_learned_method_falls():
-    from cnvae_suite.bench.stress import (
-        long_table,
-        separation,
-        summary_markdown,
-        summary_table,
-    )
+    from cnvae_suite.bench.report.stress_report import long_table, separation, summary_markdown, summary_table
 
     def rows(method, factor, level, errors_mm):
         return [{"method": method, "factor": factor, "level": level, "task": "positioning", "success": e < 70,

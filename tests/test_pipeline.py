@@ -48,7 +48,7 @@ def test_the_pipeline_writes_every_table_and_picture_with_each_stage_timed(smoke
 def test_the_automatic_condition_runs_in_the_benchmark_and_its_picks_are_reported(smoke_run):
     tmp, _ = smoke_run
     results = tmp / "results"
-    from cnvae_suite.bench.methods import registered_title
+    from cnvae_suite.bench.engine.methods import registered_title
 
     title = registered_title("cnvae.auto")
     assert f"{title}: Successes" in (results / "table2_positioning.csv").read_text()
@@ -69,9 +69,10 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
     takes cnvae's row there, and a trial rolled out anew gives the row the run stored."""
     from dataclasses import asdict, replace
 
-    from cnvae_suite.bench import trial
-    from cnvae_suite.bench.harness import load_manifest, load_manifest_meta, row_result
-    from cnvae_suite.bench.pipeline import get_profile
+    from cnvae_suite.bench.engine import trial
+    from cnvae_suite.bench.engine.manifest import load_manifest, load_manifest_meta
+    from cnvae_suite.bench.engine.store import row_result
+    from cnvae_suite.bench.experiments.benchmark import get_profile
 
     tmp, _ = smoke_run
     run = tmp / "runs" / "smoke"
@@ -208,7 +209,7 @@ def test_a_method_added_to_the_tables_keeps_the_benchmarks_provenance_and_titles
 
 
 def test_a_failed_evaluation_leaves_the_tables_as_they_were(copied_run, monkeypatch):
-    from cnvae_suite.bench import tables
+    from cnvae_suite.bench.experiments import evaluate as evaluation
     from cnvae_suite.errors import CnvaeError
 
     results = copied_run / "results"
@@ -217,7 +218,7 @@ def test_a_failed_evaluation_leaves_the_tables_as_they_were(copied_run, monkeypa
     def broken(*args, **kwargs):
         raise CnvaeError("Table III cannot be built")
 
-    monkeypatch.setattr(tables, "grasping_table", broken)
+    monkeypatch.setattr(evaluation, "grasping_table", broken)
     assert evaluate(copied_run, "--method", "oracle", "--name", "oracle_again") == 2
     assert {path.name: path.read_bytes() for path in results.iterdir()} == before
 
@@ -255,8 +256,8 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
 def test_a_saved_manifest_is_remade_for_new_counts_and_refused_for_another_seed_or_max_steps(tmp_path):
     from dataclasses import replace
 
-    from cnvae_suite.bench.harness import manifest_groups
-    from cnvae_suite.bench.pipeline import BenchmarkOptions, get_profile, trial_manifest
+    from cnvae_suite.bench.engine.manifest import manifest_groups
+    from cnvae_suite.bench.experiments.benchmark import BenchmarkOptions, get_profile, trial_manifest
     from cnvae_suite.envs.factory import default_env_meta
     from cnvae_suite.errors import CnvaeError
     from cnvae_suite.objects.specs import load_object_specs

@@ -14,11 +14,13 @@ TESTS_DIR = Path(__file__).resolve().parent
 if str(TESTS_DIR) not in sys.path:  # Ray workers get the driver's sys.path, so trial_fns imports there
     sys.path.insert(0, str(TESTS_DIR))
 
-import trial_fns  # noqa: E402
-from conftest import needs_ycb  # noqa: E402
+import trial_fns # noqa: E402
+from conftest import needs_ycb # noqa: E402
 
-from cnvae_suite.bench.harness import TrialError, TrialStore, make_manifest, run_trials  # noqa: E402
-from cnvae_suite.parallel import RayExecutor  # noqa: E402
+from cnvae_suite.bench.engine.manifest import make_manifest
+from cnvae_suite.bench.engine.runner import run_trials# noqa: E402
+from cnvae_suite.bench.engine.store import TrialError, TrialStore
+from cnvae_suite.parallel import RayExecutor # noqa: E402
 
 GROUPS = [
     ("positioning", "known", "mustard_bottle", "mustard_bottle", 4),
@@ -113,7 +115,7 @@ SIM_STARTS = [(0.09, 0.02), (-0.05, 0.07), (0.03, -0.08)]
 
 
 def oracle_rows(tmp_path: Path, executor: str) -> list[dict]:
-    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
     from cnvae_suite.envs.factory import default_env_meta
 
     settings = TrialSettings(method="oracle", method_ref="oracle", env_meta=default_env_meta(), max_steps=20,

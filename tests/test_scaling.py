@@ -10,9 +10,9 @@ import pandas as pd
 import pytest
 from conftest import needs_ycb
 
-from cnvae_suite.bench.scaling import (
-    SIZES,
+from cnvae_suite.bench.experiments.scaling import (
     Point,
+    SIZES,
     ScalingOptions,
     data_episodes,
     epochs_for,

@@ -9,9 +9,11 @@ from pathlib import Path
 import pandas as pd
 import pytest
 
-from cnvae_suite.bench import provenance, table1, tables
-from cnvae_suite.bench.provenance import run_metadata
-from cnvae_suite.bench.tables import grasping_table, positioning_table, write_table
+from cnvae_suite.bench.report import provenance
+from cnvae_suite.bench.report import table1
+from cnvae_suite.bench.report import tables
+from cnvae_suite.bench.report.provenance import run_metadata
+from cnvae_suite.bench.report.tables import grasping_table, positioning_table, write_table
 from cnvae_suite.errors import CnvaeError
 
 # --- Table II from the paper: (object, NVAE errors in mm of its successes, CNVAE successes, CNVAE errors mm)
@@ -324,7 +326,8 @@ def test_table_one_carries_the_papers_rows_and_the_mean_over_seeds(tmp_path):
 
 
 def test_the_ablation_ladder_table_has_every_rung_model_and_goal_and_the_papers_rows(tmp_path):
-    from cnvae_suite.bench import ablation
+    from cnvae_suite.bench.experiments import ablation
+    from cnvae_suite.bench.report import ablation_report
 
     rows, correlations = [], {}
     for i, rung in enumerate(ablation.RUNGS):
@@ -334,7 +337,7 @@ def test_the_ablation_ladder_table_has_every_rung_model_and_goal_and_the_papers_
             for goal in ablation.GOALS:
                 rows += [{"rung": rung.name, "model": model, "goal": goal, "final_error_m": e / 1000}
                          for e in (1.0 + i, 8.0, 90.0)]
-    table = ablation.ablation_table(rows, correlations)
+    table = ablation_report.ablation_table(ablation.RUNGS, rows, correlations)
     assert len(table) == len(ablation.RUNGS) * 4 + 2
     first = table.iloc[0]
     assert (first["rung"], first["control"], first["successes"], first["below_5_mm"], first["below_10_mm"]) == \
@@ -343,7 +346,7 @@ def test_the_ablation_ladder_table_has_every_rung_model_and_goal_and_the_papers_
     published = table[table["rung"] == "published"].set_index("model")
     assert (published.loc["cnvae", "successes"], published.loc["nvae", "abs_corr_y"]) == (495, 0.5)
     assert ablation.method_name("cnvae", "one_goal", "latent_units") == "cnvae.latent_units.one_goal"
-    paths = ablation.write_ablation(table, tmp_path, {"command": ["cnvae-suite", "ablation"]})
+    paths = ablation_report.write_ablation(table, ablation.RUNGS, tmp_path, {"command": ["cnvae-suite", "ablation"]})
     markdown = paths["md"].read_text()
     assert "| 0. paper" in markdown and "0.900 [0.850, 0.950]" in markdown and "495/500" in markdown
     assert paths["png"].stat().st_size > 0 and json.loads(paths["json"].read_text())["rows"][0]["rung"] == "paper"

@@ -53,8 +53,10 @@ def test_ray_gives_the_rows_and_data_set_of_the_probes(probes, tmp_path):
     pytest.importorskip("ray")
     import thread_probe
 
-    from cnvae_suite.bench.harness import TrialStore, make_manifest, run_trials
-    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.bench.engine.store import TrialStore
+    from cnvae_suite.bench.engine.manifest import make_manifest
+    from cnvae_suite.bench.engine.runner import run_trials
+    from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
     from cnvae_suite.data.collection import collect
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.envs.factory import default_env_meta

@@ -8,7 +8,7 @@ import pytest
 import torch
 from synthetic_data import make_synthetic_dataset
 
-from cnvae_suite.bench.table1 import correlation_table
+from cnvae_suite.bench.report.table1 import correlation_table
 from cnvae_suite.cli import main
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError

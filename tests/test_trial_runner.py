@@ -1,4 +1,4 @@
-"""Simulator trials (cnvae_suite.bench.trial): rows do not depend on the number of workers, and a
+"""Simulator trials (cnvae_suite.bench.engine.trial): rows do not depend on the number of workers, and a
 method defined outside the package runs on a frozen manifest and appears in Tables II and III."""
 from __future__ import annotations
 
@@ -8,8 +8,10 @@ import pandas as pd
 import pytest
 from conftest import needs_ycb
 
-from cnvae_suite.bench.harness import TrialStore, make_manifest, run_trials, save_manifest
-from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+from cnvae_suite.bench.engine.manifest import make_manifest, save_manifest
+from cnvae_suite.bench.engine.runner import run_trials
+from cnvae_suite.bench.engine.store import TrialStore
+from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
 from cnvae_suite.cli import main
 from cnvae_suite.envs.factory import default_env_meta
 

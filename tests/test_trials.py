@@ -20,21 +20,19 @@ REPO_ROOT = TESTS_DIR.parent
 if str(TESTS_DIR) not in sys.path:
     sys.path.insert(0, str(TESTS_DIR))
 
-import trial_fns  # noqa: E402
+import trial_fns # noqa: E402
 
-from cnvae_suite.bench.harness import (  # noqa: E402
-    TrialError,
-    TrialPool,
+from cnvae_suite.bench.engine.runner import TrialPool, run_trials
+from cnvae_suite.bench.engine.store import TrialError, TrialStore
+from cnvae_suite.bench.engine.manifest import (
     TrialSpec,
-    TrialStore,
     load_manifest,
     load_manifest_meta,
     make_manifest,
-    run_trials,
     save_manifest,
 )
-from cnvae_suite.bench.stats import wilson_interval
-from cnvae_suite.errors import CnvaeError  # noqa: E402
+from cnvae_suite.bench.report.stats import wilson_interval
+from cnvae_suite.errors import CnvaeError # noqa: E402
 
 GROUPS = [
     ("positioning", "known", "mustard_bottle", "mustard_bottle", 4),
@@ -236,7 +234,9 @@ KILLED_RUN = textwrap.dedent(
     """
     import sys
     import trial_fns
-    from cnvae_suite.bench.harness import TrialStore, load_manifest, run_trials
+    from cnvae_suite.bench.engine.store import TrialStore
+    from cnvae_suite.bench.engine.manifest import load_manifest
+    from cnvae_suite.bench.engine.runner import run_trials
     run_trials("cnvae", load_manifest(sys.argv[1]), trial_fns.toy_trial, TrialStore(sys.argv[2]),
                workers=1, worker_init=trial_fns.configure, init_args=(None, None, 0.05), progress=False)
     """

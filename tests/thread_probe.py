@@ -13,8 +13,10 @@ from pathlib import Path
 
 import threadpoolctl
 
-from cnvae_suite.bench.harness import TrialStore, make_manifest, run_trials
-from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
+from cnvae_suite.bench.engine.manifest import make_manifest
+from cnvae_suite.bench.engine.runner import run_trials
+from cnvae_suite.bench.engine.store import TrialStore
+from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
 from cnvae_suite.data.collection import CollectionConfig, collect
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.envs.factory import default_env_meta

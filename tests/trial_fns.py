@@ -10,7 +10,7 @@ import time
 
 import numpy as np
 
-from cnvae_suite.bench.harness import TrialSpec
+from cnvae_suite.bench.engine.manifest import TrialSpec
 
 # Per-process settings, set by `configure` (the worker_init of these tests).
 _FAIL_AT: str | None = None

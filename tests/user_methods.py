@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from cnvae_suite.bench.methods import MethodContext
+from cnvae_suite.bench.engine.methods import MethodContext
 
 
 class NoisyOracle:

@@ -8,7 +8,9 @@ import sys
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import arm_for_this_run
 
-# Each module defines register(subparsers) and sets `func` on its parser(s).
+# Each module defines register(subparsers) and sets `func` on its parser(s). Handlers import their
+# experiment inside the function: importing them all (torch, pandas, matplotlib) would make
+# `cnvae-suite --help` take about 5 s instead of 2.
 SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.assets_cmd",
     "cnvae_suite.cli.collect_cmd",
@@ -19,6 +21,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.stress_cmd",
     "cnvae_suite.cli.scaling_cmd",
     "cnvae_suite.cli.fourdof_cmd",
+    "cnvae_suite.cli.results_doc_cmd",
 )
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import argparse
 
+from cnvae_suite.cli.options import add_command, add_run_options
 from cnvae_suite.objects import assets
 
 
@@ -18,41 +19,34 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     commands = parser.add_subparsers(dest="assets_command", metavar="SUBCOMMAND", required=True)
 
-    fetch = commands.add_parser(
-        "fetch",
-        help="download the pinned YCB_sim archive and verify every file",
-        description=f"Download {assets.PINNED_URL}, keep the files in the SHA256 list, verify them and "
-        "install them atomically.",
-    )
+    fetch = add_command(commands, "fetch", _fetch)
     fetch.add_argument("--dest", default=None, help=f"install folder (default: {assets.default_ycb_cache()})")
     fetch.add_argument("--url", default=assets.PINNED_URL, help="archive URL (default: the pinned GitHub commit)")
     fetch.add_argument("--force", action="store_true", help="download again even if DEST already verifies")
     fetch.add_argument("--timeout-s", type=float, default=60.0, help="network timeout in seconds (default: 60)")
-    fetch.set_defaults(func=_fetch)
 
-    verify = commands.add_parser(
-        "verify",
-        help="check every YCB file against the pinned SHA256 list",
-        description="Check every file of the resolved YCB folder against the SHA256 list shipped with cnvae-suite.",
-    )
-    verify.add_argument("--ycb-root", default=None, help="folder to check (default: resolved as described above)")
-    verify.set_defaults(func=_verify)
+    verify = add_command(commands, "verify", _verify)
+    add_run_options(verify, "ycb_root", ycb_root="folder to check (default: resolved as described above)")
 
-    where = commands.add_parser(
-        "where",
-        help="print the YCB folder that would be used",
-        description="Print the resolved YCB folder, or say which file is missing and how to get it.",
-    )
-    where.add_argument("--ycb-root", default=None, help="explicit folder (takes precedence over the env var)")
-    where.set_defaults(func=_where)
+    where = add_command(commands, "where", _where)
+    add_run_options(where, "ycb_root", ycb_root="explicit folder (takes precedence over the env var)")
 
 
 def _fetch(args: argparse.Namespace) -> int:
+    """Download the pinned YCB_sim archive and verify every file.
+
+    Download the archive (--url, default: the pinned GitHub commit), keep the files in the SHA256 list, verify
+    them and install them atomically.
+    """
     assets.fetch_assets(dest=args.dest, url=args.url, force=args.force, timeout_s=args.timeout_s)
     return 0
 
 
 def _verify(args: argparse.Namespace) -> int:
+    """Check every YCB file against the pinned SHA256 list.
+
+    Check every file of the resolved YCB folder against the SHA256 list shipped with cnvae-suite.
+    """
     root = assets.resolve_ycb_root(args.ycb_root)
     assets.require_valid_assets(root)
     print(f"ok: {len(assets.expected_sha256())} files in {root} match the pinned SHA256 list")
@@ -60,5 +54,9 @@ def _verify(args: argparse.Namespace) -> int:
 
 
 def _where(args: argparse.Namespace) -> int:
+    """Print the YCB folder that would be used.
+
+    Print the resolved YCB folder, or say which file is missing and how to get it.
+    """
     print(assets.resolve_ycb_root(args.ycb_root))
     return 0

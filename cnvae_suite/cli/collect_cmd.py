@@ -3,31 +3,18 @@ from __future__ import annotations
 
 import argparse
 
-from cnvae_suite.cli.options import add_executor_options
+from cnvae_suite.cli.options import add_command, add_run_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = subparsers.add_parser(
-        "collect",
-        help="collect random-walk episodes per object into an HDF5 data set",
-        description="Random walks of the eye-in-hand camera over each object, starting at the target view. "
-        "Resumable: rerun the same command after an interruption.",
-    )
+    parser = add_command(subparsers, "collect", run)
     parser.add_argument("--out", required=True, help="output HDF5 file")
     parser.add_argument("--objects", default="known",
                         help="comma-separated object names, or a set name from the specs: known, table1 (default: known)")
-    parser.add_argument("--objects-file", action="append", default=[], help="extra object spec TOML (repeatable)")
     parser.add_argument("--episodes", type=int, default=30, help="episodes per object (default 30, as the paper)")
     parser.add_argument("--steps", type=int, default=15, help="images per episode (default 15, as the paper)")
     parser.add_argument("--image-size", type=int, default=64, help="camera image side in pixels (default 64)")
-    parser.add_argument("--seed", type=int, default=0, help="collection seed (default 0)")
-    parser.add_argument("--ycb-root", default=None, help="YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)")
-    parser.add_argument("--workers", type=int, default=None,
-                        help="processes collecting objects in parallel (default: the usable cores); the data set does not depend on it")
-    add_executor_options(parser)
-    parser.add_argument("--overwrite", action="store_true", help="replace --out even if cnvae-suite did not write it")
-    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.set_defaults(func=run)
+    add_run_options(parser, without=("runs_dir", "results_dir"), seed="collection seed (default 0)")
 
 
 def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...]:
@@ -45,11 +32,14 @@ def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...
 
 
 def run(args: argparse.Namespace) -> int:
-    from cnvae_suite.bench.harness import default_workers
-    from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
-    from cnvae_suite.runtime import configure_headless_rendering
+    """Collect random-walk episodes per object into an HDF5 data set.
 
-    configure_headless_rendering()
+    Random walks of the eye-in-hand camera over each object, starting at the target view. Resumable: rerun the
+    same command after an interruption.
+    """
+    from cnvae_suite.bench.engine.runner import default_workers
+    from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
+
     config = CollectionConfig(
         objects=resolve_object_names(args.objects, args.objects_file),
         episodes_per_object=args.episodes,

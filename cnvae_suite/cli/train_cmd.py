@@ -23,19 +23,12 @@ def _object_list(value: str) -> list[str]:
         raise argparse.ArgumentTypeError(f"expected comma-separated object names, got {value!r}")
     return names
 
+from cnvae_suite.cli.options import add_command
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `train` parser: fixed options plus one option per TrainConfig field."""
-    parser = subparsers.add_parser(
-        "train",
-        help="train a (Conditional) NewtonianVAE world model",
-        description=(
-            "Train a world model on a random-walk data set. Writes OUT/checkpoint.pt (replaced after every "
-            "epoch), OUT/log.csv and OUT/config.json. Every config field is an option; unset ones keep "
-            "their default (or the --variant preset's value), or with --resume the stored run's value. "
-            "--variant paper trains the paper's Eq. (1)-(4) as written (docs/paper_variant.md)."
-        ),
-    )
+    parser = add_command(subparsers, "train", handler)
     parser.add_argument("--data", required=True, type=Path, help="HDF5 data set written by `cnvae-suite collect`")
     parser.add_argument("--out", required=True, type=Path, help="run folder for the checkpoint and logs")
     parser.add_argument("--resume", action="store_true", help="continue the checkpoint in --out exactly where it stopped")
@@ -58,11 +51,16 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         else:
             kwargs["type"] = _TYPES[f.type]
         parser.add_argument(flag, **kwargs)
-    parser.set_defaults(func=handler)
 
 
 def handler(args: argparse.Namespace) -> int:
-    """Build the config from the given options and train."""
+    """Train a (Conditional) NewtonianVAE world model.
+
+    Train a world model on a random-walk data set. Writes OUT/checkpoint.pt (replaced after every epoch),
+    OUT/log.csv and OUT/config.json. Every config field is an option; unset ones keep their default (or the
+    --variant preset's value), or with --resume the stored run's value. --variant paper trains the paper's Eq.
+    (1)-(4) as written (docs/paper_variant.md).
+    """
     from cnvae_suite.world_model.training import train  # imports torch
 
     names = {f.name for f in dataclasses.fields(TrainConfig)}

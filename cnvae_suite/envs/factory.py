@@ -12,9 +12,19 @@ import copy
 import inspect
 from typing import Any, Mapping
 
+from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF
+from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
+from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
 from cnvae_suite.errors import CnvaeError
 
-ENV_NAMES = ("PreGraspPositioning", "PreGraspGrasping", "PreGrasp4DoF")
+# The task list, in one place: the factory builds these, gymnasium registers one id each
+# (envs/gymnasium_env.py) and the trial engine keys its per-task hooks on the same names.
+TASK_CLASSES: dict[str, type[PreGraspPositioning]] = {
+    "PreGraspPositioning": PreGraspPositioning,
+    "PreGraspGrasping": PreGraspGrasping,
+    "PreGrasp4DoF": PreGrasp4DoF,
+}
+ENV_NAMES = tuple(TASK_CLASSES)
 # Constructor keywords that fix what the camera sees and what an action does: recorded with every
 # data set, checkpoint and manifest. Object, seeds, paths and observation switches are per use.
 RECORDED_KWARGS = (
@@ -35,20 +45,15 @@ RECORDED_KWARGS = (
 )
 
 
-def _env_class(env_name: str):
-    from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF
-    from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
-    from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
-
-    classes = {"PreGraspPositioning": PreGraspPositioning, "PreGraspGrasping": PreGraspGrasping, "PreGrasp4DoF": PreGrasp4DoF}
-    if env_name not in classes:
+def _env_class(env_name: str) -> type[PreGraspPositioning]:
+    if env_name not in TASK_CLASSES:
         raise CnvaeError(f"env_name {env_name!r} is not a cnvae-suite task; allowed: {', '.join(ENV_NAMES)}")
-    return classes[env_name]
+    return TASK_CLASSES[env_name]
 
 
 def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -> dict[str, Any]:
     """The env_meta of ``env_name`` built with its defaults, updated by ``env_kwargs`` (recorded keys only)."""
-    from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning, default_controller_config, normalised_env_kwargs
+    from cnvae_suite.envs.pregrasp_positioning import default_controller_config, normalised_env_kwargs
 
     if env_name == "PreGrasp4DoF":
         return _default_4dof_env_meta(**env_kwargs)
@@ -65,7 +70,7 @@ def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -
 
 def _default_4dof_env_meta(**env_kwargs: Any) -> dict[str, Any]:
     """PreGrasp4DoF's defaults: the grasping task's, the POSE_4DOF controller, and its yaw and height ranges."""
-    from cnvae_suite.envs.pregrasp_4dof import RECORDED_4DOF_KWARGS, PreGrasp4DoF, default_4dof_controller_config
+    from cnvae_suite.envs.pregrasp_4dof import RECORDED_4DOF_KWARGS, default_4dof_controller_config
     from cnvae_suite.envs.pregrasp_positioning import normalised_env_kwargs
 
     own = {name: env_kwargs.pop(name) for name in list(env_kwargs) if name in RECORDED_4DOF_KWARGS}

@@ -4,8 +4,8 @@ robosuite's GymWrapper flattens the image and proprio into one float vector; thi
 each observation key as its own array instead, so pixel learners get the image as uint8
 (height, width, 3), top row first, and proprio / privileged keys as float32 vectors.
 
-Importing this module registers ``cnvae_suite/PreGraspPositioning-v0`` and
-``cnvae_suite/PreGraspGrasping-v0``::
+Importing this module registers one id per task of the factory's task list (envs.factory.TASK_CLASSES):
+``cnvae_suite/PreGraspPositioning-v0``, ``cnvae_suite/PreGraspGrasping-v0`` and ``cnvae_suite/PreGrasp4DoF-v0``::
 
     import gymnasium, cnvae_suite
     env = gymnasium.make("cnvae_suite/PreGraspPositioning-v0", object="mustard_bottle")
@@ -22,18 +22,11 @@ import numpy as np
 from gymnasium import spaces
 from robosuite import macros
 
-from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
-from cnvae_suite.envs.pregrasp_positioning import (
-    EYE_IN_HAND_CAMERA,
-    PreGraspPositioning,
-)
+from cnvae_suite.envs.factory import TASK_CLASSES
+from cnvae_suite.envs.pregrasp_positioning import EYE_IN_HAND_CAMERA, PreGraspPositioning
 from cnvae_suite.errors import CnvaeError
 
-TASKS: dict[str, type[PreGraspPositioning]] = {
-    "PreGraspPositioning": PreGraspPositioning,
-    "PreGraspGrasping": PreGraspGrasping,
-}
-GYMNASIUM_IDS: dict[str, str] = {name: f"cnvae_suite/{name}-v0" for name in TASKS}
+GYMNASIUM_IDS: dict[str, str] = {name: f"cnvae_suite/{name}-v0" for name in TASK_CLASSES}
 ENTRY_POINT = "cnvae_suite.envs.gymnasium_env:PreGraspGymEnv"
 RESET_OPTIONS = ("start_offset_xy_m",)
 
@@ -44,14 +37,14 @@ class PreGraspGymEnv(gymnasium.Env):
     Observations: every key of the task's observation; camera RGB keys (``*_image``) as uint8
     Box(0, 255, (H, W, 3)), top row first whatever robosuite's image convention; every other key
     as a float32 Box (scalars as shape (1,)), in the task's units (m, rad, m/s; see robosuite).
-    Actions: Box(-1, 1, (2,)), the PLANAR_XY planar displacement command (scaled by the
-    controller's ``max_step_m``). Reward: 1.0 while the task succeeds, else 0.0.
+    Actions: the task's action_spec, Box(-1, 1, (2,)) for the PLANAR_XY planar displacement
+    command of the 2-D tasks, (4,) for PreGrasp4DoF's POSE_4DOF (x, y, z, yaw). Reward: 1.0 while the task succeeds, else 0.0.
     ``terminated`` is task success, ``truncated`` is the task's horizon reached (``horizon``
     control steps; never with ``ignore_done=True``). ``info`` carries ``pregrasp_error_m`` (m)
     and ``success``, plus the task's other per-step info.
 
     Args:
-        env_name: "PreGraspPositioning" or "PreGraspGrasping".
+        env_name: a task of envs.factory.TASK_CLASSES ("PreGraspPositioning", "PreGraspGrasping", "PreGrasp4DoF").
         render_mode: None or "rgb_array" (``render()`` returns the eye-in-hand image).
         **task_kwargs: passed to the task (object=..., horizon=..., seed=..., ...). A ``seed``
             here also seeds the first ``reset()`` that is given no seed.
@@ -60,15 +53,15 @@ class PreGraspGymEnv(gymnasium.Env):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 10}
 
     def __init__(self, env_name: str = "PreGraspPositioning", render_mode: str | None = None, **task_kwargs: Any) -> None:
-        if env_name not in TASKS:
-            raise CnvaeError(f"env_name={env_name!r} is unknown; allowed: {', '.join(map(repr, TASKS))}")
+        if env_name not in TASK_CLASSES:
+            raise CnvaeError(f"env_name={env_name!r} is unknown; allowed: {', '.join(map(repr, TASK_CLASSES))}")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise CnvaeError(f"render_mode={render_mode!r} is not supported; allowed: None, 'rgb_array'")
         self.env_name = env_name
         self.render_mode = render_mode
         self._initial_seed: int | None = task_kwargs.get("seed")
         self._closed = False
-        self.task: PreGraspPositioning = TASKS[env_name](**task_kwargs)
+        self.task: PreGraspPositioning = TASK_CLASSES[env_name](**task_kwargs)
         self.metadata = {**self.metadata, "render_fps": round(self.task.control_freq)}
         low, high = self.task.action_spec
         self.action_space = spaces.Box(low.astype(np.float32), high.astype(np.float32), dtype=np.float32)

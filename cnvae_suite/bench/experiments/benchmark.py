@@ -16,15 +16,44 @@ Wilson CI) and add the mean and spread over seeds; the sidecars hold the per-see
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Sequence
 
-from cnvae_suite.bench.provenance import fresh_run
-from cnvae_suite.bench.summary import benchmark_summary
+import pandas as pd
+
+from cnvae_suite.bench.engine.manifest import TrialSpec
+from cnvae_suite.bench.engine.methods import method_model, resolve_method
+from cnvae_suite.bench.engine.store import row_result
+from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
+from cnvae_suite.bench.experiments.stages import (
+    collect_dataset,
+    first_seed_rows,
+    frozen_manifest,
+    run_method_trials,
+    train_job,
+    train_models,
+    trial_pool,
+)
+from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
+from cnvae_suite.bench.report.fig3 import traversal_figures
+from cnvae_suite.bench.report.media import error_plot, trial_video
+from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
+from cnvae_suite.bench.report.summary import benchmark_summary
+from cnvae_suite.bench.report.table1 import correlation_table, seed_summary_rows, write_correlation_table
+from cnvae_suite.bench.report.tables import (
+    TIGHT_THRESHOLDS_MM,
+    grasping_table,
+    positioning_table,
+    seed_summary,
+    write_table,
+)
+from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
-from cnvae_suite.io_utils import guard_results
+from cnvae_suite.io_utils import guard_results, write_json_atomic
+from cnvae_suite.objects.specs import ObjectCatalog, load_object_specs, object_set_file
+from cnvae_suite.world_model.checkpoint import load_world_model
+from cnvae_suite.world_model.train_many import TrainJob
 
 
 @dataclass(frozen=True)
@@ -64,7 +93,6 @@ RESULT_FILES = (
 FIRST_SEED_ONLY_TASKS = ("grasping",)
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
-
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
@@ -80,43 +108,28 @@ PROFILES = {
 }
 
 
-@dataclass
-class BenchmarkOptions:
-    """Where and how to run."""
+PUBLISHED_PROFILE = "paper"  # its tables go to results/ (results/<object set> for an object set)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchmarkOptions(RunOptions):
+    """One `cnvae-suite benchmark` run: the shared options plus the profile and its overrides."""
 
     profile: str = "quick"
-    seed: int = 0
     train_seeds: tuple[int, ...] = ()  # training seeds of NVAE/CNVAE (empty: `seed` alone, the single-seed run)
-    workers: int | None = None
-    executor: str = "process"  # or "ray" (cnvae_suite.parallel): the same rows either way
-    ray_address: str | None = None  # a Ray cluster to join (else $RAY_ADDRESS, else a local Ray)
-    runs_dir: str = "runs"
-    results_dir: str | None = None  # default: results/ for the paper profile, runs/<profile>/results otherwise
-    objects_file: tuple[str, ...] = ()
     object_set: str | None = None  # a packaged object set (e.g. "paper_real"): its own runs/ and results/ folders
-    ycb_root: str | None = None
     epochs: int | None = None
-    progress: bool = True
-    overwrite: bool = False  # replace result files that cnvae-suite did not write
-    command: Sequence[str] = field(default_factory=list)
 
 
-def get_profile(name: str) -> Profile:
-    if name not in PROFILES:
-        raise CnvaeError(f"profile {name!r} is unknown; allowed: {', '.join(PROFILES)}")
-    return PROFILES[name]
+def get_profile(name: str, epochs: int | None = None) -> Profile:
+    """The profile `name`, with `epochs` replaced when given."""
+    return choose_profile(PROFILES, name, "profile", epochs)
 
 
 def run_benchmark(options: BenchmarkOptions) -> dict:
     """Run every stage; returns the sidecar metadata (also written beside each table)."""
-    from cnvae_suite.objects.specs import load_object_specs
-
-    profile = get_profile(options.profile)
-    if options.epochs is not None:
-        profile = replace(profile, epochs=options.epochs)
+    profile = get_profile(options.profile, options.epochs)
     if options.object_set is not None:
-        from cnvae_suite.objects.specs import object_set_file
-
         options = replace(options, objects_file=(str(object_set_file(options.object_set)), *options.objects_file))
     catalog = load_object_specs(options.objects_file)
     known = tuple(profile.known or catalog.known)
@@ -126,26 +139,24 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     table1 = tuple(profile.table1_objects or catalog.table1)
     run_name = profile.name if options.object_set is None else f"{profile.name}_{options.object_set}"
     run_dir = Path(options.runs_dir) / run_name
-    default_results = Path("results") if profile.name == "paper" else run_dir / "results"
-    if options.object_set is not None and profile.name == "paper":
-        default_results = default_results / options.object_set
-    results_dir = Path(options.results_dir or default_results)
+    results_dir = results_folder(options, run_dir, profile.name == PUBLISHED_PROFILE, options.object_set or "")
     fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
 
     data_path = run_dir / "data.hdf5"
     guard_results(results_dir, RESULT_FILES, options.overwrite)
-    timings["collect_s"] = _timed(lambda: _collect(data_path, known, profile, options))
+    timings["collect_s"] = _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
+                                                          profile.steps_per_episode, options))
     seeds = training_seeds(options)
     t0 = time.perf_counter()
     jobs = {}
     for seed in seeds:
         folder = model_folder(run_dir, seed, options)
         for model_name in ("nvae", "cnvae"):
-            jobs[(seed, model_name)] = train_job(folder / model_name, data_path, model_name, (), profile, options, seed=seed)
-            jobs[(seed, f"{model_name}_table1")] = train_job(folder / f"{model_name}_table1", data_path, model_name, table1,
-                                                             profile, options, seed=seed)
+            jobs[(seed, model_name)] = profile_train_job(folder / model_name, data_path, model_name, (), profile, seed)
+            jobs[(seed, f"{model_name}_table1")] = profile_train_job(folder / f"{model_name}_table1", data_path, model_name,
+                                                                     table1, profile, seed)
     trained = train_models(jobs, options)
     models_by_seed: dict[int, dict[str, Path]] = {}
     for (seed, name), path in trained.items():
@@ -157,17 +168,15 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     kill_point("table1")
     timings["table1_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    from cnvae_suite.data.dataset import load_dataset
-
     env_meta = load_dataset(data_path).env_meta
     rows = _trials(run_dir, models_by_seed, known, unseen, catalog, profile, options, env_meta)
     timings["trials_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    _media([r for r in rows if r.get("train_seed") in (None, seeds[0])], models, results_dir, known, options, env_meta)
+    _media(first_seed_rows(rows, seeds[0]), models, results_dir, known, options, env_meta)
     timings["media_s"] = time.perf_counter() - t0
     tables = _build_tables(rows, catalog, known, unseen)  # before any table file is replaced
     t0 = time.perf_counter()
-    _auto_condition(models["cnvae"], data_path, [r for r in rows if r.get("train_seed") in (None, seeds[0])], results_dir,
+    _auto_condition(models["cnvae"], data_path, first_seed_rows(rows, seeds[0]), results_dir,
                     _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen))
     timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
@@ -204,78 +213,18 @@ def _timed(fn) -> float:
     return time.perf_counter() - t0
 
 
-def _collect(data_path: Path, known, profile: Profile, options: BenchmarkOptions) -> None:
-    from cnvae_suite.bench.harness import default_workers
-    from cnvae_suite.data.collection import CollectionConfig, collect
-    from cnvae_suite.data.dataset import load_dataset
-
-    if data_path.exists():
-        dataset = load_dataset(data_path)
-        if list(dataset.object_names) != list(known):
-            raise CnvaeError(f"{data_path} holds objects {list(dataset.object_names)}, expected {list(known)}; move it away")
-        print(f"[collect] {data_path} exists: skipped")
-        return
-    print(f"[collect] {len(known)} objects x {profile.episodes_per_object} episodes -> {data_path}")
-    config = CollectionConfig(
-        objects=known,
-        episodes_per_object=profile.episodes_per_object,
-        steps_per_episode=profile.steps_per_episode,
-        seed=options.seed,
-        objects_file=tuple(options.objects_file),
-        ycb_root=options.ycb_root,
-    )
-    collect(data_path, config, progress=options.progress, workers=options.workers or default_workers(),
-            executor=options.executor, ray_address=options.ray_address)
+def profile_train_job(out_dir: Path, data_path: Path, model: str, objects: tuple[str, ...], profile: Profile,
+                      seed: int, variant: str = "default", fields: dict | None = None) -> TrainJob:
+    """The profile's TrainJob of one model: the Table I sizes where it trains on a subset of the objects."""
+    return train_job(out_dir, data_path, model, seed,
+                     epochs=(profile.table1_epochs or profile.epochs) if objects else profile.epochs, objects=objects,
+                     early_stop_patience=profile.table1_early_stop_patience if objects else profile.early_stop_patience,
+                     eval_every=profile.eval_every, variant=variant, fields=fields)
 
 
-def train_job(out_dir: Path, data_path: Path, model: str, objects, profile: Profile, options, seed: int | None = None,
-              variant: str = "default", fields: dict | None = None):
-    """The TrainJob of one model of the profile; `variant` and `fields` set its TrainConfig."""
-    from cnvae_suite.world_model.config import TrainConfig
-    from cnvae_suite.world_model.train_many import TrainJob
-
-    epochs = (profile.table1_epochs or profile.epochs) if objects else profile.epochs
-    patience = profile.table1_early_stop_patience if objects else profile.early_stop_patience
-    config = TrainConfig.for_variant(variant, model=model, seed=options.seed if seed is None else seed, epochs=epochs,
-                                     objects=list(objects), early_stop_patience=patience,
-                                     eval_every=1 if patience else profile.eval_every, **(fields or {}))
-    return TrainJob(config, str(data_path), str(out_dir))
-
-
-def train_models(jobs: dict, options) -> dict:
-    """Train every job not finished yet, `options.workers` at a time; {key: checkpoint path}.
-
-    Each model trains on one torch thread however many run at once, so the checkpoints do not
-    depend on the worker count (world_model/train_many.py).
-    """
-    from cnvae_suite.bench.harness import default_workers
-    from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
-    from cnvae_suite.world_model.train_many import train_many
-
-    paths, pending = {}, {}
-    for key, job in jobs.items():
-        checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
-        try:
-            if checkpoint.exists() and load_world_model(checkpoint).finished:
-                print(f"[train] {checkpoint} is finished: skipped")
-                paths[key] = checkpoint
-                continue
-        except CnvaeError:
-            pass  # unfinished: resumed below
-        pending[key] = job
-    trained = train_many(list(pending.values()), workers=options.workers or default_workers(), executor=options.executor,
-                         ray_address=options.ray_address, progress=options.progress)
-    paths.update({key: trained[job.out_dir] for key, job in pending.items()})
-    return {key: paths[key] for key in jobs}
-
-
-def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, results_dir, options):
+def _table1(models_by_seed: dict[int, dict[str, Path]], data_path: Path, table1: tuple[str, ...], results_dir: Path,
+            options: BenchmarkOptions) -> pd.DataFrame:
     """Table I (written with the other tables once the run succeeds) and the Fig. 3 traversals."""
-    from cnvae_suite.bench.fig3 import traversal_figures
-    from cnvae_suite.bench.table1 import correlation_table, seed_summary_rows
-    from cnvae_suite.data.dataset import load_dataset
-    from cnvae_suite.world_model.checkpoint import load_world_model
-
     dataset = load_dataset(data_path)
     seeds = list(models_by_seed)
     if len(seeds) == 1:
@@ -293,55 +242,22 @@ def _table1(models_by_seed: dict[int, dict[str, Path]], data_path, table1, resul
     return table
 
 
-def trial_manifest(run_dir: Path, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list:
-    """The run's frozen manifest (made once from the seed, then read back), with the env it runs in.
-
-    A saved manifest made with another seed, env or max_steps is refused: the trials already run
-    would not be this run's. One whose trial counts differ from the profile's (an edited profile,
-    another --trials-per-object) is remade from the seed: trial i of a group is the same trial
-    whatever the count (harness.make_manifest), so the rows already run stay valid and are reused.
-    """
-    from cnvae_suite.bench.harness import (check_manifest_meta, load_manifest, load_manifest_meta, make_manifest,
-                                           manifest_groups, save_manifest)
-    from cnvae_suite.envs.factory import make_env
-
-    manifest_path = run_dir / "manifest.json"
+def trial_manifest(run_dir: Path, known: tuple[str, ...], unseen: tuple[str, ...], catalog: ObjectCatalog,
+                   profile: Profile, options: BenchmarkOptions, env_meta: dict) -> list[TrialSpec]:
+    """The run's frozen manifest (stages.frozen_manifest): positioning of the known objects, grasps of
+    the known and unseen ones, with the env it runs in."""
     groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
     groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
     groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
-    groups = [group for group in groups if group[4] > 0]  # e.g. the ablation runs no grasping trials
     meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps}
-    if manifest_path.exists():
-        saved = load_manifest(manifest_path)
-        check_manifest_meta(manifest_path, load_manifest_meta(manifest_path),
-                            {key: meta[key] for key in ("seed", "max_steps", "env_meta")})
-        if manifest_groups(saved) == groups:
-            return saved
-        print(f"[trials] {manifest_path} holds other trial counts than profile {profile.name!r}: remade from seed "
-              f"{options.seed}; the trials both share keep their rows")
-    manifest, samplers = [], {}
-    # The start distribution depends on the object (it must be fully in view), so draw per object.
-    for group in groups:
-        name = group[2]
-        if name not in samplers:
-            samplers[name] = make_env(env_meta, object=name, objects_file=list(options.objects_file) or None,
-                                      ycb_root=options.ycb_root, use_camera_obs=False, has_offscreen_renderer=False,
-                                      ignore_done=True)
-        env = samplers[name]
-        manifest += make_manifest([group], options.seed, lambda rng, env=env: tuple(env.sample_start_offset(rng)))
-    for env in samplers.values():
-        env.close()
-    save_manifest(manifest_path, manifest, meta)
-    return manifest
+    return frozen_manifest(run_dir / "manifest.json", groups, env_meta, options, meta)
 
 
-def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, options, env_meta: dict) -> list[dict]:
+def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], known: tuple[str, ...], unseen: tuple[str, ...],
+            catalog: ObjectCatalog, profile: Profile, options: BenchmarkOptions, env_meta: dict) -> list[dict]:
     """Every built-in method on the frozen manifest, once per training seed (the oracle once; the
     grasps and the automatic condition for the first seed only); rows of the learned methods carry
     their `train_seed`."""
-    from cnvae_suite.bench.harness import row_result
-    from cnvae_suite.bench.methods import method_model, resolve_method
-
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
     stored: dict[tuple[str, int | None], list[dict]] = {}  # (method, seed) -> its rows as stored
@@ -359,55 +275,15 @@ def _trials(run_dir, models_by_seed, known, unseen, catalog, profile: Profile, o
             # cnvae.auto takes cnvae's row (same checkpoint) wherever it picks the hand-picked condition
             same_as = resolve_method(method).same_rollout_as
             reuse = {row["trial_id"]: row_result(row) for row in stored.get((same_as, seed), [])} or None
-            stored[method, seed] = run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), profile,
-                                                     options, env_meta, label, pool=pool, reuse_results=reuse)
+            stored[method, seed] = run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), options,
+                                                     env_meta, profile.max_steps, label, pool=pool, reuse_results=reuse)
             rows += [row if seed is None else {**row, "train_seed": seed} for row in stored[method, seed]]
     return rows
 
 
-def trial_pool(options):
-    """A TrialPool for the run's executor and workers, or a null context where trials run in this process."""
-    import contextlib
+def _sidecar(options: BenchmarkOptions, profile: Profile, models_by_seed: dict[int, dict[str, Path]], timings: dict,
+             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...]) -> dict:
 
-    from cnvae_suite.bench.harness import TrialPool, default_workers
-
-    workers = options.workers or default_workers()
-    if workers == 1 and options.executor == "process":
-        return contextlib.nullcontext(None)
-    return TrialPool(options.executor, workers, options.ray_address)
-
-
-def run_method_trials(method: str, checkpoint: Path | None, manifest: list, store_path: Path, profile: Profile, options,
-                      env_meta: dict, label: str = "", pool=None, reuse_results: dict | None = None) -> list[dict]:
-    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order.
-
-    `reuse_results`: trial_id -> result of the method's same_rollout_as on `checkpoint` (TrialSettings)."""
-    from cnvae_suite.bench.harness import TrialStore, run_trials
-    from cnvae_suite.bench.trial import TrialSettings, init_worker, run_trial, settings_dict
-
-    store = TrialStore(store_path)
-    settings = TrialSettings(
-        method=method,
-        method_ref=method,
-        env_meta=env_meta,
-        checkpoint=None if checkpoint is None else str(checkpoint),
-        max_steps=profile.max_steps,
-        objects_file=tuple(options.objects_file),
-        ycb_root=options.ycb_root,
-        reuse_results=reuse_results,
-    )
-    reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
-    print(f"[trials] {method}{label}: {len(manifest)} trials{reused}")
-    return run_trials(method, manifest, run_trial, store, workers=options.workers,
-                      executor=options.executor, ray_address=options.ray_address,
-                      worker_init=init_worker, init_args=(settings_dict(settings),), progress=options.progress,
-                      pool=pool)
-
-
-def _sidecar(options, profile, models_by_seed, timings, fresh: bool, known, unseen) -> dict:
-    from dataclasses import asdict
-
-    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
 
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
@@ -422,10 +298,8 @@ def _sidecar(options, profile, models_by_seed, timings, fresh: bool, known, unse
     })
 
 
-def _build_tables(rows, catalog, known, unseen) -> dict:
+def _build_tables(rows: list[dict], catalog: ObjectCatalog, known: tuple[str, ...], unseen: tuple[str, ...]) -> dict:
     """Tables II and III (tighter thresholds, the spread over seeds, the paper's numbers beside ours)."""
-    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table
-
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
@@ -437,12 +311,8 @@ def _build_tables(rows, catalog, known, unseen) -> dict:
     }
 
 
-def _write_tables(tables: dict, rows, results_dir, sidecar, table1_df) -> None:
+def _write_tables(tables: dict, rows: list[dict], results_dir: Path, sidecar: dict, table1_df: pd.DataFrame) -> None:
     """Tables I-III's files, once the run has succeeded; per-seed values in every sidecar, Table I's last."""
-    from cnvae_suite.bench.table1 import write_correlation_table
-    from cnvae_suite.bench.tables import seed_summary, write_table
-    from cnvae_suite.io_utils import write_json_atomic
-
     columns = [c for c in ("model", "train_seed", "abs_corr_x", "abs_corr_y", "abs_corr_x_seed_std", "abs_corr_y_seed_std") if c in table1_df]
     sidecar = {**sidecar, "per_seed": seed_summary(rows, TABLE_METHODS),
                "table1_per_seed": table1_df[columns].astype(object).where(table1_df[columns].notna(), None).to_dict("records")}
@@ -455,17 +325,13 @@ def _write_tables(tables: dict, rows, results_dir, sidecar, table1_df) -> None:
 
 def _auto_condition(checkpoint: Path, data_path: Path, rows: list[dict], results_dir: Path, sidecar: dict) -> None:
     """results/auto_condition.*: held-out confusion of the first training seed's CNVAE and the picks of its trials."""
-    from cnvae_suite.bench.auto_condition import write_benchmark_auto_condition
-    from cnvae_suite.data.dataset import load_dataset
-    from cnvae_suite.world_model.checkpoint import load_world_model
-
     paths = write_benchmark_auto_condition(load_world_model(checkpoint), load_dataset(data_path), rows,
                                            results_dir, {**sidecar, "checkpoint": str(checkpoint)})
     print(f"[auto condition] wrote {', '.join(str(p) for p in paths)}")
 
 
-def _media(rows, models, results_dir, known, options, env_meta) -> None:
-    from cnvae_suite.bench.media import error_plot, trial_video
+def _media(rows: list[dict], models: dict[str, Path], results_dir: Path, known: tuple[str, ...], options: BenchmarkOptions,
+           env_meta: dict) -> None:
 
     error_plot(rows, Path(results_dir) / "positioning_error_over_steps.png")
     kill_point("media")

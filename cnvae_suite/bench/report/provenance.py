@@ -10,8 +10,8 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
-# The checkout this package lives in: cnvae_suite/bench/provenance.py -> three levels up.
-REPO_ROOT = Path(__file__).resolve().parents[2]
+# The checkout this package lives in: cnvae_suite/bench/report/provenance.py -> four levels up.
+REPO_ROOT = Path(__file__).resolve().parents[3]
 
 
 def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -60,7 +60,6 @@ def utc_now() -> str:
 
 def _git_state(repo: Path) -> tuple[str, bool | None]:
     """(HEAD commit, whether tracked files differ from it) of `repo`, or ("unknown", None)."""
-
     def git(*args: str) -> str | None:
         try:
             done = subprocess.run(["git", "-C", str(repo), *args], capture_output=True, text=True, timeout=20)

@@ -7,44 +7,43 @@ that file holds, in the paper's order first (NVAE, CNVAE, oracle), then the othe
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import json
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
 
+from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_manifest_meta
+from cnvae_suite.bench.engine.methods import resolve_method
+from cnvae_suite.bench.engine.store import TrialStore
+from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS
+from cnvae_suite.bench.experiments.benchmark import TABLE_METHODS
+from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.stages import run_method_trials
+from cnvae_suite.bench.report.provenance import run_metadata
+from cnvae_suite.bench.report.summary import command_summary, positioning_lines
+from cnvae_suite.bench.report.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, write_table
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import guard_results
+from cnvae_suite.objects.specs import load_object_specs
 
 
 TABLE_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_positioning", "table3_grasping") for ext in ("csv", "md", "json"))
 
 
-@dataclass(frozen=True)
-class MethodTrialsOptions:
-    """One `cnvae-suite evaluate trials` run."""
+@dataclass(frozen=True, kw_only=True)
+class MethodTrialsOptions(RunOptions):
+    """One `cnvae-suite evaluate trials` run: the shared options plus the manifest and the method."""
 
     manifest: str
-    method: str  # a method reference (bench.methods.resolve_method)
+    method: str  # a method reference (engine.methods.resolve_method)
     name: str | None = None  # store the rows under this name (default: the method's own)
     checkpoint: str | None = None
     trials_file: str | None = None  # default: trials.jsonl beside the manifest
-    results_dir: str | None = None  # default: results/ beside the manifest
-    workers: int | None = None
-    executor: str = "process"  # or "ray" (cnvae_suite.parallel): the same rows either way
-    ray_address: str | None = None  # a Ray cluster to join (else $RAY_ADDRESS, else a local Ray)
     max_steps: int | None = None  # default: the manifest's profile value, else 40
-    objects_file: tuple[str, ...] = ()
-    ycb_root: str | None = None
-    progress: bool = True
-    overwrite: bool = False  # replace table files that cnvae-suite did not write
-    command: Sequence[str] = field(default_factory=list)
+    # results_dir default: results/ beside the manifest (options.results_folder, the run folder's rule)
 
 
 def evaluate_method(options: MethodTrialsOptions) -> dict[str, Path]:
     """Run the method's missing trials of the manifest and write Tables II and III; returns the table paths."""
-    from cnvae_suite.bench.harness import TrialStore, load_manifest, load_manifest_meta, run_trials
-    from cnvae_suite.bench.methods import resolve_method
-    from cnvae_suite.bench.trial import DEFAULT_MAX_STEPS, TrialSettings, init_worker, run_trial, settings_dict
-    from cnvae_suite.io_utils import guard_results
-
     manifest_path = Path(options.manifest)
     manifest, meta = load_manifest(manifest_path), load_manifest_meta(manifest_path)
     env_meta = meta.get("env_meta")
@@ -57,26 +56,25 @@ def evaluate_method(options: MethodTrialsOptions) -> dict[str, Path]:
     if options.checkpoint is not None and not Path(options.checkpoint).exists():
         raise CnvaeError(f"checkpoint {options.checkpoint!r} does not exist")
     max_steps = options.max_steps or int(meta.get("max_steps", DEFAULT_MAX_STEPS))
-    settings = TrialSettings(method=method.name, method_ref=method.ref, env_meta=env_meta, checkpoint=options.checkpoint,
-                             max_steps=max_steps, objects_file=tuple(options.objects_file), ycb_root=options.ycb_root)
-    results_dir = Path(options.results_dir or manifest_path.with_name("results"))
+    results_dir = results_folder(options, manifest_path.parent, published=False)
     guard_results(results_dir, TABLE_FILES, options.overwrite)
-    store = TrialStore(options.trials_file or manifest_path.with_name("trials.jsonl"))
-    run_trials(method.name, manifest, run_trial, store, workers=options.workers, worker_init=init_worker,
-               executor=options.executor, ray_address=options.ray_address,
-               init_args=(settings_dict(settings),), progress=options.progress)
-    return write_method_tables(store.rows(), manifest, results_dir, options, titles={method.name: method.title or method.name})
+    store_path = Path(options.trials_file or manifest_path.with_name("trials.jsonl"))
+    rows = run_method_trials(method.name, options.checkpoint, manifest, store_path, options, env_meta, max_steps,
+                             method_ref=method.ref)
+    paths = write_method_tables(TrialStore(store_path).rows(), manifest, results_dir, options,
+                                titles={method.name: method.title or method.name})
+    print(command_summary(f"cnvae-suite evaluate trials: {method.name} on {manifest_path} ({len(rows)} trials)",
+                          positioning_lines(rows, [method.name], "Positioning (Table II)"), paths.values()))
+    return paths
 
 
 def method_order(rows: list[dict]) -> list[str]:
     """The methods of the rows: the paper's columns first (nvae, cnvae, oracle), then the others by first row."""
-    from cnvae_suite.bench.pipeline import TABLE_METHODS
-
     present = list(dict.fromkeys(row["method"] for row in rows))
     return [m for m in TABLE_METHODS if m in present] + [m for m in present if m not in TABLE_METHODS]
 
 
-def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: MethodTrialsOptions,
+def write_method_tables(rows: list[dict], manifest: list[TrialSpec], results_dir: Path, options: MethodTrialsOptions,
                         titles: dict[str, str]) -> dict[str, Path]:
     """Tables II and III over every method with rows for this manifest; nothing is written unless both build.
 
@@ -84,10 +82,6 @@ def write_method_tables(rows: list[dict], manifest, results_dir: Path, options: 
     seeds, stage times and checkpoints) and adds, under ``evaluated_methods``, this method's own
     command, commit, checkpoint and title beside those of the methods evaluated before it.
     """
-    from cnvae_suite.bench.provenance import run_metadata
-    from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table, write_table
-    from cnvae_suite.objects.specs import load_object_specs
-
     ids = {spec.trial_id for spec in manifest}
     rows = [row for row in rows if row["trial_id"] in ids]
     methods = method_order(rows)
@@ -127,9 +121,7 @@ def _merged_sidecar(path: Path, records: dict[str, dict], methods: list[str], co
                     options: MethodTrialsOptions) -> dict:
     """The table's earlier sidecar (if cnvae-suite wrote one) with ``records`` (method -> its run's
     metadata) added to its ``evaluated_methods``; the metadata of this run (``options``) where there was none."""
-    import json
 
-    from cnvae_suite.bench.provenance import run_metadata
 
     try:
         previous = json.loads(path.read_text())

@@ -40,22 +40,36 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any
 
 import numpy as np
-import pandas as pd
 
-from cnvae_suite.bench.provenance import fresh_run
-from cnvae_suite.bench.stats import wilson_interval
-from cnvae_suite.bench.tables import TIGHT_THRESHOLDS_MM
+from cnvae_suite.bench.engine.manifest import TrialSpec
+from cnvae_suite.bench.experiments.benchmark import get_profile
+from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.stages import (
+    collect_dataset,
+    frozen_manifest,
+    run_method_trials,
+    train_job,
+    train_models,
+    trial_pool,
+)
+from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
+from cnvae_suite.bench.report.scaling_report import GOALS, MODELS, scaling_table, write_scaling
+from cnvae_suite.bench.report.summary import command_summary
+from cnvae_suite.bench.report.table1 import correlation_table
+from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import guard_results
+from cnvae_suite.objects.procedural import procedural_objects, write_procedural_set
+from cnvae_suite.objects.specs import load_object_specs
+from cnvae_suite.world_model.checkpoint import load_world_model
+from cnvae_suite.world_model.config import TrainConfig
 
-MODELS = ("nvae", "cnvae")
-GOALS = ("per_object", "one_goal")  # the goal protocols (bench/methods.py): the object's own goal, or one for all
 SCALING_FILES = ("scaling.csv", "scaling.md", "scaling.json", "scaling.png")
-SUCCESS_THRESHOLD_MM = 70.0
+PUBLISHED_SIZE = "default"  # its curves go to results/
 AXES = ("objects", "episodes")
 
 
@@ -90,9 +104,9 @@ SIZES = {
 }
 
 
-@dataclass
-class ScalingOptions:
-    """One `cnvae-suite scaling` run: a size, with any of its axes or counts replaced."""
+@dataclass(frozen=True, kw_only=True)
+class ScalingOptions(RunOptions):
+    """One `cnvae-suite scaling` run: the shared options plus a size, with any of its axes or counts replaced."""
 
     size: str = "default"
     object_counts: tuple[int, ...] | None = None  # None: the size's
@@ -101,16 +115,6 @@ class ScalingOptions:
     size_axis_objects: int | None = None
     trials_per_object: int | None = None
     update_budget: int | None = None
-    seed: int = 0
-    workers: int | None = None
-    executor: str = "process"
-    ray_address: str | None = None
-    runs_dir: str = "runs"
-    results_dir: str | None = None  # default: results/ for the default size, the run folder's results/ otherwise
-    ycb_root: str | None = None
-    progress: bool = True
-    overwrite: bool = False
-    command: Sequence[str] = field(default_factory=list)
 
 
 @dataclass(frozen=True)
@@ -207,17 +211,10 @@ def run_dir_for(options: ScalingOptions) -> Path:
 
 def run_scaling(options: ScalingOptions) -> dict:
     """Collect, train every point, run Table I and the trials, write scaling.*; returns the sidecar."""
-    from cnvae_suite.bench import pipeline
-    from cnvae_suite.data.dataset import load_dataset
-    from cnvae_suite.io_utils import guard_results
-    from cnvae_suite.objects.procedural import procedural_objects, write_procedural_set
-    from cnvae_suite.objects.specs import load_object_specs
-    from cnvae_suite.world_model.config import TrainConfig
-
     size = resolve_size(options)
     points = scaling_points(size)
     run_dir = run_dir_for(options)
-    results_dir = Path(options.results_dir or ("results" if options.size == "default" else run_dir / "results"))
+    results_dir = results_folder(options, run_dir, options.size == PUBLISHED_SIZE)
     guard_results(results_dir, SCALING_FILES, options.overwrite)
     fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
@@ -235,33 +232,25 @@ def run_scaling(options: ScalingOptions) -> dict:
         names = ycb + tuple(o.name for o in procedural_objects(n_procedural, options.seed))
     defaults = TrainConfig()
     episodes_in_data = data_episodes(max(p.episodes for p in points), defaults.holdout_fraction)
-    # every point trains on a subset of the data set's objects, i.e. as a Table I model does in
-    # pipeline.train_job: both patience fields are set, so every point stops by the same rule
-    patience = pipeline.get_profile("paper").early_stop_patience if size.name == "default" else 0
-    profile = pipeline.Profile("scaling", names, episodes_in_data, size.steps_per_episode, size.max_epochs,
-                               positioning_trials=size.trials_per_object, grasping_trials=0, max_steps=size.max_steps,
-                               early_stop_patience=patience, table1_early_stop_patience=patience)
-    bench = pipeline.BenchmarkOptions(
-        profile="scaling", seed=options.seed, workers=options.workers, executor=options.executor,
-        ray_address=options.ray_address, runs_dir=options.runs_dir, results_dir=str(results_dir),
-        objects_file=objects_file, ycb_root=options.ycb_root, progress=options.progress, overwrite=options.overwrite,
-        command=list(options.command))
+    # every point stops by the paper profile's plateau rule (the default size), on its own objects
+    patience = get_profile("paper").early_stop_patience if size.name == "default" else 0
+    run = replace(options, objects_file=objects_file)  # the procedural objects are this run's object files
 
     data_path = run_dir / f"data_{n_objects}x{episodes_in_data}.hdf5"
     t0 = time.perf_counter()
-    pipeline._collect(data_path, names, profile, bench)
+    collect_dataset(data_path, names, episodes_in_data, size.steps_per_episode, run)
     timings["collect_s"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
     jobs, epochs = {}, {}
     for point in points:
         epochs[point] = epochs_for(point.objects * point.episodes, size.update_budget, defaults.batch_size, size.max_epochs)
-        point_profile = replace(profile, epochs=epochs[point], table1_epochs=epochs[point])
         for model in MODELS:
-            jobs[point, model] = pipeline.train_job(
-                run_dir / "models" / _train_key(point, size) / model, data_path, model, names[: point.objects],
-                point_profile, bench, fields={"train_episodes_per_object": point.episodes})
-    checkpoints = pipeline.train_models(jobs, bench)
+            jobs[point, model] = train_job(
+                run_dir / "models" / _train_key(point, size) / model, data_path, model, options.seed, epochs[point],
+                objects=names[: point.objects], early_stop_patience=patience,
+                fields={"train_episodes_per_object": point.episodes})
+    checkpoints = train_models(jobs, run)
     timings["train_s"] = time.perf_counter() - t0
 
     dataset = load_dataset(data_path)
@@ -274,35 +263,33 @@ def run_scaling(options: ScalingOptions) -> dict:
     t0 = time.perf_counter()
     per_point_objects = {p: trial_objects(names[: p.objects], size.max_trial_objects, options.seed) for p in points}
     wanted = [name for name in names if any(name in objs for objs in per_point_objects.values())]
-    manifest = scaling_manifest(run_dir / "manifest.json", wanted, size.trials_per_object, bench, env_meta)
+    manifest = scaling_manifest(run_dir / "manifest.json", wanted, size, run, env_meta)
     rows = []
-    with pipeline.trial_pool(bench) as pool:  # one set of workers and envs for every point
+    with trial_pool(run) as pool:  # one set of workers and envs for every point
         for point in points:
             subset = [spec for spec in manifest if spec.object_name in set(per_point_objects[point])]
             for model in MODELS:
                 for goal in GOALS:
                     method = model if goal == "per_object" else f"{model}.one_goal"
                     store = run_dir / "trials" / f"{_train_key(point, size)}.jsonl"
-                    found = pipeline.run_method_trials(method, checkpoints[point, model], subset, store, profile, bench,
-                                                       env_meta, label=f" ({point.objects} objects x {point.episodes} episodes)",
-                                                       pool=pool)
+                    found = run_method_trials(method, checkpoints[point, model], subset, store, run, env_meta,
+                                              size.max_steps, label=f" ({point.objects} objects x {point.episodes} episodes)",
+                                              pool=pool)
                     rows += [{**row, "point": point.key, "model": model, "goal": goal} for row in found]
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
 
-    table = scaling_table(points, rows, correlations, training, epochs, size, per_point_objects)
-    sidecar = _sidecar(options, size, profile, points, names, objects_file, data_path, checkpoints, per_point_objects,
+    table = scaling_table(points, rows, correlations, training, epochs, size.update_budget, per_point_objects)
+    sidecar = _sidecar(options, size, patience, points, names, objects_file, data_path, checkpoints, per_point_objects,
                        timings, fresh)
-    write_scaling(table, results_dir, sidecar)
-    print(scaling_markdown(table))
+    paths = write_scaling(table, results_dir, sidecar)
+    print(command_summary(f"cnvae-suite scaling: size {size.name}, seed {options.seed}, {timings['total_s']:.0f} s "
+                          f"({'fresh run' if fresh else 'resumed'})", scaling_lines(table), paths.values()))
     return sidecar
 
 
-def _table1(checkpoints: dict, dataset, seed: int) -> tuple[dict, dict]:
+def _table1(checkpoints: dict, dataset: SequenceDataset, seed: int) -> tuple[dict, dict]:
     """Held-out |r| per axis with its CI, and what each model trained on, per (point, model)."""
-    from cnvae_suite.bench.table1 import correlation_table
-    from cnvae_suite.world_model.checkpoint import load_world_model
-
     correlations, training = {}, {}
     for key, path in checkpoints.items():
         model = load_world_model(path)
@@ -315,168 +302,23 @@ def _table1(checkpoints: dict, dataset, seed: int) -> tuple[dict, dict]:
     return correlations, training
 
 
-def scaling_manifest(path: Path, objects: Sequence[str], trials_per_object: int, bench, env_meta: dict) -> list:
-    """The frozen positioning trials of `objects`: read back if it holds exactly these, else made
-    from the seed (trial k of an object is the same in any manifest of the seed) and saved."""
-    from cnvae_suite.bench.harness import load_manifest, make_manifest, save_manifest
-    from cnvae_suite.envs.factory import make_env
-
-    width = max(3, len(str(trials_per_object - 1)))
-    wanted = [f"positioning/known/{name}/{index:0{width}d}" for name in objects for index in range(trials_per_object)]
-    if path.exists():
-        manifest = load_manifest(path)
-        if [spec.trial_id for spec in manifest] == wanted:
-            return manifest
-    manifest = []
-    for name in objects:  # the start distribution depends on the object (it must be fully in view)
-        env = make_env(env_meta, object=name, objects_file=list(bench.objects_file) or None, ycb_root=bench.ycb_root,
-                       use_camera_obs=False, has_offscreen_renderer=False, ignore_done=True)
-        try:
-            manifest += make_manifest([("positioning", "known", name, name, trials_per_object)], bench.seed,
-                                      lambda rng, env=env: tuple(env.sample_start_offset(rng)))
-        finally:
-            env.close()
-    save_manifest(path, manifest, {"seed": bench.seed, "profile": "scaling", "env_meta": env_meta})
-    return manifest
+def scaling_manifest(path: Path, objects: Sequence[str], size: ScalingSize, options: RunOptions,
+                     env_meta: dict) -> list[TrialSpec]:
+    """The frozen positioning trials of `objects` (stages.frozen_manifest): trial k of an object is
+    the same in any manifest of the seed, so a point's subset is the same trials at every size."""
+    groups = [("positioning", "known", name, name, size.trials_per_object) for name in objects]
+    meta = {"seed": options.seed, "profile": "scaling", "env_meta": env_meta}
+    return frozen_manifest(path, groups, env_meta, options, meta, checked=("seed", "env_meta"))
 
 
-def _positioning(rows: list[dict]) -> dict[str, Any]:
-    """tables.positioning_summary at the paper's 70 mm, with the success rate the plot draws."""
-    from cnvae_suite.bench.tables import positioning_summary
-
-    summary = positioning_summary(rows, SUCCESS_THRESHOLD_MM)
-    head = {k: summary.pop(k) for k in ("trials", "successes")}  # the csv keeps its column order
-    return {**head, "success_rate": head["successes"] / head["trials"], **summary}
-
-
-def scaling_table(points: Sequence[Point], rows: list[dict], correlations: dict, training: dict, epochs: dict,
-                  size: ScalingSize, per_point_objects: dict) -> pd.DataFrame:
-    """One row per point x model x goal protocol: where it sits on the axes, what it trained on, Table I
-    (the model's) and Table II (the model under that goal protocol)."""
-    from cnvae_suite.world_model.config import TrainConfig
-
-    batch = TrainConfig().batch_size
-    lines = []
-    for point in points:
-        for model in MODELS:
-            for goal in GOALS:
-                own = [r for r in rows if r["point"] == point.key and r["model"] == model and r.get("goal", "per_object") == goal]
-                if not own:
-                    raise CnvaeError(f"no scaling trials for {point.key}, {model}, {goal}; rerun the scaling command")
-                trained = training[point, model]
-                corr = correlations[point, model]
-                lines.append({
-                    "point": point.key, "axes": "+".join(point.axes), "model": model, "goal": goal, "objects": point.objects,
-                    "train_episodes_per_object": point.episodes, "train_episodes": trained["train_episodes"],
-                    "epochs": epochs[point], "epochs_trained": trained["epochs_trained"],
-                    "updates": trained["epochs_trained"] * math.ceil(trained["train_episodes"] / batch),
-                    "update_budget": size.update_budget,
-                    **corr, "min_abs_corr": min(corr["abs_corr_x"], corr["abs_corr_y"]),
-                    "trial_objects": len(per_point_objects[point]), **_positioning(own),
-                })
-    return pd.DataFrame(lines)
-
-
-def on_axis(table: pd.DataFrame, axis: str) -> pd.DataFrame:
-    """The rows of the points on `axis` ("objects" or "episodes")."""
-    return table[[axis in axes.split("+") for axes in table["axes"]]]
-
-
-def scaling_markdown(table: pd.DataFrame) -> str:
-    """Both axes as Markdown tables: |r| with CIs, successes with CIs, tighter thresholds, errors."""
-    def corr(r, axis):
-        return f"{r[f'abs_corr_{axis}']:.3f} [{r[f'abs_corr_{axis}_low']:.3f}, {r[f'abs_corr_{axis}_high']:.3f}]"
-
-    sections = []
-    for axis, title, column in (("objects", "Number of training objects", "objects"),
-                                ("episodes", "Training episodes per object", "train_episodes_per_object")):
-        part = on_axis(table, axis).sort_values([column, "model", "goal"])
-        if part.empty:
-            continue
-        fixed = part.iloc[0]["train_episodes_per_object" if axis == "objects" else "objects"]
-        fixed_text = f"{fixed} episodes per object" if axis == "objects" else f"{fixed} objects"
-        view = pd.DataFrame({
-            title: part[column].tolist(), "Model": part["model"].tolist(), "Goal": part["goal"].tolist(),
-            "abs X": [corr(r, "x") for _, r in part.iterrows()], "abs Y": [corr(r, "y") for _, r in part.iterrows()],
-            "< 70 mm": [f"{r['successes']}/{r['trials']} [{100 * r['success_low']:.0f}%, {100 * r['success_high']:.0f}%]"
-                        for _, r in part.iterrows()],
-        })
-        for t in TIGHT_THRESHOLDS_MM:
-            view[f"< {t:g} mm"] = [f"{int(r[f'below_{t:g}_mm'])}/{r['trials']}" for _, r in part.iterrows()]
-        view["Error (mm, successes)"] = ["-" if pd.isna(r["error_mm_mean"]) else f"{r['error_mm_mean']:.2f} ± {r['error_mm_std']:.2f}"
-                                         for _, r in part.iterrows()]
-        view["Median error (mm)"] = [f"{r['error_mm_median']:.2f}" for _, r in part.iterrows()]
-        view["Trial objects"] = part["trial_objects"].tolist()
-        view["Epochs (updates)"] = [f"{r['epochs_trained']} ({r['updates']})" for _, r in part.iterrows()]
-        sections.append(f"### {title} (at {fixed_text})\n\n" + view.to_markdown(index=False))
-    note = ("\n\nabs X / abs Y: held-out |Pearson r| (Table I) over the model's own training objects [95% bootstrap CI "
-            "over episodes]; < 70 mm: positioning successes (Table II) [95% Wilson CI] with the goal latent of the trial's "
-            "own object (per_object) or one goal for every object (one_goal); error over the successes. Points with "
-            "more objects than trial objects run their trials on a fixed seeded sample. "
-            "Every model gets the same update budget (epochs = budget / updates per epoch, capped).\n")
-    return "\n\n".join(sections) + note
-
-
-def write_scaling(table: pd.DataFrame, out_dir: Path, sidecar: dict) -> dict[str, Path]:
-    """scaling.csv, .md, .png and the .json sidecar (written last: its presence means the rest is whole)."""
-    from cnvae_suite.bench.tables import write_table
-
-    return write_table(table, out_dir, "scaling", sidecar, markdown=scaling_markdown(table),
-                       plot=lambda path: scaling_plot(table, path), with_rows=True)
-
-
-def scaling_plot(table: pd.DataFrame, path: Path) -> Path:
-    """Two rows (object count, episodes per object) x three panels: min-axis |r| (one line per model),
-    success below 10 mm and median error (log), one line per model and goal protocol (dotted: one goal)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from cnvae_suite.io_utils import write_png_atomic
-
-    fig, axes = plt.subplots(2, 3, figsize=(13, 7), squeeze=False)
-    for row_axes, (axis, column, label) in zip(axes, (("objects", "objects", "training objects"),
-                                                     ("episodes", "train_episodes_per_object", "training episodes per object"))):
-        part = on_axis(table, axis)
-        for model, marker in zip(MODELS, ("o", "s")):
-            for goal, style in zip(GOALS, ("-", ":")):
-                own = part[(part["model"] == model) & (part["goal"] == goal)].sort_values(column)
-                if own.empty:
-                    continue
-                name = f"{model}, {goal}"
-                if goal == GOALS[0]:  # |r| belongs to the model, not the goal protocol
-                    row_axes[0].plot(own[column], own["min_abs_corr"], marker=marker, label=model)
-                rate = own["below_10_mm"] / own["trials"]
-                low_high = np.array([wilson_interval(int(s), int(n)) for s, n in zip(own["below_10_mm"], own["trials"])])
-                row_axes[1].errorbar(own[column], 100 * rate, yerr=100 * np.abs(low_high.T - rate.to_numpy()),
-                                     marker=marker, linestyle=style, capsize=3, label=f"{name} < 10 mm")
-                row_axes[2].plot(own[column], own["error_mm_median"], marker=marker, linestyle=style, label=name)
-        for ax, title in zip(row_axes, ("held-out min-axis |r| (Table I)", "positioned (%, < 10 mm with Wilson CI)",
-                                        "median final error (mm)")):
-            ax.set_xscale("log")
-            values = sorted(part[column].unique())
-            ax.set_xticks(values, [str(v) for v in values])
-            ax.minorticks_off()
-            ax.set_xlabel(label)
-            ax.set_title(title, fontsize=10)
-        row_axes[2].set_yscale("log")
-        row_axes[0].legend(fontsize=8)
-        row_axes[1].legend(fontsize=7)
-        row_axes[2].legend(fontsize=7)
-    fig.tight_layout()
-    write_png_atomic(fig, path, dpi=100)
-    return Path(path)
-
-
-def _sidecar(options: ScalingOptions, size: ScalingSize, profile, points, names, objects_file, data_path, checkpoints,
-             per_point_objects, timings, fresh: bool) -> dict:
-    from cnvae_suite.bench.provenance import run_metadata, wall_time_record
+def _sidecar(options: ScalingOptions, size: ScalingSize, patience: int, points: Sequence[Point], names: Sequence[str],
+             objects_file: tuple[str, ...], data_path: Path, checkpoints: dict, per_point_objects: dict, timings: dict,
+             fresh: bool) -> dict:
 
     return run_metadata(list(options.command), {
         "size": asdict(size),
         "seed": options.seed,
-        "profile": asdict(profile),
+        "early_stop_patience": patience,
         "points": [asdict(p) | {"key": p.key} for p in points],
         "objects": list(names),
         "procedural_objects_file": objects_file[0] if objects_file else None,
@@ -485,3 +327,16 @@ def _sidecar(options: ScalingOptions, size: ScalingSize, profile, points, names,
         "trial_objects": {p.key: objs for p, objs in per_point_objects.items()},
         **wall_time_record(timings, fresh),
     })
+
+
+def scaling_lines(table) -> list[str]:
+    """Per point: NVAE's and CNVAE's min-axis |r| and one-goal successes below 10 mm."""
+    lines = [f"{'Point (min-axis |r|; one goal < 10 mm)':<40} {'NVAE':>20} {'CNVAE':>20}"]
+    for point in dict.fromkeys(table["point"]):
+        cells = []
+        for model in MODELS:
+            row = table[(table["point"] == point) & (table["model"] == model) & (table["goal"] == "one_goal")].iloc[0]
+            cells.append(f"{row['min_abs_corr']:.3f}; {int(row['below_10_mm'])}/{int(row['trials'])}")
+        lines.append(f"{point:<40} {cells[0]:>20} {cells[1]:>20}")
+    return lines
+

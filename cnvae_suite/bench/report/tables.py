@@ -21,10 +21,10 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
-from cnvae_suite.bench import paper_numbers
-from cnvae_suite.bench.methods import registered_title
-from cnvae_suite.bench.provenance import utc_now
-from cnvae_suite.bench.stats import wilson_interval
+from cnvae_suite.bench.engine.methods import registered_title
+from cnvae_suite.bench.report import paper_numbers
+from cnvae_suite.bench.report.provenance import utc_now
+from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
 
@@ -36,7 +36,6 @@ SEED_SPREAD = "Success over seeds"
 SEED_ERROR = "Error over seeds (x10^-3 m)"
 # Tighter success thresholds beside the paper's 70 mm: the methods differ at 3-48 mm (docs/findings.md).
 TIGHT_THRESHOLDS_MM = (5.0, 10.0, 20.0)
-
 Rows = Iterable[Mapping[str, Any]]
 Cell = list[Mapping[str, Any]]
 
@@ -65,13 +64,13 @@ def positioning_table(
     for name in object_order:
         line = {"Object": _display(name, display_names)}
         for method in methods:
-            line[f"{titles[method]}: {SUCCESSES}"] = _count(cells[method, name])
+            line[f"{titles[method]}: {SUCCESSES}"] = count_cell(cells[method, name])
             line[f"{titles[method]}: {ERROR_MM}"] = _error_mm(cells[method, name])
         table.append(line)
     total = {"Object": "Total"}
     for method in methods:
         pooled = [row for name in object_order for row in cells[method, name]]
-        total[f"{titles[method]}: {SUCCESSES}"] = _count(pooled)
+        total[f"{titles[method]}: {SUCCESSES}"] = count_cell(pooled)
         total[f"{titles[method]}: {ERROR_MM}"] = _error_mm(pooled)
     table.append(total)
     groups = [[n] for n in object_order] + [list(object_order)]
@@ -125,7 +124,7 @@ def grasping_table(
         out = {"Object": label}
         for method in methods:
             group = [r for n in names for r in cells.get((method, n), [])]
-            out[f"{titles[method]}: {SUCCESSES}"] = _count(group, with_percent=total) if group else "-"
+            out[f"{titles[method]}: {SUCCESSES}"] = count_cell(group, with_percent=total) if group else "-"
         return out
 
     table = []
@@ -390,7 +389,8 @@ def _paper_grasping(label: str) -> dict[str, str]:
 # Cell formatting
 
 
-def _count(rows: Cell, with_percent: bool = False) -> str:
+def count_cell(rows: Cell, with_percent: bool = False) -> str:
+    """The cell's successes/n, with the percentage if asked."""
     successes, n = sum(bool(r["success"]) for r in rows), len(rows)
     return f"{successes}/{n} ({100 * successes / n:.1f}%)" if with_percent else f"{successes}/{n}"
 

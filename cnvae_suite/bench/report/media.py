@@ -6,7 +6,11 @@ from typing import Sequence
 
 import numpy as np
 
+from cnvae_suite.envs.factory import make_env
+from cnvae_suite.envs.pregrasp_positioning import camera_image, eye_in_hand_image
 from cnvae_suite.io_utils import atomic_path, write_png_atomic
+from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
+from cnvae_suite.world_model.checkpoint import load_world_model
 
 TILE_PX = 128
 
@@ -44,11 +48,6 @@ def trial_video(method: str, checkpoint: str | Path, object_name: str, path: str
                 seed: int = 0, objects_file: Sequence[str] = (), ycb_root: str | None = None, max_steps: int = 40) -> Path:
     """GIF of one positioning trial: camera view | reconstruction | top view, per control step."""
     from PIL import Image
-
-    from cnvae_suite.envs.factory import make_env
-    from cnvae_suite.envs.pregrasp_positioning import camera_image, eye_in_hand_image
-    from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
-    from cnvae_suite.world_model.checkpoint import load_world_model
 
     world_model = load_world_model(checkpoint)
     # The trial env, plus a bird's-eye camera for the third tile.

@@ -34,7 +34,8 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.io_utils import write_text_atomic
+from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
+from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.policies.auto_condition import (
     condition_scores,
     encoder_features,
@@ -56,7 +57,6 @@ RESULT_STEM = "auto_condition"
 @dataclass
 class Picks:
     """Per-frame picks (episodes, T) as indices into the model's object_names, with the walk's offsets."""
-
     episode_objects: list[str]  # (episodes,) the object each episode shows
     picks: dict[str, np.ndarray]  # scorer -> (episodes, T) int
     offsets_mm: np.ndarray  # (episodes, T) distance of the object from the target view, mm
@@ -146,8 +146,6 @@ def heldout_index(world_model: "WorldModel", dataset: "SequenceDataset") -> np.n
 
 def similar_to_of(names: list[str]) -> dict[str, str | None]:
     """Each unseen object's similar_to from the object catalog (None where the catalog lacks it)."""
-    from cnvae_suite.objects.specs import load_object_specs
-
     catalog = load_object_specs()
     return {name: (catalog[name].similar_to if name in catalog else None) for name in names}
 
@@ -244,8 +242,6 @@ def write_benchmark_auto_condition(world_model: "WorldModel", dataset: "Sequence
                                    out_dir: str | Path, sidecar: dict) -> list[Path]:
     """OUT/auto_condition.{csv,md,json} of a benchmark run: the held-out confusion matrices and the
     conditions picked in the run's `cnvae.auto` trials (known and unseen objects)."""
-    from cnvae_suite.io_utils import write_json_atomic
-
     report = auto_condition_report(world_model, dataset)
     trials = pd.DataFrame(trial_pick_rows(rows))
     out_dir = Path(out_dir)

@@ -29,6 +29,14 @@ from typing import Any, Callable, Protocol
 import numpy as np
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.policies.latent_p import (
+    CNVAEPolicy,
+    ControllerSettings,
+    LatentPController,
+    PaddedActionPolicy,
+    load_checked_world_model,
+)
+from cnvae_suite.policies.oracle import Oracle4DoFPolicy, OraclePolicy
 
 ENTRY_POINT_GROUP = "cnvae_suite.methods"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
@@ -36,7 +44,6 @@ _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
 
 class Policy(Protocol):
     """What a method's factory returns."""
-
     def reset(self) -> None: ...
 
     def __call__(self, obs: dict) -> np.ndarray: ...
@@ -47,7 +54,6 @@ class Policy(Protocol):
 @dataclass(frozen=True)
 class MethodContext:
     """What a method's factory gets for one trial."""
-
     object_name: str
     condition: str
     artifact: str | None  # checkpoint path (or any file the method needs); None if it needs none
@@ -58,7 +64,6 @@ class MethodContext:
 @dataclass(frozen=True)
 class Method:
     """A named policy factory and what it needs from the trial env."""
-
     name: str
     factory: Callable[[MethodContext], Policy]
     needs_artifact: bool = False  # a checkpoint must be given (--checkpoint)
@@ -149,14 +154,11 @@ def _as_method(thing: Any, ref: str, default_name: str) -> Method:
 # -- built-in methods -------------------------------------------------------------------------------
 def oracle_factory(context: MethodContext) -> Policy:
     """The scripted upper baseline: moves by the true object position (privileged)."""
-    from cnvae_suite.policies.oracle import OraclePolicy
-
     return OraclePolicy(context.max_step_m)
 
 
 @functools.lru_cache(maxsize=8)
 def _world_model(path: str):
-    from cnvae_suite.policies.latent_p import load_checked_world_model
 
     return load_checked_world_model(path)
 
@@ -168,8 +170,6 @@ def latent_p_factory(context: MethodContext, goal: str = "per_object", control: 
     or "one_goal" (one x_goal for every object); control: "ls_map" (u = Kp W dx) or "latent_units"
     (Eq. 6 with only a signed axis permutation); see policies/latent_p.py.
     """
-    from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
-
     if context.artifact is None:
         raise CnvaeError("a latent-space method needs a checkpoint; pass --checkpoint")
     world_model = _world_model(str(context.artifact))
@@ -186,8 +186,6 @@ def auto_condition_factory(context: MethodContext) -> Policy:
 
 def oracle_4dof_factory(context: MethodContext, axes: tuple[int, ...] = (0, 1, 2, 3)) -> Policy:
     """The scripted upper baseline of PreGrasp4DoF: moves by the true pose error (privileged) on `axes`."""
-    from cnvae_suite.policies.oracle import Oracle4DoFPolicy
-
     if context.action_scale is None or len(context.action_scale) != 4:
         raise CnvaeError("a 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
     return Oracle4DoFPolicy(context.action_scale, axes=axes)
@@ -195,8 +193,6 @@ def oracle_4dof_factory(context: MethodContext, axes: tuple[int, ...] = (0, 1, 2
 
 def latent_p_xy_only_factory(context: MethodContext) -> Policy:
     """A planar (2-D) checkpoint's latent P control in PreGrasp4DoF: xy only, height and yaw held."""
-    from cnvae_suite.policies.latent_p import PaddedActionPolicy
-
     if context.action_scale is None or len(context.action_scale) != 4:
         raise CnvaeError("an xy-only 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
     return PaddedActionPolicy(latent_p_factory(context), 4, axes=(0, 1))

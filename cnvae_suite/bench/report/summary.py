@@ -1,18 +1,20 @@
-"""The lines a benchmark run ends with: read in seconds, under 120 characters each.
+"""The lines every long command ends with: read in seconds, at most ~15, under 120 characters each.
 
-Per method: positioning successes under 70, 10 and 5 mm, the mean error over the successes
-(training seeds pooled) and grasps of known and unseen objects; Table I's |r| per model; the
-folder the full tables went to. The full tables stay in the files.
+`benchmark`: per method, positioning successes under 70, 10 and 5 mm, the mean error over the
+successes (training seeds pooled) and grasps of known and unseen objects; Table I's |r| per model.
+The other commands (fourdof, stress, scaling, ablation, evaluate trials) give their own few lines
+through :func:`command_summary`. Each ends with where the files went; the full tables stay in them.
 """
 from __future__ import annotations
 
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+import numpy as np
 import pandas as pd
 
-from cnvae_suite.bench.methods import registered_title
-from cnvae_suite.bench.tables import positioning_summary
+from cnvae_suite.bench.engine.methods import registered_title
+from cnvae_suite.bench.report.tables import positioning_summary
 
 WIDTH = 119  # no summary line is longer
 TITLE_WIDTH = 56  # the longest built-in title
@@ -75,3 +77,37 @@ def _table1_lines(table: pd.DataFrame) -> list[str]:
 
 def _clip(line: str) -> str:
     return line if len(line) <= WIDTH else line[: WIDTH - 3] + "..."
+
+
+def command_summary(header: str, lines: Iterable[str], paths: Iterable[str | Path]) -> str:
+    """``header``, the command's own `lines`, and one line naming the folders its files were written to."""
+    paths = [Path(p) for p in paths]
+    folders = sorted({f"{p.parent}/" for p in paths})
+    written = f"{len(paths)} files written to {', '.join(folders)}" if paths else "no files written"
+    return "\n".join(_clip(line) for line in [header, *lines, written])
+
+
+def positioning_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], label: str) -> list[str]:
+    """A header and one line per method with rows: positioning successes under 70, 10 and 5 mm, mean error."""
+    lines = [f"{label:<{TITLE_WIDTH}} {'< 70 mm':>10} {'< 10 mm':>10} {'< 5 mm':>10} {'error mm':>8}"]
+    lines += [_method_line(m, rows)[: TITLE_WIDTH + 42] for m in methods if any(r["method"] == m for r in rows)]
+    return lines
+
+
+def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any]) -> list[str]:
+    """The 4-D latent's held-out |r|, then per method: pose successes, mean position and yaw errors, grasps."""
+    abs_r = ", ".join(f"{axis} {value:.3f}" for axis, value in latent["abs_r"].items())
+    lines = [f"4-D latent, held-out |r|: {abs_r}",
+             f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'pos. mm':>8} "
+             f"{'yaw deg':>8} {'grasps':>8}"]
+    for method in methods:
+        mine = [r for r in rows if r["method"] == method]
+        positioning = [r for r in mine if r["task"] == "positioning"]
+        if not positioning:
+            continue
+        error_mm = np.mean([1000.0 * r["final_error_m"] for r in positioning])
+        yaw_deg = np.mean([abs(r["yaw_error_deg"]) for r in positioning])
+        title = (registered_title(method) or method)[:TITLE_WIDTH]
+        lines.append(f"{title:<{TITLE_WIDTH}} {_grasp_count(positioning):>9} {error_mm:>8.1f} {yaw_deg:>8.1f} "
+                     f"{_grasp_count([r for r in mine if r['task'] == 'grasping']):>8}")
+    return lines

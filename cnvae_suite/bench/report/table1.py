@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pandas as pd
 
-from cnvae_suite.bench import paper_numbers
+from cnvae_suite.bench.report import paper_numbers
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_text_atomic
 from cnvae_suite.world_model.metrics import bootstrap_correlation, matched_correlation

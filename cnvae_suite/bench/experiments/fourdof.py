@@ -1,0 +1,178 @@
+"""The 4-DoF benchmark: pre-grasp in x, y, z and yaw (PreGrasp4DoF), collect -> train -> trials -> tables.
+
+Beyond the paper (issue 11, part 2): the object stands at a random yaw, the gripper starts at a
+random height, and a policy must reach the pre-grasp pose in x, y, z and yaw (mod 180 degrees).
+Four methods run the same frozen trials:
+
+- ``cnvae.4dof``: a CNVAE with a 4-D latent trained on 4-D random walks (POSE_4DOF actions), with
+  latent P control u = Kp W (x_goal - x) on all four axes (W fitted on the achieved 4-D move);
+- ``cnvae.xy_only``: the paper's CNVAE (2-D latent, trained on planar walks), positioning in xy
+  while height and yaw stay where they started;
+- ``oracle.4dof`` and ``oracle.xy_only``: the true pose error on four or two axes.
+
+Everything but the sizes, the 4-D latent's correlation and the tables is the common engine: the
+stages (collect, train, frozen manifest, trials) and one trial function whose PreGrasp4DoF hooks
+(engine/trial.py) draw the start yaw and height from the spec's seed and add the pose errors.
+Outputs: ``table2_4dof`` and ``table3_4dof`` (report/fourdof_tables.py), each as .csv, .md and a
+.json sidecar with the command, seed and commit. Every stage resumes.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
+from cnvae_suite.bench.experiments import stages
+from cnvae_suite.bench.report.fourdof_tables import (
+    ELONGATED,
+    display_names,
+    footprints_mm,
+    grasping_table_4dof,
+    positioning_table_4dof,
+)
+from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
+from cnvae_suite.bench.report.summary import command_summary, fourdof_lines
+from cnvae_suite.bench.report.tables import write_table
+from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import guard_results
+from cnvae_suite.world_model.checkpoint import load_world_model
+from cnvae_suite.world_model.metrics import matched_correlation
+
+METHODS = ("cnvae.4dof", "cnvae.xy_only", "oracle.4dof", "oracle.xy_only")  # run and tabled in this order
+RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof") for ext in ("csv", "md", "json"))
+MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", 4), "cnvae_xy": ("data_xy.hdf5", 2)}  # model -> (data set, dof)
+METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.xy_only": "cnvae_xy"}
+AXES = ("x", "y", "z", "yaw")
+PUBLISHED_PROFILE = "small"  # its tables go to results/
+
+
+@dataclass(frozen=True)
+class FourDoFProfile:
+    """Sizes of one 4-DoF run."""
+
+    name: str
+    objects: tuple[str, ...]
+    episodes_per_object: int
+    steps_per_episode: int
+    epochs: int
+    positioning_trials: int  # per object (Table II 4-DoF)
+    grasping_trials: int  # per object (Table III 4-DoF)
+    max_steps: int = 40
+    early_stop_patience: int = 0
+    eval_every: int = 1  # held-out |r| every epoch
+
+
+PROFILES = {
+    # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
+    "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
+                            30, 15, 20, 10, 10),
+    # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
+    "smoke": FourDoFProfile("smoke", ("cracker_box", "tomato_soup_can"), 3, 5, 1, 1, 1, max_steps=4),
+}
+
+
+@dataclass(frozen=True, kw_only=True)
+class FourDoFOptions(RunOptions):
+    """One `cnvae-suite fourdof` run: the shared options plus the profile."""
+
+    profile: str = "small"
+    epochs: int | None = None
+
+
+def get_profile(name: str, epochs: int | None = None) -> FourDoFProfile:
+    """The profile `name`, with `epochs` replaced when given."""
+    return choose_profile(PROFILES, name, "4-DoF profile", epochs)
+
+
+def run_fourdof(options: FourDoFOptions) -> dict:
+    """Every stage of the 4-DoF benchmark; returns the sidecar metadata (also written beside each table)."""
+    profile = get_profile(options.profile, options.epochs)
+    run_dir = Path(options.runs_dir) / f"fourdof_{profile.name}"
+    results_dir = results_folder(options, run_dir, profile.name == PUBLISHED_PROFILE)
+    guard_results(results_dir, RESULT_FILES, options.overwrite)
+    fresh = fresh_run(run_dir)
+    timings: dict[str, float] = {}
+    started = time.perf_counter()
+    for model, (data_name, dof) in MODEL_DATA.items():
+        t0 = time.perf_counter()
+        stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
+                        options, dof=dof)
+        timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, "cnvae", options.seed, profile.epochs,
+                             early_stop_patience=profile.early_stop_patience, eval_every=profile.eval_every,
+                             fields={"latent_size": dof})
+            for model, (data_name, dof) in MODEL_DATA.items()}
+    checkpoints = stages.train_models(jobs, options)
+    timings["train_s"] = time.perf_counter() - t0
+    latent = latent_correlation(checkpoints["cnvae_4dof"], run_dir / MODEL_DATA["cnvae_4dof"][0])
+    print("[4dof] held-out |r| of the 4-D latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
+          + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}")
+    t0 = time.perf_counter()
+    env_meta = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0]).env_meta
+    kwargs = env_meta["env_kwargs"]
+    manifest = trial_manifest(run_dir, profile, options, env_meta)
+    rows = []
+    with stages.trial_pool(options) as pool:  # one set of workers (and envs) for every method
+        for method in METHODS:
+            model = METHOD_MODEL.get(method)
+            rows += stages.run_method_trials(method, None if model is None else checkpoints[model], manifest,
+                                      run_dir / "trials.jsonl", options, env_meta, profile.max_steps, pool=pool)
+    timings["trials_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - started
+    sidecar = run_metadata(list(options.command), {
+        "profile": asdict(profile),
+        "seed": options.seed,
+        "workers": options.workers,
+        "checkpoints": {k: str(v) for k, v in checkpoints.items()},
+        "manifest": str(run_dir / "manifest.json"),
+        **wall_time_record(timings, fresh),
+        "objects": list(profile.objects),
+        "elongated": [n for n in profile.objects if n in ELONGATED],
+        "latent_4dof": latent,
+        "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
+                f"[-{kwargs['yaw_range_deg']:g}, {kwargs['yaw_range_deg']:g}) degrees; the CNVAE latent is "
+                "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees"),
+        "success": {"position_m": kwargs["success_threshold_m"], "yaw_deg": kwargs["success_yaw_deg"],
+                    "height_m": kwargs["success_height_m"]},
+    })
+    display = display_names(options.objects_file, profile.objects)
+    table2 = positioning_table_4dof(rows, METHODS, display, profile.objects)
+    table3 = grasping_table_4dof(rows, METHODS, display, profile.objects,
+                                 footprints_mm(options.objects_file, options.ycb_root, profile.objects))
+    paths = [*write_table(table2, results_dir, "table2_4dof", sidecar).values(),
+             *write_table(table3, results_dir, "table3_4dof", sidecar).values()]
+    print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}, "
+                          f"{timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})",
+                          fourdof_lines(rows, METHODS, latent), paths))
+    return sidecar
+
+
+def latent_correlation(checkpoint: Path, data_path: Path) -> dict[str, Any]:
+    """Held-out |Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2."""
+    world_model, dataset = load_world_model(checkpoint), load_dataset(data_path)
+    if dataset.object_rel_pose is None:
+        raise CnvaeError(f"data set {data_path} has no object_rel_pose: not a 4-DoF collection")
+    index = dataset.episode_indices(world_model.heldout_keys or world_model.train_keys)
+    names = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
+    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names)
+    axes, r = matched_correlation(latents.astype(np.float64), dataset.object_rel_pose[index].reshape(-1, 4).astype(np.float64))
+    return {"abs_r": {a: round(float(abs(v)), 4) for a, v in zip(AXES, r)}, "latent_axis": dict(zip(AXES, map(int, axes))),
+            "frames": int(len(latents)), "latent_to_action_r2": round(float(world_model.fit_stats.get("latent_to_action_r2", float("nan"))), 4)}
+
+
+def trial_manifest(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict) -> list:
+    """The run's frozen 4-DoF manifest (stages.frozen_manifest): each object's positioning and grasping trials."""
+    groups = [(task, "known", name, name, count) for name in profile.objects
+              for task, count in (("positioning", profile.positioning_trials), ("grasping", profile.grasping_trials))]
+    kwargs = env_meta["env_kwargs"]
+    meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps,
+            "objects": list(profile.objects), "yaw_range_deg": kwargs["yaw_range_deg"],
+            "start_height_range_m": kwargs["start_height_range_m"]}
+    return stages.frozen_manifest(run_dir / "manifest.json", groups, env_meta, options, meta,
+                           checked=("seed", "max_steps", "env_meta", "objects"))

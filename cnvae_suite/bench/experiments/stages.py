@@ -1,0 +1,160 @@
+"""The stages every experiment calls: collect a data set, train models, freeze a manifest, run a method's trials.
+
+Each stage skips what is done already (the data set, finished checkpoints, stored trial rows), so a
+killed experiment resumes by rerunning its command. Every stage reads its workers, executor, object
+files and progress from the experiment's :class:`RunOptions`.
+"""
+from __future__ import annotations
+
+import contextlib
+from pathlib import Path
+from typing import Any, Callable, ContextManager, Mapping, Sequence
+
+from cnvae_suite.bench.engine.manifest import (
+    TrialGroup,
+    TrialSpec,
+    check_manifest_meta,
+    load_manifest,
+    load_manifest_meta,
+    make_manifest,
+    manifest_groups,
+    save_manifest,
+)
+from cnvae_suite.bench.engine.runner import TrialPool, default_workers, run_trials
+from cnvae_suite.bench.engine.store import TrialStore
+from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, manifest_sampler, run_trial, settings_dict
+from cnvae_suite.bench.experiments.options import RunOptions
+from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
+from cnvae_suite.envs.factory import make_env
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
+from cnvae_suite.world_model.config import TrainConfig
+from cnvae_suite.world_model.train_many import TrainJob, train_many
+
+
+def workers_of(options: RunOptions) -> int:
+    """The options' worker count, or the usable cores."""
+    return options.workers or default_workers()
+
+
+# ---- collect ---------------------------------------------------------------------------------------------
+def collect_dataset(path: Path, objects: Sequence[str], episodes_per_object: int, steps_per_episode: int,
+                    options: RunOptions, dof: int = 2) -> None:
+    """Collect the random walks of `objects` into `path` with the options' seed, unless it holds them already."""
+    config = CollectionConfig(objects=tuple(objects), episodes_per_object=episodes_per_object,
+                              steps_per_episode=steps_per_episode, seed=options.seed, dof=dof,
+                              objects_file=tuple(options.objects_file), ycb_root=options.ycb_root)
+    if existing_collection(path, config):
+        print(f"[collect] {path} exists: skipped")
+        return
+    what = "" if dof == 2 else f"{dof}-DoF: "
+    print(f"[collect] {what}{len(objects)} objects x {episodes_per_object} episodes -> {path}")
+    collect(path, config, progress=options.progress, workers=workers_of(options), executor=options.executor,
+            ray_address=options.ray_address)
+
+
+# ---- train -----------------------------------------------------------------------------------------------
+def train_job(out_dir: Path, data_path: Path, model: str, seed: int, epochs: int, objects: Sequence[str] = (),
+              early_stop_patience: int = 0, eval_every: int = 1, variant: str = "default",
+              fields: Mapping[str, Any] | None = None) -> TrainJob:
+    """One model to train: `model` ("nvae" or "cnvae") on `objects` of the data set (empty: all of them).
+
+    A plateau rule (`early_stop_patience` > 0) reads held-out |r| every epoch; otherwise it is logged
+    every `eval_every` epochs. `variant` and `fields` set the rest of its TrainConfig.
+    """
+    config = TrainConfig.for_variant(variant, model=model, seed=seed, epochs=epochs, objects=list(objects),
+                                     early_stop_patience=early_stop_patience,
+                                     eval_every=1 if early_stop_patience else eval_every, **dict(fields or {}))
+    return TrainJob(config, str(data_path), str(out_dir))
+
+
+def train_models(jobs: Mapping[Any, TrainJob], options: RunOptions) -> dict[Any, Path]:
+    """Train every job not finished yet, `options.workers` at a time; {key: checkpoint path}.
+
+    Each model trains on one torch thread however many run at once, so the checkpoints do not
+    depend on the worker count (world_model/train_many.py).
+    """
+    paths, pending = {}, {}
+    for key, job in jobs.items():
+        checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
+        try:
+            if checkpoint.exists() and load_world_model(checkpoint).finished:
+                print(f"[train] {checkpoint} is finished: skipped")
+                paths[key] = checkpoint
+                continue
+        except CnvaeError:
+            pass  # unfinished: resumed below
+        pending[key] = job
+    trained = train_many(list(pending.values()), workers=workers_of(options), executor=options.executor,
+                         ray_address=options.ray_address, progress=options.progress)
+    paths.update({key: trained[job.out_dir] for key, job in pending.items()})
+    return {key: paths[key] for key in jobs}
+
+
+# ---- freeze the trial manifest ---------------------------------------------------------------------------
+def frozen_manifest(path: Path, groups: Sequence[TrialGroup], env_meta: dict, options: RunOptions,
+                    meta: Mapping[str, Any], checked: Sequence[str] = ("seed", "max_steps", "env_meta")) -> list[TrialSpec]:
+    """The run's frozen manifest: made once from the options' seed, then read back.
+
+    A saved manifest whose `checked` meta differ is refused: the trials already run would not be
+    this run's. One with other trial counts is remade from the seed: trial i of a group is the same
+    trial whatever the count (engine.manifest.make_manifest), so the rows already run stay valid.
+    Start offsets are drawn per object, by the task's own rule (engine.trial.manifest_sampler).
+    """
+    groups = [tuple(group) for group in groups if group[4] > 0]
+    if path.exists():
+        saved = load_manifest(path)
+        check_manifest_meta(path, load_manifest_meta(path), {key: meta[key] for key in checked})
+        if manifest_groups(saved) == groups:
+            return saved
+        print(f"[trials] {path} holds other trial counts: remade from seed {options.seed}; the trials both share keep their rows")
+    manifest: list[TrialSpec] = []
+    envs: dict[str, Any] = {}
+    for group in groups:
+        name = group[2]
+        if name not in envs:
+            envs[name] = make_env(env_meta, object=name, objects_file=list(options.objects_file) or None,
+                                  ycb_root=options.ycb_root, use_camera_obs=False, has_offscreen_renderer=False,
+                                  ignore_done=True)
+        manifest += make_manifest([group], options.seed, manifest_sampler(envs[name]))
+    for env in envs.values():
+        env.close()
+    save_manifest(path, manifest, dict(meta))
+    return manifest
+
+
+# ---- run a method's trials -------------------------------------------------------------------------------
+def trial_pool(options: RunOptions) -> ContextManager[TrialPool | None]:
+    """A TrialPool for the options' executor and workers, or a null context where trials run in this process."""
+    workers = workers_of(options)
+    if workers == 1 and options.executor == "process":
+        return contextlib.nullcontext(None)
+    return TrialPool(options.executor, workers, options.ray_address)
+
+
+def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequence[TrialSpec], store_path: Path,
+                      options: RunOptions, env_meta: dict, max_steps: int, label: str = "", pool: TrialPool | None = None,
+                      reuse_results: dict | None = None, method_ref: str | None = None,
+                      trial_fn: Callable[[TrialSpec], dict] = run_trial, worker_init: Callable[..., None] = init_worker,
+                      init_extra: tuple = ()) -> list[dict]:
+    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order.
+
+    `method_ref` finds the method (default: `method`, a registered name); `reuse_results`: trial_id ->
+    result of the method's same_rollout_as on `checkpoint` (TrialSettings). `trial_fn`, `worker_init`
+    and `init_extra` replace the engine's trial function for experiments that wrap it (the stress cells).
+    """
+    settings = TrialSettings(method=method, method_ref=method_ref or method, env_meta=env_meta,
+                             checkpoint=None if checkpoint is None else str(checkpoint), max_steps=max_steps,
+                             objects_file=tuple(options.objects_file), ycb_root=options.ycb_root,
+                             reuse_results=reuse_results)
+    reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
+    print(f"[trials] {method}{label}: {len(manifest)} trials{reused}")
+    return run_trials(method, manifest, trial_fn, TrialStore(store_path), workers=options.workers,
+                      executor=options.executor, ray_address=options.ray_address, worker_init=worker_init,
+                      init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool)
+
+
+def first_seed_rows(rows: Sequence[dict], first_seed: int) -> list[dict]:
+    """The rows of the first training seed and of the methods that learn nothing (no train_seed)."""
+    return [row for row in rows if row.get("train_seed") in (None, first_seed)]
+

@@ -1,0 +1,1 @@
+"""Reporting: tables, figures, statistics, provenance, the paper's numbers, console summaries, docs/results.md."""

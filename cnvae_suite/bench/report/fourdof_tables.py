@@ -1,0 +1,109 @@
+"""The 4-DoF Tables II and III: pose success with position, yaw and height errors; grasps at random yaw.
+
+Per object and in total, per method; the elongated objects (where an xy-only gripper may close
+along the long side) are flagged and pooled. Success rates carry their Wilson 95% CI.
+"""
+from __future__ import annotations
+
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+
+from cnvae_suite.bench.engine.methods import registered_title
+from cnvae_suite.bench.report.stats import wilson_interval
+from cnvae_suite.bench.report.tables import count_cell
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.objects.assets import resolve_ycb_root
+from cnvae_suite.objects.mjcf import build_object_model
+from cnvae_suite.objects.specs import load_object_specs
+
+# The issue's elongated objects: at a random yaw an xy-only gripper may close along their long side.
+ELONGATED = ("power_drill", "cracker_box", "mustard_bottle")
+
+
+def display_names(objects_file: Sequence[str], objects: Sequence[str]) -> dict[str, str]:
+    """Each object's display name in the tables."""
+    catalog = load_object_specs(objects_file)
+    return {name: catalog[name].display_name for name in objects}
+
+
+def footprints_mm(objects_file: Sequence[str], ycb_root: str | None, objects: Sequence[str]) -> dict[str, list[int]]:
+    """Each object's collision footprint (x across the fingers when aligned, y along them), mm."""
+    catalog, out = load_object_specs(objects_file), {}
+    for name in objects:
+        spec = catalog[name]
+        needs_ycb = any(str(getattr(spec, f) or "").startswith("ycb:") for f in ("mesh", "texture"))
+        geometry = build_object_model(spec, resolve_ycb_root(ycb_root) if needs_ycb else None, name="object").geometry
+        out[name] = [round(1000 * (high - low)) for low, high in zip(geometry.bounds_min_m[:2], geometry.bounds_max_m[:2])]
+    return out
+
+
+def _titles(methods: Sequence[str]) -> dict[str, str]:
+    return {m: registered_title(m) or m for m in methods}
+
+
+def _cells(rows: Sequence[dict], task: str, methods: Sequence[str], objects: Sequence[str]) -> dict[tuple[str, str], list]:
+    cells: dict[tuple[str, str], list] = {(m, n): [] for m in methods for n in objects}
+    for row in rows:
+        if row["task"] == task and (row["method"], row["object_name"]) in cells:
+            cells[row["method"], row["object_name"]].append(row)
+    missing = [f"{m}/{n}" for (m, n), cell in cells.items() if not cell]
+    if missing:
+        raise CnvaeError(f"no 4-DoF {task} rows for {', '.join(missing[:4])}; run those trials first")
+    return cells
+
+
+def _ci(cell: list) -> str:
+    low, high = wilson_interval(sum(bool(r["success"]) for r in cell), len(cell))
+    return f"{100 * low:.0f}-{100 * high:.0f} %"
+
+
+def _mean_std(values: Sequence[float], digits: int = 1) -> str:
+    values = np.abs(np.asarray(values, dtype=float))
+    return f"{values.mean():.{digits}f} ± {values.std():.{digits}f}"
+
+
+def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str]) -> pd.DataFrame:
+    """Table II (4-DoF): per object and in total, per method: pose successes, and the mean ± std over
+    every trial (successful or not) of the planar position error (mm), |yaw error| (degrees, mod 180)
+    and |height error| (mm) where the policy stopped; then the Wilson 95% CI of the success rate."""
+    titles, cells = _titles(methods), _cells(rows, "positioning", methods, objects)
+    table = []
+    for label, names in [*((display.get(n, n), [n]) for n in objects), ("Total", list(objects))]:
+        line = {"Object": label}
+        for m in methods:
+            cell = [r for n in names for r in cells[m, n]]
+            line[f"{titles[m]}: Successes"] = count_cell(cell)
+            line[f"{titles[m]}: Position error (mm)"] = _mean_std([1000 * r["final_error_m"] for r in cell])
+            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std([r["yaw_error_deg"] for r in cell])
+            line[f"{titles[m]}: Height error (mm)"] = _mean_std([1000 * r["height_error_m"] for r in cell])
+        for m in methods:
+            line[f"{titles[m]}: Success 95% CI"] = _ci([r for n in names for r in cells[m, n]])
+        table.append(line)
+    return pd.DataFrame(table)
+
+
+def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str],
+                        footprint_mm: dict[str, Sequence[int]]) -> pd.DataFrame:
+    """Table III (4-DoF): grasp successes at random yaw per object, the elongated ones flagged, then
+    the elongated objects pooled and every object pooled; per method the count and its Wilson 95% CI,
+    and the mean |yaw error| at the grasp."""
+    titles, cells = _titles(methods), _cells(rows, "grasping", methods, objects)
+    elongated = [n for n in objects if n in ELONGATED]
+    groups = [(display.get(n, n), [n], n) for n in objects]
+    groups += [("Elongated objects", elongated, None)] if elongated else []
+    groups += [("Total", list(objects), None)]
+    table = []
+    for label, names, single in groups:
+        line = {"Object": label,
+                "Elongated": ("yes" if single in ELONGATED else "no") if single else "",
+                "Footprint (mm)": " x ".join(map(str, footprint_mm.get(single, []))) if single else ""}
+        for m in methods:
+            cell = [r for n in names for r in cells[m, n]]
+            line[f"{titles[m]}: Successes"] = count_cell(cell)
+            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std([r["yaw_error_deg"] for r in cell])
+        for m in methods:
+            line[f"{titles[m]}: Success 95% CI"] = _ci([r for n in names for r in cells[m, n]])
+        table.append(line)
+    return pd.DataFrame(table)
