@@ -111,6 +111,9 @@ def test_the_run_ends_with_a_summary_a_person_reads_in_seconds(smoke_run):
     oracle = next(line for line in summary if line.startswith("Oracle (true state)"))
     assert oracle.split()[3:6] == ["2/2", "2/2", "2/2"], oracle  # < 70, < 10 and < 5 mm
     assert any(line.startswith("Conditional NewtonianVAE (Proposed), automatic condition") for line in summary)
+    # the classical baseline, fitted on the smoke data set and learning nothing, positions within 10 mm
+    blob = next(line for line in summary if line.startswith("Blob servoing (no learning)  "))
+    assert blob.split()[4:6] == ["2/2", "2/2"], blob
     assert summary[-1].endswith(f"{tmp / 'results'}/")
 
 

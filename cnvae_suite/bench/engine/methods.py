@@ -36,6 +36,7 @@ from cnvae_suite.policies.latent_p import (
     PaddedActionPolicy,
     load_checked_world_model,
 )
+from cnvae_suite.policies.blob import BlobModel, BlobPolicy
 from cnvae_suite.policies.oracle import Oracle4DoFPolicy, OraclePolicy
 
 ENTRY_POINT_GROUP = "cnvae_suite.methods"
@@ -54,6 +55,7 @@ class Policy(Protocol):
 @dataclass(frozen=True)
 class MethodContext:
     """What a method's factory gets for one trial."""
+
     object_name: str
     condition: str
     artifact: str | None  # checkpoint path (or any file the method needs); None if it needs none
@@ -64,6 +66,7 @@ class MethodContext:
 @dataclass(frozen=True)
 class Method:
     """A named policy factory and what it needs from the trial env."""
+
     name: str
     factory: Callable[[MethodContext], Policy]
     needs_artifact: bool = False  # a checkpoint must be given (--checkpoint)
@@ -178,6 +181,20 @@ def latent_p_factory(context: MethodContext, goal: str = "per_object", control: 
     return CNVAEPolicy(core)
 
 
+@functools.lru_cache(maxsize=8)
+def _blob_model(path: str) -> BlobModel:
+    return BlobModel.load(path)
+
+
+def blob_factory(context: MethodContext, goal: str = "per_object") -> Policy:
+    """Classical visual servoing of the object's colour blob (policies/blob.py), fitted on the data set;
+    goal as for the latent methods: the condition's own goal pixel or one goal for every object."""
+    if context.artifact is None:
+        raise CnvaeError("blob needs its fitted model (blob.json, built by the benchmark); pass --checkpoint")
+    model = _blob_model(str(context.artifact))
+    return BlobPolicy(model, model.goal_of(context.condition, goal), context.max_step_m)
+
+
 def auto_condition_factory(context: MethodContext) -> Policy:
     """CNVAE latent P control with the condition inferred from each trial's first image, ignoring
     the trial's hand-picked condition (policies/auto_condition.py)."""
@@ -207,6 +224,7 @@ FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] 
 }
 
 
+BLOB_METHODS = {"blob": "per_object", "blob.one_goal": "one_goal"}  # name -> goal protocol
 MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)"}
 # Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
 # The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
@@ -240,5 +258,8 @@ def _register_builtins() -> None:
                         title=latent_method_title(name))
     register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
                     title=f"{MODEL_TITLES['cnvae']}, automatic condition", same_rollout_as="cnvae")
+    for name, goal in BLOB_METHODS.items():
+        register_method(name, functools.partial(blob_factory, goal=goal), needs_artifact=True,
+                        title="Blob servoing (no learning)" + (", one goal" if goal == "one_goal" else ""))
     for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
         register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)

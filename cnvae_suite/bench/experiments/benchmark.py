@@ -22,12 +22,13 @@ from pathlib import Path
 import pandas as pd
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
-from cnvae_suite.bench.engine.methods import method_model, resolve_method
+from cnvae_suite.bench.engine.methods import BLOB_METHODS, method_model, resolve_method
 from cnvae_suite.bench.engine.store import row_result
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import (
     collect_dataset,
     first_seed_rows,
+    fit_blob_model,
     frozen_manifest,
     run_method_trials,
     train_job,
@@ -52,6 +53,7 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.objects.specs import ObjectCatalog, load_object_specs, object_set_file
+from cnvae_suite.policies.blob import BLOB_FILE
 from cnvae_suite.world_model.checkpoint import load_world_model
 from cnvae_suite.world_model.train_many import TrainJob
 
@@ -77,7 +79,8 @@ class Profile:
 
 # Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
 # cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
-BUILTIN_METHODS = ("oracle", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto")  # run in this order
+BUILTIN_METHODS = ("oracle", "blob", "blob.one_goal", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal",
+                   "cnvae.auto")  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
     "auto_condition.csv", "auto_condition.md", "auto_condition.json",
@@ -92,7 +95,8 @@ RESULT_FILES = (
 # models 900/900 (c76ff19). NVAE's and CNVAE's grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
 FIRST_SEED_ONLY_TASKS = ("grasping",)
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
-TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "oracle")  # the paper's columns first
+TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "blob", "blob.one_goal",
+                 "oracle")  # the paper's columns first
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
@@ -148,6 +152,8 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     guard_results(results_dir, RESULT_FILES, options.overwrite)
     timings["collect_s"] = _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
                                                           profile.steps_per_episode, options))
+    blob_path = fit_blob_model(data_path, run_dir / "models" / BLOB_FILE)
+    fixed = {method: blob_path for method in BLOB_METHODS}  # the artifacts of the methods that train no model
     seeds = training_seeds(options)
     t0 = time.perf_counter()
     jobs = {}
@@ -169,7 +175,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     timings["table1_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     env_meta = load_dataset(data_path).env_meta
-    rows = _trials(run_dir, models_by_seed, known, unseen, catalog, profile, options, env_meta)
+    rows = _trials(run_dir, models_by_seed, fixed, known, unseen, catalog, profile, options, env_meta)
     timings["trials_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     _media(first_seed_rows(rows, seeds[0]), models, results_dir, known, options, env_meta)
@@ -177,10 +183,10 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     tables = _build_tables(rows, catalog, known, unseen)  # before any table file is replaced
     t0 = time.perf_counter()
     _auto_condition(models["cnvae"], data_path, first_seed_rows(rows, seeds[0]), results_dir,
-                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen))
+                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, blob_path))
     timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen)
+    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, blob_path)
     _write_tables(tables, rows, results_dir, sidecar, table1_df)
     seeds_shown = ",".join(map(str, seeds))
     print(benchmark_summary(rows, TABLE_METHODS, table1_df, results_dir,
@@ -253,11 +259,12 @@ def trial_manifest(run_dir: Path, known: tuple[str, ...], unseen: tuple[str, ...
     return frozen_manifest(run_dir / "manifest.json", groups, env_meta, options, meta)
 
 
-def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], known: tuple[str, ...], unseen: tuple[str, ...],
-            catalog: ObjectCatalog, profile: Profile, options: BenchmarkOptions, env_meta: dict) -> list[dict]:
-    """Every built-in method on the frozen manifest, once per training seed (the oracle once; the
-    grasps and the automatic condition for the first seed only); rows of the learned methods carry
-    their `train_seed`."""
+def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: dict[str, Path], known: tuple[str, ...],
+            unseen: tuple[str, ...], catalog: ObjectCatalog, profile: Profile, options: BenchmarkOptions,
+            env_meta: dict) -> list[dict]:
+    """Every built-in method on the frozen manifest, once per training seed (the oracle and blob once,
+    blob with its `fixed` artifact; the grasps and the automatic condition for the first seed only);
+    rows of the learned methods carry their `train_seed`."""
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
     stored: dict[tuple[str, int | None], list[dict]] = {}  # (method, seed) -> its rows as stored
@@ -270,7 +277,7 @@ def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], known: tu
                 specs = [] if method in FIRST_SEED_ONLY_METHODS else [s for s in manifest if s.task not in FIRST_SEED_ONLY_TASKS]
             if not specs:
                 continue
-            checkpoint = None if seed is None else models_by_seed[seed][method_model(method)]
+            checkpoint = fixed.get(method) if seed is None else models_by_seed[seed][method_model(method)]
             label = "" if seed is None else f" (training seed {seed})"
             # cnvae.auto takes cnvae's row (same checkpoint) wherever it picks the hand-picked condition
             same_as = resolve_method(method).same_rollout_as
@@ -282,16 +289,14 @@ def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], known: tu
 
 
 def _sidecar(options: BenchmarkOptions, profile: Profile, models_by_seed: dict[int, dict[str, Path]], timings: dict,
-             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...]) -> dict:
-
-
+             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...], blob_path: Path) -> dict:
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
         "seed": options.seed,
         "train_seeds": list(models_by_seed),
         "workers": options.workers,
-        "checkpoints": {(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
-                        for seed, models in models_by_seed.items() for k, v in models.items()},
+        "checkpoints": {**{(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
+                           for seed, models in models_by_seed.items() for k, v in models.items()}, "blob": str(blob_path)},
         **wall_time_record(timings, fresh),
         "objects_known": list(known),
         "objects_unseen": list(unseen),

@@ -25,8 +25,10 @@ from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, manifest_sampler, run_trial, settings_dict
 from cnvae_suite.bench.experiments.options import RunOptions
 from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
+from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.envs.factory import make_env
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.policies.blob import BlobModel, fit_blob, save_blob
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
 from cnvae_suite.world_model.config import TrainConfig
 from cnvae_suite.world_model.train_many import TrainJob, train_many
@@ -89,6 +91,22 @@ def train_models(jobs: Mapping[Any, TrainJob], options: RunOptions) -> dict[Any,
                          ray_address=options.ray_address, progress=options.progress)
     paths.update({key: trained[job.out_dir] for key, job in pending.items()})
     return {key: paths[key] for key in jobs}
+
+
+def fit_blob_model(data_path: Path, out_path: Path) -> Path:
+    """The `blob` baseline's model (policies/blob.py), fitted on the data set unless `out_path` holds
+    the fit of this very data set; returns its path."""
+    dataset = load_dataset(data_path)
+    if out_path.exists():
+        try:
+            if BlobModel.load(out_path).fit.get("data_fingerprint") == dataset.fingerprint:
+                print(f"[blob] {out_path} is fitted on this data set: skipped")
+                return out_path
+        except CnvaeError:
+            pass  # not a blob model of ours: refit below (the ledger guards foreign files in results/, not runs/)
+    model = fit_blob(dataset)
+    print(f"[blob] fitted on {data_path}: motion R^2 {model.fit['motion_r2']:.3f} -> {out_path}")
+    return save_blob(model, out_path)
 
 
 # ---- freeze the trial manifest ---------------------------------------------------------------------------

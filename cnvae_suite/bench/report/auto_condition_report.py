@@ -57,6 +57,7 @@ RESULT_STEM = "auto_condition"
 @dataclass
 class Picks:
     """Per-frame picks (episodes, T) as indices into the model's object_names, with the walk's offsets."""
+
     episode_objects: list[str]  # (episodes,) the object each episode shows
     picks: dict[str, np.ndarray]  # scorer -> (episodes, T) int
     offsets_mm: np.ndarray  # (episodes, T) distance of the object from the target view, mm
