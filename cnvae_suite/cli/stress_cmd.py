@@ -14,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "stress", run)
     parser.add_argument("--run", default=None, help="benchmark run folder, e.g. runs/paper (its manifest.json and models/)")
     parser.add_argument("--methods", type=names_list, default=None, metavar="M,M,...",
-                        help="method references (default oracle,blob,nvae,cnvae)")
+                        help="method references (default oracle,blob,regressor,regressor.aug,nvae,cnvae)")
     parser.add_argument("--factors", type=names_list, default=None, metavar="F,F,...",
                         help="perturbation factors (default: all; see --list-factors)")
     parser.add_argument("--levels", type=_levels, default=(0, 1, 2, 3, 4), metavar="L,L,...",
@@ -24,7 +24,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--objects", type=names_list, default=None, metavar="O,O,...",
                         help="objects (default: the run's positioning objects)")
     add_checkpoint_option(parser, "a method's artifact as NAME=PATH, repeatable (default: RUN/models/<model>/checkpoint.pt "
-                          "for the latent methods, RUN/models/blob.json for blob)")
+                          "for the latent methods, RUN/models/blob.json and RUN/models/regressor*/regressor.pt for the baselines)")
     parser.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the run's)")
     parser.add_argument("--list-factors", action="store_true", help="print the factors and their levels, then stop")
     add_run_options(parser, without=("runs_dir",),

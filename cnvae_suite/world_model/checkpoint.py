@@ -32,8 +32,9 @@ CHECKPOINT_VERSION = 1
 GOAL_PROTOCOLS = ("per_object", "one_goal")
 
 
-def read_checkpoint(path: str | os.PathLike) -> dict:
-    """The checkpoint dict at `path`; CnvaeError if missing, truncated or not a cnvae-suite checkpoint."""
+def read_checkpoint(path: str | os.PathLike, formats: tuple[str, ...] = (CHECKPOINT_FORMAT,)) -> dict:
+    """The checkpoint dict at `path`; CnvaeError if missing, truncated or not of one of `formats`
+    (a world model by default; the regressor baseline's too where asked)."""
     import torch
 
     path = Path(path)
@@ -47,9 +48,9 @@ def read_checkpoint(path: str | os.PathLike) -> dict:
     damaged = _checksum_failure(path)  # torch's reader does not check the archive's checksums
     if damaged is not None:
         raise CnvaeError(f"checkpoint {path} {damaged}")
-    if not isinstance(checkpoint, dict) or checkpoint.get("format") != CHECKPOINT_FORMAT:
+    if not isinstance(checkpoint, dict) or checkpoint.get("format") not in formats:
         raise CnvaeError(f"checkpoint {path} is not a cnvae-suite checkpoint")
-    if checkpoint.get("format_version") != CHECKPOINT_VERSION:
+    if checkpoint["format"] == CHECKPOINT_FORMAT and checkpoint.get("format_version") != CHECKPOINT_VERSION:
         raise CnvaeError(f"checkpoint {path} has format_version {checkpoint.get('format_version')}, this code reads {CHECKPOINT_VERSION}")
     return checkpoint
 

@@ -38,6 +38,8 @@ from cnvae_suite.policies.latent_p import (
 )
 from cnvae_suite.policies.blob import BlobModel, BlobPolicy
 from cnvae_suite.policies.oracle import Oracle4DoFPolicy, OraclePolicy
+from cnvae_suite.policies.regressor import RegressorPolicy
+from cnvae_suite.world_model.regressor import Regressor, load_regressor
 
 ENTRY_POINT_GROUP = "cnvae_suite.methods"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
@@ -195,6 +197,18 @@ def blob_factory(context: MethodContext, goal: str = "per_object") -> Policy:
     return BlobPolicy(model, model.goal_of(context.condition, goal), context.max_step_m)
 
 
+@functools.lru_cache(maxsize=8)
+def _regressor(path: str) -> Regressor:
+    return load_regressor(path)
+
+
+def regressor_factory(context: MethodContext) -> Policy:
+    """P control on the object position a supervised CNN reads off the image (world_model/regressor.py)."""
+    if context.artifact is None:
+        raise CnvaeError("regressor needs its trained checkpoint (built by the benchmark); pass --checkpoint")
+    return RegressorPolicy(_regressor(str(context.artifact)), context.max_step_m)
+
+
 def auto_condition_factory(context: MethodContext) -> Policy:
     """CNVAE latent P control with the condition inferred from each trial's first image, ignoring
     the trial's hand-picked condition (policies/auto_condition.py)."""
@@ -225,6 +239,7 @@ FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] 
 
 
 BLOB_METHODS = {"blob": "per_object", "blob.one_goal": "one_goal"}  # name -> goal protocol
+REGRESSOR_METHODS = {"regressor": False, "regressor.aug": True}  # name -> trained with augmentation
 MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)"}
 # Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
 # The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
@@ -261,5 +276,8 @@ def _register_builtins() -> None:
     for name, goal in BLOB_METHODS.items():
         register_method(name, functools.partial(blob_factory, goal=goal), needs_artifact=True,
                         title="Blob servoing (no learning)" + (", one goal" if goal == "one_goal" else ""))
+    for name, augment in REGRESSOR_METHODS.items():
+        register_method(name, regressor_factory, needs_artifact=True,
+                        title="CNN regressor (supervised)" + (", light augmentation" if augment else ""))
     for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
         register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)

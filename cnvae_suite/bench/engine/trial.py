@@ -22,7 +22,8 @@ from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
 from cnvae_suite.envs.factory import check_same_rendering, make_env
 from cnvae_suite.envs.perturbations import model_key, set_perturbation
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.world_model.checkpoint import read_checkpoint
+from cnvae_suite.world_model.checkpoint import CHECKPOINT_FORMAT, read_checkpoint
+from cnvae_suite.world_model.regressor import REGRESSOR_FORMAT
 
 DEFAULT_MAX_STEPS = 40  # control steps before a positioning trial gives up (the learned ones stop in about 10)
 
@@ -148,12 +149,15 @@ def init_worker(settings: dict) -> None:
 
 
 def check_checkpoint_env(checkpoint: str | None, env_meta: dict) -> None:
-    """CnvaeError if a cnvae-suite checkpoint was trained on data from an env that renders differently."""
+    """CnvaeError if a cnvae-suite checkpoint (a world model or a regressor) was trained on data from an
+    env that renders differently."""
     if checkpoint is None or not str(checkpoint).endswith(".pt"):
         return
-    stored = read_checkpoint(checkpoint)
-    if stored.get("format") == "cnvae-suite-checkpoint":
-        check_same_rendering(stored.get("env_meta"), env_meta, f"checkpoint {checkpoint}")
+    try:
+        stored = read_checkpoint(checkpoint, formats=(CHECKPOINT_FORMAT, REGRESSOR_FORMAT))
+    except CnvaeError:
+        return  # not one of ours (a user's own artifact), or damaged: the method's loader says which
+    check_same_rendering(stored.get("env_meta"), env_meta, f"checkpoint {checkpoint}")
 
 
 def _env(task: str, object_name: str, perturbation: dict | None = None):

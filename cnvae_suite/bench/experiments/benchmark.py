@@ -26,6 +26,7 @@ from cnvae_suite.bench.engine.methods import BLOB_METHODS, method_model, resolve
 from cnvae_suite.bench.engine.store import row_result
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import (
+    baseline_artifact,
     collect_dataset,
     first_seed_rows,
     fit_blob_model,
@@ -33,6 +34,7 @@ from cnvae_suite.bench.experiments.stages import (
     run_method_trials,
     train_job,
     train_models,
+    train_regressor_models,
     trial_pool,
 )
 from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
@@ -53,7 +55,6 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.objects.specs import ObjectCatalog, load_object_specs, object_set_file
-from cnvae_suite.policies.blob import BLOB_FILE
 from cnvae_suite.world_model.checkpoint import load_world_model
 from cnvae_suite.world_model.train_many import TrainJob
 
@@ -79,8 +80,8 @@ class Profile:
 
 # Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
 # cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
-BUILTIN_METHODS = ("oracle", "blob", "blob.one_goal", "nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal",
-                   "cnvae.auto")  # run in this order
+BUILTIN_METHODS = ("oracle", "blob", "blob.one_goal", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.one_goal",
+                   "cnvae.one_goal", "cnvae.auto")  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
     "auto_condition.csv", "auto_condition.md", "auto_condition.json",
@@ -96,7 +97,7 @@ RESULT_FILES = (
 FIRST_SEED_ONLY_TASKS = ("grasping",)
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "blob", "blob.one_goal",
-                 "oracle")  # the paper's columns first
+                 "regressor", "regressor.aug", "oracle")  # the paper's columns first
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
@@ -152,8 +153,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     guard_results(results_dir, RESULT_FILES, options.overwrite)
     timings["collect_s"] = _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
                                                           profile.steps_per_episode, options))
-    blob_path = fit_blob_model(data_path, run_dir / "models" / BLOB_FILE)
-    fixed = {method: blob_path for method in BLOB_METHODS}  # the artifacts of the methods that train no model
+    blob_path = fit_blob_model(data_path, baseline_artifact(run_dir / "models", "blob"))
     seeds = training_seeds(options)
     t0 = time.perf_counter()
     jobs = {}
@@ -168,6 +168,9 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     for (seed, name), path in trained.items():
         models_by_seed.setdefault(seed, {})[name] = path
     models = models_by_seed[seeds[0]]
+    regressors = train_regressor_models(data_path, run_dir / "models", options.seed, profile.epochs, options.progress)
+    # the baselines' artifacts: trained once, on the run's seed (their rows carry no train_seed)
+    fixed = {**{method: blob_path for method in BLOB_METHODS}, **regressors}
     timings["train_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     table1_df = _table1(models_by_seed, data_path, table1, results_dir, options)
@@ -183,10 +186,10 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     tables = _build_tables(rows, catalog, known, unseen)  # before any table file is replaced
     t0 = time.perf_counter()
     _auto_condition(models["cnvae"], data_path, first_seed_rows(rows, seeds[0]), results_dir,
-                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, blob_path))
+                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, fixed))
     timings["auto_condition_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, blob_path)
+    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, fixed)
     _write_tables(tables, rows, results_dir, sidecar, table1_df)
     seeds_shown = ",".join(map(str, seeds))
     print(benchmark_summary(rows, TABLE_METHODS, table1_df, results_dir,
@@ -262,8 +265,8 @@ def trial_manifest(run_dir: Path, known: tuple[str, ...], unseen: tuple[str, ...
 def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: dict[str, Path], known: tuple[str, ...],
             unseen: tuple[str, ...], catalog: ObjectCatalog, profile: Profile, options: BenchmarkOptions,
             env_meta: dict) -> list[dict]:
-    """Every built-in method on the frozen manifest, once per training seed (the oracle and blob once,
-    blob with its `fixed` artifact; the grasps and the automatic condition for the first seed only);
+    """Every built-in method on the frozen manifest, once per training seed (the oracle and the baselines
+    once, with their `fixed` artifacts; the grasps and the automatic condition for the first seed only);
     rows of the learned methods carry their `train_seed`."""
     manifest = trial_manifest(run_dir, known, unseen, catalog, profile, options, env_meta)
     rows: list[dict] = []
@@ -289,14 +292,15 @@ def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: di
 
 
 def _sidecar(options: BenchmarkOptions, profile: Profile, models_by_seed: dict[int, dict[str, Path]], timings: dict,
-             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...], blob_path: Path) -> dict:
+             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...], fixed: dict[str, Path]) -> dict:
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
         "seed": options.seed,
         "train_seeds": list(models_by_seed),
         "workers": options.workers,
         "checkpoints": {**{(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
-                           for seed, models in models_by_seed.items() for k, v in models.items()}, "blob": str(blob_path)},
+                           for seed, models in models_by_seed.items() for k, v in models.items()},
+                        **{method: str(path) for method, path in fixed.items()}},
         **wall_time_record(timings, fresh),
         "objects_known": list(known),
         "objects_unseen": list(unseen),

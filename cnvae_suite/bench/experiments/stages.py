@@ -7,6 +7,7 @@ files and progress from the experiment's :class:`RunOptions`.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 from pathlib import Path
 from typing import Any, Callable, ContextManager, Mapping, Sequence
 
@@ -28,9 +29,11 @@ from cnvae_suite.data.collection import CollectionConfig, collect, existing_coll
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.envs.factory import make_env
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.policies.blob import BlobModel, fit_blob, save_blob
+from cnvae_suite.bench.engine.methods import BLOB_METHODS, REGRESSOR_METHODS
+from cnvae_suite.policies.blob import BLOB_FILE, BlobModel, fit_blob, save_blob
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
 from cnvae_suite.world_model.config import TrainConfig
+from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor, train_regressor
 from cnvae_suite.world_model.train_many import TrainJob, train_many
 
 
@@ -107,6 +110,35 @@ def fit_blob_model(data_path: Path, out_path: Path) -> Path:
     model = fit_blob(dataset)
     print(f"[blob] fitted on {data_path}: motion R^2 {model.fit['motion_r2']:.3f} -> {out_path}")
     return save_blob(model, out_path)
+
+
+def baseline_artifact(models_dir: Path, method: str) -> Path | None:
+    """Where a run keeps a baseline's artifact: models/blob.json, models/<regressor>/regressor.pt; None for others."""
+    if method in BLOB_METHODS:
+        return models_dir / BLOB_FILE
+    if method in REGRESSOR_METHODS:
+        return models_dir / method.replace(".", "_") / "regressor.pt"
+    return None
+
+
+def train_regressor_models(data_path: Path, models_dir: Path, seed: int, epochs: int,
+                           progress: bool = True) -> dict[str, Path]:
+    """Both regressors (with and without augmentation) on the data set, unless already trained so; {method: path}."""
+    fingerprint = load_dataset(data_path).fingerprint
+    paths = {}
+    for method, augment in REGRESSOR_METHODS.items():
+        config = RegressorConfig(epochs=epochs, seed=seed, augment=augment)
+        path = baseline_artifact(models_dir, method)
+        try:
+            record = load_regressor(path).record if path.exists() else {}
+        except CnvaeError:
+            record = {}  # unreadable: retrained below
+        if record.get("data_fingerprint") == fingerprint and record.get("config") == dataclasses.asdict(config):
+            print(f"[regressor] {path} is trained: skipped")
+        else:
+            train_regressor(config, data_path, path, progress=progress)
+        paths[method] = path
+    return paths
 
 
 # ---- freeze the trial manifest ---------------------------------------------------------------------------

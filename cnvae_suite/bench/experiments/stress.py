@@ -33,11 +33,11 @@ from typing import Any
 
 from cnvae_suite.bench.engine import methods as registry
 from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_manifest_meta
-from cnvae_suite.bench.engine.methods import BLOB_METHODS, Method, resolve_method
+from cnvae_suite.bench.engine.methods import Method, resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, init_worker, run_trial
 from cnvae_suite.bench.experiments.options import RunOptions, results_folder
-from cnvae_suite.bench.experiments.stages import frozen_manifest, run_method_trials, trial_pool
+from cnvae_suite.bench.experiments.stages import baseline_artifact, frozen_manifest, run_method_trials, trial_pool
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stress_report import (
     BASELINE,
@@ -53,11 +53,10 @@ from cnvae_suite.bench.report.summary import command_summary
 from cnvae_suite.envs.perturbations import DYNAMICS_FACTORS, FACTOR_NAMES, LEVELS, model_key
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results, write_json_atomic
-from cnvae_suite.policies.blob import BLOB_FILE
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 
-DEFAULT_METHODS = ("oracle", "blob", "nvae", "cnvae")
+DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae")
 DEFAULT_TRIALS_PER_OBJECT = 2
 MANIFEST_KEYS = ("seed", "objects", "trials_per_object", "env_meta")
 
@@ -219,14 +218,14 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
 
 
 def _artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> str | None:
-    """The method's checkpoint: --checkpoint NAME=PATH, else the run's models/blob.json for blob, else
-    the run's models/<model>/checkpoint.pt."""
+    """The method's checkpoint: --checkpoint NAME=PATH, else the run's baseline artifact (stages.baseline_artifact),
+    else the run's models/<model>/checkpoint.pt."""
     # Built-in variants (e.g. "cnvae.one_goal") run the checkpoint of their model, where the registry says so.
     model_of = getattr(registry, "method_model", lambda name: None)
     if method.name in checkpoints:
         path = Path(checkpoints[method.name])
-    elif method.name in BLOB_METHODS:
-        path = run_dir / "models" / BLOB_FILE
+    elif baseline_artifact(run_dir / "models", method.name) is not None:
+        path = baseline_artifact(run_dir / "models", method.name)
     elif method.needs_artifact:
         path = run_dir / "models" / (model_of(method.name) or method.name) / CHECKPOINT_NAME
     else:
