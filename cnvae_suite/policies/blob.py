@@ -28,6 +28,7 @@ from cnvae_suite.envs.planar_xy import scale_into_action_box
 from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic
+from cnvae_suite.policies.stopping import StoppingPolicy
 
 BLOB_FORMAT = "cnvae-suite blob servoing"
 BLOB_FILE = "blob.json"  # beside a benchmark run's checkpoints: runs/<profile>/models/blob.json
@@ -155,7 +156,7 @@ def save_blob(model: BlobModel, path: str | Path) -> Path:
     return Path(path)
 
 
-class BlobPolicy:
+class BlobPolicy(StoppingPolicy):
     """``obs -> action``: P control of the blob's centroid to the goal pixel through J^+."""
 
     name = "blob"
@@ -168,10 +169,7 @@ class BlobPolicy:
         self.max_step_m = float(max_step_m)
         self.gain = float(gain)
         self.stop_m = float(stop_m)
-        self.last_info: dict[str, Any] = {}
-
-    def reset(self) -> None:
-        self.last_info = {}
+        super().__init__()
 
     def __call__(self, obs: dict) -> np.ndarray:
         centroid = self.model.centroid(eye_in_hand_image(obs))
@@ -182,6 +180,3 @@ class BlobPolicy:
         self.last_info = {"stopped": bool(np.linalg.norm(move_m) < self.stop_m), "blob_found": True,
                           "centroid_px": centroid.tolist()}
         return scale_into_action_box(move_m / self.max_step_m)
-
-    def done(self, obs: dict) -> bool:
-        return bool(self.last_info.get("stopped", False))
