@@ -1,7 +1,6 @@
 """The supervised baseline's policy: P control on the position a regressor reads off the image (`regressor`)."""
 from __future__ import annotations
 
-
 import numpy as np
 
 from cnvae_suite.envs.planar_xy import scale_into_action_box
