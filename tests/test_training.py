@@ -112,6 +112,29 @@ def test_resume_continues_exactly(tiny_data, tmp_path):
     assert len(log) == 4 and log[0].startswith("epoch,loss")
 
 
+def test_augmented_training_is_seeded_resumes_exactly_and_redraws_clean_frames(tiny_data, tmp_path, monkeypatch):
+    whole = train(_tiny_config(epochs=3, augment=1), tiny_data, tmp_path / "whole", progress=False)
+    train(_tiny_config(epochs=1, augment=1), tiny_data, tmp_path / "split", progress=False)
+    resumed = train(_tiny_config(epochs=3, augment=1), tiny_data, tmp_path / "split", resume=True, progress=False,
+                    overrides={"epochs"})
+    a, b = read_checkpoint(whole), read_checkpoint(resumed)
+    for name, value in a["model_state"].items():
+        assert torch.equal(value, b["model_state"][name]), name
+    plain = read_checkpoint(train(_tiny_config(epochs=3), tiny_data, tmp_path / "plain", progress=False))
+    assert a["history"][-1]["loss"] != plain["history"][-1]["loss"] and a["config"]["augment"] == 1
+    assert TrainConfig.for_variant("paper").augment == 0
+    seen = {}
+    original = NewtonianVAE.elbo_terms
+
+    def spy(self, images, actions, condition, targets=None):
+        seen["input"], seen["target"] = images, targets
+        return original(self, images, actions, condition, targets)
+
+    monkeypatch.setattr(NewtonianVAE, "elbo_terms", spy)
+    train(_tiny_config(epochs=1, augment=1), tiny_data, tmp_path / "spied", progress=False)
+    assert seen["target"] is not None and not torch.equal(seen["input"], seen["target"])  # augmented in, clean out
+
+
 def test_checkpoint_is_written_every_epoch_with_everything_to_resume(tiny_data, tmp_path, monkeypatch):
     seen = []
     original = torch.save
@@ -134,9 +157,9 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(ti
     calls = {"n": 0}
     original = NewtonianVAE.elbo_terms
 
-    def poisoned(self, images, actions, condition):
+    def poisoned(self, images, actions, condition, targets=None):
         calls["n"] += 1
-        terms = original(self, images, actions, condition)
+        terms = original(self, images, actions, condition, targets)
         if calls["n"] > 2:  # epoch 1 has 2 batches; then the loss turns NaN
             terms.kl = terms.kl * float("nan")
         return terms

@@ -22,6 +22,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.scaling_cmd",
     "cnvae_suite.cli.fourdof_cmd",
     "cnvae_suite.cli.results_doc_cmd",
+    "cnvae_suite.cli.leaderboard_cmd",
 )
 
 

@@ -17,13 +17,15 @@ NOISE_STD = (0.0, 0.03)  # Gaussian pixel noise, in units of the full range
 SEEN_FACTORS = ("light_intensity", "light_colour", "image_noise")
 
 
-def augment_images(images: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
-    """(B, 3, H, W) images in [-0.5, 0.5] under a random light gain, tint and noise per image; drawn from `generator`."""
-    batch = images.shape[0]
+def augment_images(images: torch.Tensor, generator: torch.Generator | None = None) -> torch.Tensor:
+    """(B, ..., 3, H, W) images in [-0.5, 0.5] under a random light gain, tint and noise level per item of the
+    batch (one light for all frames of a sequence (B, T, 3, H, W)); drawn from `generator` (None: torch's own)."""
+    batch, shared = images.shape[0], (1,) * (images.dim() - 4)
 
-    def uniform(low: float, high: float, *shape: int) -> torch.Tensor:
-        return low + (high - low) * torch.rand(batch, *shape, generator=generator, dtype=images.dtype)
+    def uniform(low: float, high: float, channels: int) -> torch.Tensor:
+        draw = torch.rand(batch, channels, generator=generator, dtype=images.dtype)
+        return (low + (high - low) * draw).reshape(batch, *shared, channels, 1, 1)
 
-    gain = uniform(*BRIGHTNESS, 1, 1, 1) * uniform(*CHANNEL_GAIN, 3, 1, 1)
-    noise = uniform(*NOISE_STD, 1, 1, 1) * torch.randn(images.shape, generator=generator, dtype=images.dtype)
+    gain = uniform(*BRIGHTNESS, 1) * uniform(*CHANNEL_GAIN, 3)
+    noise = uniform(*NOISE_STD, 1) * torch.randn(images.shape, generator=generator, dtype=images.dtype)
     return ((images + 0.5) * gain + noise).clamp(0.0, 1.0) - 0.5

@@ -38,6 +38,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "kl_weight": 1.0,  # Eq. (4) as written: the plain ELBO, no KL weight ...
         "kl_weight_start": 1.0,
         "kl_anneal_epochs": 0,  # ... and no annealing
+        "augment": 0,  # the paper trains on its images as they are
     },
 }
 
@@ -68,6 +69,9 @@ class TrainConfig:
     kl_weight_start: float = _help("KL weight at epoch 0 when annealing", default=1.0)
     kl_anneal_epochs: int = _help("epochs to anneal the KL weight linearly from kl_weight_start (0 = off)", default=0)
     grad_clip: float = _help("clip the gradient norm to this (0 = off)", default=0.0)
+    augment: int = _help("1: the encoder sees every training sequence under a random light gain, tint and pixel noise "
+                         "(world_model/augment.py; its own ranges, seeded by the run) and the decoder redraws the clean "
+                         "frames; 0 = off", default=0)
     holdout_fraction: float = _help("fraction of each object's episodes held out for evaluation (the last ones)", default=0.1)
     objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
     train_episodes_per_object: int = _help("train on the first this many non-held-out episodes of each object (0 = all)", default=0)

@@ -293,10 +293,13 @@ class NewtonianVAE(nn.Module):
             raise CnvaeError(f"latents have shape {tuple(latents.shape)}; this model takes (N, {self.latent_size})")
         return self.decoder(latents, self.check_condition(condition, latents.shape[0]))
 
-    def elbo_terms(self, images: torch.Tensor, actions: torch.Tensor, condition: torch.Tensor) -> ElboTerms:
+    def elbo_terms(self, images: torch.Tensor, actions: torch.Tensor, condition: torch.Tensor,
+                   targets: torch.Tensor | None = None) -> ElboTerms:
         """Negative-ELBO terms of sequences: images (B, T, 3, H, W) float, actions (B, T, A), condition (B, C).
 
-        Transition t -> t+1 uses actions[:, t] (applied after I_t, leading to I_{t+1}).
+        Transition t -> t+1 uses actions[:, t] (applied after I_t, leading to I_{t+1}). `targets` (the
+        images' shape) are what the decoder must reconstruct instead of `images`: the clean frames of
+        augmented inputs, so the latent cannot carry the augmentation.
         """
         batch, steps = images.shape[:2]
         self._check_images(images)
@@ -314,7 +317,7 @@ class NewtonianVAE(nn.Module):
         x_transition = mean_p + std_p * torch.randn_like(mean_p)  # the decoder sees the transition sample
         next_condition = condition[:, None].expand(batch, steps - 1, self.condition_size).reshape(batch * (steps - 1), -1)
         recon = self.decoder(x_transition.reshape(batch * (steps - 1), -1), next_condition).float()
-        target = images[:, 1:].reshape(recon.shape).float()
+        target = (images if targets is None else targets)[:, 1:].reshape(recon.shape).float()
         pixels = recon[0].numel()
         recon_nll = 0.5 * (recon - target).pow(2).flatten(1).sum(1) + 0.5 * pixels * math.log(2 * math.pi)
         kl = gaussian_kl(mean_q[:, 1:], std_q[:, 1:], mean_p, std_p)

@@ -225,6 +225,7 @@ def _train(
 ) -> Path:
     import torch
 
+    from cnvae_suite.world_model.augment import augment_images
     from cnvae_suite.world_model.model import preprocess_images
 
     config.validate()
@@ -328,8 +329,11 @@ def _train(
         for b in range(n_batches):
             batch = torch.from_numpy(order[b * config.batch_size:(b + 1) * config.batch_size])
             x = preprocess_images(images[batch], dequantise=True)
+            # augmented inputs, clean targets: the decoder redraws the clean frame, so the latent ignores the light;
+            # drawn from torch's generator, which the checkpoint keeps: a resumed run draws the same
+            seen = augment_images(x) if config.augment else x
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                terms = model.elbo_terms(x, actions[batch], conditions[batch])
+                terms = model.elbo_terms(seen, actions[batch], conditions[batch], targets=x if config.augment else None)
             loss = terms.loss(kl_weight)
             if not torch.isfinite(loss):
                 raise CnvaeError(

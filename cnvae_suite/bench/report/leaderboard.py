@@ -1,0 +1,151 @@
+"""One leaderboard that ranks every method: clean positioning and grasping beside the stress suite.
+
+Built only from files a benchmark and a stress run wrote into a results folder: Table II's and
+Table III's csv (the "Total", "Known total" and "Unseen total" rows, each method's column by its
+registered title) and the stress suite's ``stress_long.csv``. Per method: known-object successes
+within 5, 10 and 70 mm with the mean error over successes; Table III known / unseen; and over the
+image-side stress factors (what the camera sees: lighting, table, camera, image, object
+appearance, distractors) the mean success within 10 mm at levels 1-2 and 3-4 (blank for a method
+the stress run did not include), split into the
+factors the method's training randomized (``world_model.augment.SEEN_FACTORS`` for the augmented
+methods) and those it never saw, and its worst factor at levels 1-2. Sorted by the held-out
+factors at levels 1-2, then clean success within 10 mm; Wilson 95% CIs on the pooled counts.
+"""
+from __future__ import annotations
+
+import json
+import math
+import re
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from cnvae_suite.bench.engine.methods import registered_methods, registered_title
+from cnvae_suite.bench.report.provenance import run_metadata
+from cnvae_suite.bench.report.stats import wilson_interval
+from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
+from cnvae_suite.envs.perturbations import FACTORS
+from cnvae_suite.errors import CnvaeError
+from cnvae_suite.world_model.augment import SEEN_FACTORS
+
+IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
+AUGMENTED_METHODS = ("regressor.aug",)  # the methods whose training randomized SEEN_FACTORS
+STEM = "leaderboard"
+
+
+def leaderboard_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """(the leaderboard, the sources it read with their commits); CnvaeError naming a missing file."""
+    table2 = _read_csv(results_dir / "table2_positioning.csv")
+    table3 = _read_csv(results_dir / "table3_grasping.csv")
+    stress = _read_csv(results_dir / "stress" / "stress_long.csv")
+    methods = [m for m in registered_methods() if f"{_title(m)}: {SUCCESSES}" in table2]
+    lines = [_row(method, table2, table3, stress) for method in methods]
+    board = pd.DataFrame(lines).sort_values(["stress_heldout_L1_2_pct", "clean_below_10_mm_pct"], ascending=False,
+                                            na_position="last", kind="stable").reset_index(drop=True)
+    board.insert(0, "rank", range(1, len(board) + 1))
+    sources = {name: _commit(results_dir / name) for name in ("table2_positioning.json", "table3_grasping.json",
+                                                               "stress/stress.json")}
+    return board, sources
+
+
+def write_leaderboard(results_dir: Path, command: list[str]) -> dict[str, Path]:
+    """results/leaderboard.{csv,md,json}; the sidecar names the command and each source's commit."""
+    board, sources = leaderboard_table(results_dir)
+    sidecar = run_metadata(command, {"seed": sources["table2_positioning.json"].get("seed"),
+                                     "train_seeds": sources["table2_positioning.json"].get("train_seeds"),
+                                     "sources": sources})
+    return write_table(board, results_dir, STEM, sidecar, markdown=leaderboard_markdown(board))
+
+
+def leaderboard_markdown(board: pd.DataFrame) -> str:
+    """The leaderboard as Markdown: counts with their CIs, stress means in percent."""
+    view = pd.DataFrame({
+        "Rank": board["rank"], "Method": board["title"],
+        "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
+        "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
+        "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
+        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(_pct),
+        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(_pct),
+        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(_pct),
+        "Worst factor, L1-2": board["worst_factor_L1_2"],
+    })
+    note = ("\n\nClean: Table II, known objects, every training seed pooled [95% Wilson CI]; grasps: Table III. "
+            "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
+            "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
+            "randomized, 'held-out' the rest. Sorted by the held-out factors at levels 1-2, then clean < 10 mm.\n")
+    return view.to_markdown(index=False) + note
+
+
+def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:
+    title = _title(method)
+    total = _line(table2, "Total")
+    successes, n = _count(total[f"{title}: {SUCCESSES}"])
+    below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
+    low, high = wilson_interval(*below[10])
+    mine = stress[(stress["method"] == method) & stress["factor"].map(lambda f: FACTORS[f].group in IMAGE_SIDE_GROUPS)]
+    seen = SEEN_FACTORS if method in AUGMENTED_METHODS else ()
+    low_levels = mine[mine["level"].isin([1, 2])]
+    by_factor = low_levels.groupby("factor")["rate_10mm"].mean()
+    grasp = {label: _cell(table3, f"{label} total", f"{title}: {SUCCESSES}") for label in ("Known", "Unseen")}
+    return {
+        "method": method, "title": title,
+        "clean_below_5_mm": "{}/{}".format(*below[5]), "clean_below_10_mm": "{}/{}".format(*below[10]),
+        "clean_below_10_mm_pct": 100.0 * below[10][0] / below[10][1],
+        "clean_below_10_mm_ci": f"{100 * low:.1f}-{100 * high:.1f}%",
+        "clean_below_70_mm": f"{successes}/{n}", "clean_error_mm": str(total[f"{title}: {ERROR_MM}"]).split(" ")[0],
+        "grasp_known": grasp["Known"], "grasp_unseen": grasp["Unseen"],
+        "stress_heldout_L1_2_pct": _mean_pct(low_levels[~low_levels["factor"].isin(seen)]),
+        "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),
+        "stress_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
+        "worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
+        "stress_trials": int(mine["n"].sum()),
+    }
+
+
+def _title(method: str) -> str | None:
+    return registered_title(method)
+
+
+def _read_csv(path: Path) -> pd.DataFrame:
+    if not path.exists():
+        raise CnvaeError(f"the leaderboard reads {path}, which does not exist; run the benchmark and the stress suite first")
+    return pd.read_csv(path)
+
+
+def _line(table: pd.DataFrame, label: str) -> pd.Series:
+    found = table[table["Object"] == label]
+    if found.empty:
+        raise CnvaeError(f"no {label!r} row in a table the leaderboard reads")
+    return found.iloc[0]
+
+
+def _cell(table: pd.DataFrame, label: str, column: str) -> str:
+    if column not in table or table[table["Object"] == label].empty:
+        return "-"
+    return "{}/{}".format(*_count(_line(table, label)[column]))
+
+
+def _count(text: Any) -> tuple[int, int]:
+    """"451/1500 (30.1%)" -> (451, 1500)."""
+    found = re.match(r"\s*(\d+)/(\d+)", str(text))
+    if not found:
+        raise CnvaeError(f"the leaderboard expected a count such as 451/1500, got {text!r}")
+    return int(found.group(1)), int(found.group(2))
+
+
+def _mean_pct(rows: pd.DataFrame) -> float:
+    return float(100.0 * rows["rate_10mm"].mean()) if len(rows) else math.nan
+
+
+def _pct(value: float) -> str:
+    return "-" if value != value else f"{value:.0f}"
+
+
+def _commit(path: Path) -> dict[str, Any]:
+    try:
+        sidecar = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return {"path": str(path), "git_commit": None}
+    return {"path": str(path), **{key: sidecar.get(key) for key in ("git_commit", "git_dirty", "command_line", "seed",
+                                                                      "train_seeds")}}

@@ -1,0 +1,27 @@
+"""`cnvae-suite leaderboard`: rank every method from a results folder's Tables II/III and stress suite."""
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from cnvae_suite.cli.options import add_command, add_run_options
+
+
+def register(subparsers: argparse._SubParsersAction) -> None:
+    parser = add_command(subparsers, "leaderboard", run)
+    add_run_options(parser, "results_dir", results_dir="the results folder to read and write (default results/)")
+    parser.set_defaults(results_dir="results")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Rank every method: clean Tables II/III beside the stress suite, into RESULTS_DIR/leaderboard.{csv,md,json}.
+
+    Reads RESULTS_DIR/table2_positioning.csv, table3_grasping.csv and stress/stress_long.csv (a benchmark run and a
+    stress run of it), and writes one row per method, sorted by the stress factors it never saw in training.
+    """
+    # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
+    from cnvae_suite.bench.report.leaderboard import write_leaderboard
+
+    paths = write_leaderboard(Path(args.results_dir), args.command_line)
+    print(f"wrote {', '.join(str(p) for p in paths.values())}")
+    return 0

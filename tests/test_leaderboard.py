@@ -1,0 +1,65 @@
+"""The leaderboard: one row per method from a results folder's Tables II/III and stress suite, ranked."""
+from __future__ import annotations
+
+import json
+
+import pandas as pd
+import pytest
+
+from cnvae_suite.bench.report.leaderboard import leaderboard_table, write_leaderboard
+from cnvae_suite.bench.report.stress_report import long_table
+from cnvae_suite.bench.report.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table
+from cnvae_suite.errors import CnvaeError
+
+# method -> (final error mm of its clean trials, its error under every perturbed stress cell)
+METHODS = {"oracle": (0.3, 0.3), "blob": (0.8, 3.0), "cnvae": (0.5, 40.0)}
+FACTORS = ("light_intensity", "table_texture")
+
+
+def rows_of(method: str, error_mm: float, task: str, object_set: str = "known", n: int = 4, **extra) -> list[dict]:
+    name = "mustard_bottle" if object_set == "known" else "soup_can"
+    return [{"method": method, "trial_id": f"{task}/{object_set}/{name}/{i}", "task": task, "object_name": name,
+             "object_set": object_set, "condition": "mustard_bottle", "success": error_mm < 70,
+             "final_error_m": error_mm / 1000, **extra} for i in range(n)]
+
+
+@pytest.fixture
+def results(tmp_path):
+    positioning, grasping, stress = [], [], []
+    for method, (clean, perturbed) in METHODS.items():
+        positioning += rows_of(method, clean, "positioning")
+        grasping += rows_of(method, clean, "grasping") + rows_of(method, clean, "grasping", "unseen")
+        stress += [{**row, "factor": "none", "level": 0} for row in rows_of(method, clean, "positioning")]
+        for factor in FACTORS:
+            for level in (1, 2, 3):
+                stress += [{**row, "factor": factor, "level": level, "trial_id": f"{factor}/{level}/{row['trial_id']}"}
+                           for row in rows_of(method, perturbed, "positioning")]
+    display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
+    positioning_table(positioning, list(METHODS), display, ["mustard_bottle"],
+                      thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table2_positioning.csv", index=False)
+    grasping_table(grasping, display, ["mustard_bottle"], ["soup_can"], methods=list(METHODS),
+                   thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table3_grasping.csv", index=False)
+    (tmp_path / "stress").mkdir()
+    long_table(stress, FACTORS, (0, 1, 2, 3), list(METHODS), 70.0).to_csv(tmp_path / "stress" / "stress_long.csv", index=False)
+    (tmp_path / "stress" / "stress.json").write_text(json.dumps({"git_commit": "abc1234", "git_dirty": False}))
+    return tmp_path
+
+
+def test_the_leaderboard_ranks_by_the_stress_factors_then_clean_success(results):
+    board, sources = leaderboard_table(results)
+    assert list(board["method"]) == ["oracle", "blob", "cnvae"]
+    cnvae = board.set_index("method").loc["cnvae"]
+    assert cnvae["clean_below_10_mm"] == "4/4" and cnvae["grasp_known"] == "4/4" and cnvae["grasp_unseen"] == "4/4"
+    assert cnvae["stress_heldout_L1_2_pct"] == 0.0 and cnvae["stress_L3_4_pct"] == 0.0
+    assert board.set_index("method").loc["blob", "stress_heldout_L1_2_pct"] == 100.0
+    assert sources["stress/stress.json"]["git_commit"] == "abc1234"
+
+
+def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(results, tmp_path):
+    paths = write_leaderboard(results, ["cnvae-suite", "leaderboard"])
+    assert "| 1 | Oracle (true state)" in paths["md"].read_text().replace("|      1 |", "| 1 |")
+    assert json.loads(paths["json"].read_text())["command_line"] == "cnvae-suite leaderboard"
+    assert len(pd.read_csv(paths["csv"])) == 3
+    (results / "stress" / "stress_long.csv").unlink()
+    with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
+        leaderboard_table(results)
