@@ -59,7 +59,7 @@ def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(re
     paths = write_leaderboard(results, ["cnvae-suite", "leaderboard"])
     assert "| 1 | Oracle (true state)" in paths["md"].read_text().replace("|      1 |", "| 1 |")
     assert json.loads(paths["json"].read_text())["command_line"] == "cnvae-suite leaderboard"
-    assert len(pd.read_csv(paths["csv"])) == 3
+    assert len(pd.read_csv(paths["csv"])) == 3 and paths["png"].stat().st_size > 0
     (results / "stress" / "stress_long.csv").unlink()
     with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
         leaderboard_table(results)

@@ -19,6 +19,8 @@ import re
 from pathlib import Path
 from typing import Any
 
+import matplotlib
+import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench.engine.methods import registered_methods, registered_title
@@ -27,7 +29,11 @@ from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
 from cnvae_suite.envs.perturbations import FACTORS
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import write_png_atomic
 from cnvae_suite.world_model.augment import SEEN_FACTORS
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is chosen)
 
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
 AUGMENTED_METHODS = ("regressor.aug",)  # the methods whose training randomized SEEN_FACTORS
@@ -55,7 +61,27 @@ def write_leaderboard(results_dir: Path, command: list[str]) -> dict[str, Path]:
     sidecar = run_metadata(command, {"seed": sources["table2_positioning.json"].get("seed"),
                                      "train_seeds": sources["table2_positioning.json"].get("train_seeds"),
                                      "sources": sources})
-    return write_table(board, results_dir, STEM, sidecar, markdown=leaderboard_markdown(board))
+    return write_table(board, results_dir, STEM, sidecar, markdown=leaderboard_markdown(board),
+                       plot=lambda path: leaderboard_plot(board, path))
+
+
+def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
+    """Per method with stress rows: clean success within 10 mm beside the stress means (held-out L1-2, seen L1-2, L3-4)."""
+    shown = board[board["stress_trials"] > 0] if "stress_trials" in board else board.iloc[:0]
+    bars = (("clean < 10 mm", shown["clean_below_10_mm_pct"]), ("stress L1-2, held-out", shown["stress_heldout_L1_2_pct"]),
+            ("stress L1-2, seen", shown["stress_seen_L1_2_pct"]), ("stress L3-4", shown["stress_L3_4_pct"]))
+    fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(shown) + 2), 3.8))
+    positions = np.arange(len(shown))
+    for offset, (label, values) in enumerate(bars):
+        ax.bar(positions + (offset - 1.5) * 0.2, np.nan_to_num(values.to_numpy(dtype=float)), width=0.2, label=label)
+    ax.set_xticks(positions, shown["method"], rotation=20, ha="right", fontsize=8)
+    ax.set_ylabel("success within 10 mm (%)")
+    ax.set_ylim(0, 105)
+    ax.legend(fontsize=7, ncol=2)
+    ax.set_title("Leaderboard: clean positioning and the image-side stress factors", fontsize=10)
+    fig.tight_layout()
+    write_png_atomic(fig, path, dpi=100)
+    return Path(path)
 
 
 def leaderboard_markdown(board: pd.DataFrame) -> str:
@@ -99,7 +125,7 @@ def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.Dat
         "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),
         "stress_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
         "worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
-        "stress_trials": int(mine["n"].sum()),
+        "stress_trials": int(mine["n"].sum()) if len(mine) else 0,
     }
 
 

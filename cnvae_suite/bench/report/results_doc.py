@@ -41,7 +41,7 @@ def _benchmark_sets(folder: str, label: str) -> list[ResultSet]:
 
 # (group heading, its sets), in the order the document shows them.
 GROUPS: tuple[tuple[str, list[ResultSet]], ...] = (
-    ("Leaderboard", [ResultSet("Leaderboard", "leaderboard.json", "leaderboard.md")]),
+    ("Leaderboard", [ResultSet("Leaderboard", "leaderboard.json", "leaderboard.md", ("leaderboard.png",))]),
     ("Paper profile", _benchmark_sets("", "")),
     ("Paper profile, `paper_real` object set", _benchmark_sets("paper_real", "paper_real: ")),
     ("Ablation", [ResultSet("Ablation ladder", "ablation.json", "ablation.md", ("ablation.png",))]),
