@@ -76,8 +76,8 @@ def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
         ax.bar(positions + (offset - 1.5) * 0.2, np.nan_to_num(values.to_numpy(dtype=float)), width=0.2, label=label)
     ax.set_xticks(positions, shown["method"], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success within 10 mm (%)")
-    ax.set_ylim(0, 105)
-    ax.legend(fontsize=7, ncol=2)
+    ax.set_ylim(0, 125)  # room above the bars for the legend
+    ax.legend(fontsize=7, ncol=4, loc="upper center")
     ax.set_title("Leaderboard: clean positioning and the image-side stress factors", fontsize=10)
     fig.tight_layout()
     write_png_atomic(fig, path, dpi=100)
