@@ -8,6 +8,7 @@ import torch
 from synthetic_data import make_synthetic_dataset
 
 from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
+from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.world_model.augment import BRIGHTNESS, augment_images
 from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor, train_regressor
@@ -17,7 +18,7 @@ from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor, t
 def data(tmp_path_factory):
     path = tmp_path_factory.mktemp("regressor") / "data.hdf5"
     make_synthetic_dataset(path, n_objects=2, episodes_per_object=12)
-    return path
+    return load_dataset(path)
 
 
 def test_training_is_seeded_and_reads_the_position_off_held_out_frames(data, tmp_path):

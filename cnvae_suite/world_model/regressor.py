@@ -19,7 +19,7 @@ import torch
 from torch import nn
 from tqdm import tqdm
 
-from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.data.dataset import SequenceDataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path
 from cnvae_suite.world_model.augment import augment_images
@@ -72,15 +72,14 @@ class Regressor:
             return self.network(images).numpy().astype(np.float64) * LABEL_SCALE_M
 
 
-def train_regressor(config: RegressorConfig, data_path: str | Path, out_path: str | Path, progress: bool = True) -> Path:
-    """Train on the data set and write the checkpoint atomically at `out_path`; returns the path."""
+def train_regressor(config: RegressorConfig, dataset: SequenceDataset, out_path: str | Path, progress: bool = True) -> Path:
+    """Train on the (loaded) data set and write the checkpoint atomically at `out_path`; returns the path."""
     if config.epochs < 1 or config.batch_size < 1:
         raise CnvaeError(f"epochs {config.epochs} and batch size {config.batch_size} must be >= 1")
     torch.set_num_threads(1)
     torch.manual_seed(config.seed)
     generator = torch.Generator().manual_seed(config.seed)
     shuffle = np.random.default_rng(config.seed)
-    dataset = load_dataset(data_path)
     train_keys, heldout_keys = split_episodes(dataset, dataset.object_names, config.holdout_fraction)
     images, labels = _frames(dataset, train_keys)
     network = PoseRegressor(dataset.image_size)
@@ -100,7 +99,7 @@ def train_regressor(config: RegressorConfig, data_path: str | Path, out_path: st
     trained = Regressor(Path(out_path), network, {})
     errors_mm = 1000.0 * LABEL_SCALE_M * np.linalg.norm(trained.predict(held_images) / LABEL_SCALE_M - held_labels, axis=1)
     record = {"format": REGRESSOR_FORMAT, "config": dataclasses.asdict(config), "image_size": list(dataset.image_size),
-              "state_dict": network.state_dict(), "env_meta": dataset.env_meta, "data": str(data_path),
+              "state_dict": network.state_dict(), "env_meta": dataset.env_meta, "data": str(dataset.path),
               "data_fingerprint": dataset.fingerprint, "heldout_error_mm_mean": float(errors_mm.mean()),
               "heldout_frames": int(len(errors_mm))}
     with atomic_path(out_path) as tmp:

@@ -124,7 +124,7 @@ def baseline_artifact(models_dir: Path, method: str) -> Path | None:
 def train_regressor_models(data_path: Path, models_dir: Path, seed: int, epochs: int,
                            progress: bool = True) -> dict[str, Path]:
     """Both regressors (with and without augmentation) on the data set, unless already trained so; {method: path}."""
-    fingerprint = load_dataset(data_path).fingerprint
+    dataset = load_dataset(data_path)  # once, for both
     paths = {}
     for method, augment in REGRESSOR_METHODS.items():
         config = RegressorConfig(epochs=epochs, seed=seed, augment=augment)
@@ -133,10 +133,10 @@ def train_regressor_models(data_path: Path, models_dir: Path, seed: int, epochs:
             record = load_regressor(path).record if path.exists() else {}
         except CnvaeError:
             record = {}  # unreadable: retrained below
-        if record.get("data_fingerprint") == fingerprint and record.get("config") == dataclasses.asdict(config):
+        if record.get("data_fingerprint") == dataset.fingerprint and record.get("config") == dataclasses.asdict(config):
             print(f"[regressor] {path} is trained: skipped")
         else:
-            train_regressor(config, data_path, path, progress=progress)
+            train_regressor(config, dataset, path, progress=progress)
         paths[method] = path
     return paths
 

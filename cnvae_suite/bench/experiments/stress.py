@@ -222,10 +222,11 @@ def _artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> 
     else the run's models/<model>/checkpoint.pt."""
     # Built-in variants (e.g. "cnvae.one_goal") run the checkpoint of their model, where the registry says so.
     model_of = getattr(registry, "method_model", lambda name: None)
+    baseline = baseline_artifact(run_dir / "models", method.name)
     if method.name in checkpoints:
         path = Path(checkpoints[method.name])
-    elif baseline_artifact(run_dir / "models", method.name) is not None:
-        path = baseline_artifact(run_dir / "models", method.name)
+    elif baseline is not None:
+        path = baseline
     elif method.needs_artifact:
         path = run_dir / "models" / (model_of(method.name) or method.name) / CHECKPOINT_NAME
     else:

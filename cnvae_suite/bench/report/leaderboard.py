@@ -45,7 +45,7 @@ def leaderboard_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     table2 = _read_csv(results_dir / "table2_positioning.csv")
     table3 = _read_csv(results_dir / "table3_grasping.csv")
     stress = _read_csv(results_dir / "stress" / "stress_long.csv")
-    methods = [m for m in registered_methods() if f"{_title(m)}: {SUCCESSES}" in table2]
+    methods = [m for m in registered_methods() if f"{registered_title(m)}: {SUCCESSES}" in table2]
     lines = [_row(method, table2, table3, stress) for method in methods]
     board = pd.DataFrame(lines).sort_values(["stress_heldout_L1_2_pct", "clean_below_10_mm_pct"], ascending=False,
                                             na_position="last", kind="stable").reset_index(drop=True)
@@ -104,7 +104,7 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
 
 
 def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:
-    title = _title(method)
+    title = registered_title(method)
     total = _line(table2, "Total")
     successes, n = _count(total[f"{title}: {SUCCESSES}"])
     below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
@@ -127,10 +127,6 @@ def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.Dat
         "worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
         "stress_trials": int(mine["n"].sum()) if len(mine) else 0,
     }
-
-
-def _title(method: str) -> str | None:
-    return registered_title(method)
 
 
 def _read_csv(path: Path) -> pd.DataFrame:
