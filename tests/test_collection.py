@@ -48,8 +48,11 @@ def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
         collect(tmp_path / "b.hdf5", CollectionConfig(**SMALL), progress=False)
     assert not (tmp_path / "b.hdf5").exists() and len(list(shard_dir_for(tmp_path / "b.hdf5").glob("*.npz"))) == 2
     monkeypatch.setattr(collection, "random_walk_episode", original)
+    # A worker killed mid-write (SIGKILL skips atomic_path's cleanup) leaves its temporary file.
+    torn = shard_dir_for(tmp_path / "b.hdf5") / ".tomato_soup_can__0001__7.npz.abc123.tmp"
+    torn.write_bytes(b"half an episode")
     resumed = load_dataset(collect(tmp_path / "b.hdf5", CollectionConfig(**SMALL), progress=False))
-    assert resumed.fingerprint == first.fingerprint
+    assert resumed.fingerprint == first.fingerprint and not shard_dir_for(tmp_path / "b.hdf5").exists()
     other = load_dataset(collect(tmp_path / "c.hdf5", CollectionConfig(**{**SMALL, "seed": 4}), progress=False))
     assert other.fingerprint != first.fingerprint
 

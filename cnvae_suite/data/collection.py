@@ -294,10 +294,20 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg} if config.dof == 4 else {}),
     }
     write_dataset(out, episodes, list(config.objects), recorded, config.seed)
-    for shard in shards.glob("*.npz"):
-        shard.unlink()
-    shards.rmdir()
+    remove_shards(shards)
     return out
+
+
+def remove_shards(shards: Path) -> None:
+    """Remove the shard folder: its shards and the temporary files a killed write left behind.
+
+    A worker killed mid-write (SIGKILL skips the cleanup) leaves ``.<shard>.npz.<random>.tmp``;
+    anything else in the folder is not ours, so the folder is then left in place.
+    """
+    for leftover in [*shards.glob("*.npz"), *shards.glob(".*.npz.*.tmp")]:
+        leftover.unlink(missing_ok=True)
+    if not any(shards.iterdir()):
+        shards.rmdir()
 
 
 def existing_collection(out_path: str | os.PathLike, config: CollectionConfig, overwrite: bool = False) -> bool:
