@@ -11,9 +11,10 @@ from cnvae_suite.bench.report.stress_report import long_table
 from cnvae_suite.bench.report.tables import TIGHT_THRESHOLDS_MM, grasping_table, positioning_table
 from cnvae_suite.errors import CnvaeError
 
-# method -> (final error mm of its clean trials, its error under every perturbed stress cell)
-METHODS = {"oracle": (0.3, 0.3), "blob": (0.8, 3.0), "cnvae": (0.5, 40.0)}
-FACTORS = ("light_intensity", "table_texture")
+# method -> (final error mm of its clean trials, its error under every perturbed stress cell or per factor)
+METHODS = {"oracle": (0.3, 0.3), "blob": (0.8, 3.0), "cnvae": (0.5, 40.0),
+           "cnvae.robust": (0.5, {"light_intensity": 3.0, "table_texture": 3.0, "camera_tilt": 40.0})}
+FACTORS = ("light_intensity", "table_texture", "camera_tilt")
 
 
 def rows_of(method: str, error_mm: float, task: str, object_set: str = "known", n: int = 4, **extra) -> list[dict]:
@@ -31,9 +32,10 @@ def results(tmp_path):
         grasping += rows_of(method, clean, "grasping") + rows_of(method, clean, "grasping", "unseen")
         stress += [{**row, "factor": "none", "level": 0} for row in rows_of(method, clean, "positioning")]
         for factor in FACTORS:
+            error = perturbed[factor] if isinstance(perturbed, dict) else perturbed
             for level in (1, 2, 3):
                 stress += [{**row, "factor": factor, "level": level, "trial_id": f"{factor}/{level}/{row['trial_id']}"}
-                           for row in rows_of(method, perturbed, "positioning")]
+                           for row in rows_of(method, error, "positioning")]
     display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
     positioning_table(positioning, list(METHODS), display, ["mustard_bottle"],
                       thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table2_positioning.csv", index=False)
@@ -47,11 +49,15 @@ def results(tmp_path):
 
 def test_the_leaderboard_ranks_by_the_stress_factors_then_clean_success(results):
     board, sources = leaderboard_table(results)
-    assert list(board["method"]) == ["oracle", "blob", "cnvae"]
+    assert list(board["method"]) == ["oracle", "blob", "cnvae.robust", "cnvae"]
     cnvae = board.set_index("method").loc["cnvae"]
     assert cnvae["clean_below_10_mm"] == "4/4" and cnvae["grasp_known"] == "4/4" and cnvae["grasp_unseen"] == "4/4"
     assert cnvae["stress_heldout_L1_2_pct"] == 0.0 and cnvae["stress_L3_4_pct"] == 0.0
     assert board.set_index("method").loc["blob", "stress_heldout_L1_2_pct"] == 100.0
+    # the robust model's training randomized light and table (augment level 2); camera tilt it never saw
+    robust = board.set_index("method").loc["cnvae.robust"]
+    assert robust["stress_seen_L1_2_pct"] == 100.0 and robust["stress_heldout_L1_2_pct"] == 0.0
+    assert robust["stress_all_L1_2_pct"] == pytest.approx(200 / 3) and robust["worst_factor_L1_2"] == "camera_tilt 0%"
     assert sources["stress/stress.json"]["git_commit"] == "abc1234"
 
 
@@ -59,7 +65,7 @@ def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(re
     paths = write_leaderboard(results, ["cnvae-suite", "leaderboard"])
     assert "| 1 | Oracle (true state)" in paths["md"].read_text().replace("|      1 |", "| 1 |")
     assert json.loads(paths["json"].read_text())["command_line"] == "cnvae-suite leaderboard"
-    assert len(pd.read_csv(paths["csv"])) == 3 and paths["png"].stat().st_size > 0
+    assert len(pd.read_csv(paths["csv"])) == 4 and paths["png"].stat().st_size > 0
     (results / "stress" / "stress_long.csv").unlink()
     with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
         leaderboard_table(results)

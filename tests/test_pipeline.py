@@ -107,7 +107,7 @@ def test_the_run_ends_with_a_summary_a_person_reads_in_seconds(smoke_run):
     lines = done.stdout.strip().splitlines()
     start = max(i for i, line in enumerate(lines) if line.startswith("cnvae-suite benchmark: profile smoke, seed 0"))
     summary = lines[start:]
-    assert len(summary) <= 15 and max(map(len, summary)) < 120, summary
+    assert len(summary) <= 20 and max(map(len, summary)) < 120, summary
     oracle = next(line for line in summary if line.startswith("Oracle (true state)"))
     assert oracle.split()[3:6] == ["2/2", "2/2", "2/2"], oracle  # < 70, < 10 and < 5 mm
     assert any(line.startswith("Conditional NewtonianVAE (Proposed), automatic condition") for line in summary)
@@ -243,10 +243,15 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
     assert (run / "models" / "cnvae" / "checkpoint.pt").exists() and (run / "models" / "seed1" / "cnvae" / "checkpoint.pt").exists()
     first = [json.loads(line) for line in (run / "trials.jsonl").read_text().splitlines()]
     second = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
-    assert {r["method"] for r in second} == {"nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"}  # no oracle, no auto
+    learned = {f"{model}{robust}{goal}" for model in ("nvae", "cnvae") for robust in ("", ".robust") for goal in ("", ".one_goal")}
+    assert {r["method"] for r in second} == learned  # no oracle, no baselines, no auto
     assert "cnvae.auto" in {r["method"] for r in first} and "oracle" in {r["method"] for r in first}
+    assert (run / "models" / "seed1" / "cnvae_robust" / "checkpoint.pt").exists()
+    for model in ("nvae", "cnvae"):  # the robust models train under the cell randomization, recorded with them
+        assert json.loads((run / "models" / f"{model}_robust" / "config.json").read_text())["augment"] == 2
+        assert json.loads((run / "models" / model / "config.json").read_text())["augment"] == 0
     # Every learned method positions for every seed and grasps for the first seed only.
-    for method in ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal"):
+    for method in learned:
         assert {r["task"] for r in first if r["method"] == method} == {"positioning", "grasping"}
         assert {r["task"] for r in second if r["method"] == method} == {"positioning"}
     ids = {r["trial_id"] for r in first if r["method"] == "cnvae" and r["task"] == "positioning"}

@@ -17,6 +17,9 @@ from typing import TYPE_CHECKING, Any
 
 from cnvae_suite.errors import CnvaeError
 
+# Training-time randomization (world_model/augment.py): level -> recipe.
+AUGMENT_LEVELS = {0: "off", 1: "light", 2: "cell"}
+
 if TYPE_CHECKING:
     from cnvae_suite.world_model.model import NewtonianVAE
 
@@ -69,9 +72,9 @@ class TrainConfig:
     kl_weight_start: float = _help("KL weight at epoch 0 when annealing", default=1.0)
     kl_anneal_epochs: int = _help("epochs to anneal the KL weight linearly from kl_weight_start (0 = off)", default=0)
     grad_clip: float = _help("clip the gradient norm to this (0 = off)", default=0.0)
-    augment: int = _help("1: the encoder sees every training sequence under a random light gain, tint and pixel noise "
-                         "(world_model/augment.py; its own ranges, seeded by the run) and the decoder redraws the clean "
-                         "frames; 0 = off", default=0)
+    augment: int = _help("the encoder sees every training sequence randomized and the decoder redraws the clean frames "
+                         "(world_model/augment.py; its own ranges, seeded by the run): 1 = light gain, tint and pixel "
+                         "noise; 2 = also hue and a blotch field (the robust models); 0 = off", default=0)
     holdout_fraction: float = _help("fraction of each object's episodes held out for evaluation (the last ones)", default=0.1)
     objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
     train_episodes_per_object: int = _help("train on the first this many non-held-out episodes of each object (0 = all)", default=0)
@@ -116,6 +119,9 @@ class TrainConfig:
             raise CnvaeError("early stopping reads held-out |r|: holdout_fraction must be > 0, got 0")
         if self.early_stop_patience and self.eval_every != 1:
             raise CnvaeError(f"early stopping reads held-out |r| every epoch: eval_every must be 1, got {self.eval_every}")
+        if isinstance(self.augment, bool) or self.augment not in AUGMENT_LEVELS:
+            raise CnvaeError(f"augment must be one of {', '.join(f'{k} ({v})' for k, v in AUGMENT_LEVELS.items())}, "
+                             f"got {self.augment!r}")
         if not 0.0 <= self.holdout_fraction < 1.0:
             raise CnvaeError(f"holdout_fraction must be in [0, 1), got {self.holdout_fraction}")
         if self.variant not in VARIANTS:

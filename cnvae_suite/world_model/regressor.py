@@ -40,7 +40,7 @@ class RegressorConfig:
     learning_rate: float = 1e-3
     seed: int = 0
     holdout_fraction: float = 0.1
-    augment: bool = False
+    augment: int = 0  # augmentation level (world_model/augment.py); 0 = off
 
 
 class PoseRegressor(nn.Module):
@@ -90,7 +90,7 @@ def train_regressor(config: RegressorConfig, dataset: SequenceDataset, out_path:
             batch = order[start:start + config.batch_size]
             x = preprocess_images(torch.from_numpy(images[batch]), dequantise=False)
             if config.augment:
-                x = augment_images(x, generator)
+                x = augment_images(x, generator, level=config.augment)
             loss = nn.functional.mse_loss(network(x), torch.from_numpy(labels[batch]))
             optimiser.zero_grad()
             loss.backward()

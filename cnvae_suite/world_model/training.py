@@ -331,7 +331,7 @@ def _train(
             x = preprocess_images(images[batch], dequantise=True)
             # augmented inputs, clean targets: the decoder redraws the clean frame, so the latent ignores the light;
             # drawn from torch's generator, which the checkpoint keeps: a resumed run draws the same
-            seen = augment_images(x) if config.augment else x
+            seen = augment_images(x, level=config.augment) if config.augment else x
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
                 terms = model.elbo_terms(seen, actions[batch], conditions[batch], targets=x if config.augment else None)
             loss = terms.loss(kl_weight)

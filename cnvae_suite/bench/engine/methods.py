@@ -8,7 +8,9 @@ condition to use (the object itself, or an unseen object's ``similar_to``), the 
 
 Three ways to name a method (``resolve_method``):
 - a registered name: ``oracle``, the latent P controllers of :data:`LATENT_METHODS` (``nvae``,
-  ``cnvae``, ``nvae.one_goal``, ``cnvae.one_goal``, ``*.latent_units*``), ``cnvae.auto`` (the
+  ``cnvae``, ``nvae.one_goal``, ``cnvae.one_goal``, ``*.latent_units*``, and the same for the robust
+  models ``nvae.robust`` and ``cnvae.robust``), the baselines ``blob``, ``blob.one_goal``,
+  ``regressor`` and ``regressor.aug``, ``cnvae.auto`` (the
   condition inferred from the image), the 4-DoF methods of :data:`FOURDOF_METHODS` (``oracle.4dof``,
   ``cnvae.4dof``, ``cnvae.xy_only``, ``oracle.xy_only``; PreGrasp4DoF only), and anything
   :func:`register_method` added;
@@ -239,8 +241,14 @@ FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] 
 
 
 BLOB_METHODS = {"blob": "per_object", "blob.one_goal": "one_goal"}  # name -> goal protocol
-REGRESSOR_METHODS = {"regressor": False, "regressor.aug": True}  # name -> trained with augmentation
-MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)"}
+REGRESSOR_METHODS = {"regressor": 0, "regressor.aug": 1}  # name -> augmentation level (world_model/augment.py)
+# The world models a benchmark trains: name -> (architecture, augmentation level). The robust ones
+# see every training sequence under the "cell" recipe (light, hue, blotches, noise).
+WORLD_MODELS: dict[str, tuple[str, int]] = {"nvae": ("nvae", 0), "cnvae": ("cnvae", 0),
+                                            "nvae.robust": ("nvae", 2), "cnvae.robust": ("cnvae", 2)}
+MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)",
+                "nvae.robust": "NewtonianVAE, cell randomization",
+                "cnvae.robust": "Conditional NewtonianVAE, cell randomization"}
 # Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
 # The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
 # controls by the paper's Eq. (6) in latent units.
@@ -258,10 +266,20 @@ def latent_method_title(name: str) -> str:
 
 
 def method_model(name: str) -> str | None:
-    """The model ("nvae" or "cnvae") whose checkpoint built-in method `name` runs; None if it needs none."""
+    """The world model (a key of :data:`WORLD_MODELS`) whose checkpoint built-in method `name` runs; None if
+    it runs none."""
     if name == "cnvae.auto":
         return "cnvae"
     return LATENT_METHODS[name][0] if name in LATENT_METHODS else None
+
+
+def training_augment(name: str) -> int:
+    """The augmentation level (world_model/augment.py) the artifact of built-in method `name` trained with
+    (0: none, or a method that trains nothing)."""
+    if name in REGRESSOR_METHODS:
+        return REGRESSOR_METHODS[name]
+    model = method_model(name)
+    return WORLD_MODELS[model][1] if model else 0
 
 
 def _register_builtins() -> None:

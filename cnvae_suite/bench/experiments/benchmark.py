@@ -22,7 +22,7 @@ from pathlib import Path
 import pandas as pd
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
-from cnvae_suite.bench.engine.methods import BLOB_METHODS, method_model, resolve_method
+from cnvae_suite.bench.engine.methods import BLOB_METHODS, WORLD_MODELS, method_model, resolve_method
 from cnvae_suite.bench.engine.store import row_result
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import (
@@ -36,6 +36,7 @@ from cnvae_suite.bench.experiments.stages import (
     train_models,
     train_regressor_models,
     trial_pool,
+    world_model_dir,
 )
 from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
 from cnvae_suite.bench.report.fig3 import traversal_figures
@@ -78,10 +79,12 @@ class Profile:
     eval_every: int = 1  # held-out |r| every this many epochs (and at the last) where no plateau rule reads it
 
 
-# Both goal protocols (bench/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
+# Both goal protocols (engine/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
 # cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
+# *.robust: the same models trained under the "cell" randomization (world_model/augment.py).
 BUILTIN_METHODS = ("oracle", "blob", "blob.one_goal", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.one_goal",
-                   "cnvae.one_goal", "cnvae.auto")  # run in this order
+                   "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust", "nvae.robust.one_goal",
+                   "cnvae.robust.one_goal")  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
     "auto_condition.csv", "auto_condition.md", "auto_condition.json",
@@ -96,8 +99,9 @@ RESULT_FILES = (
 # models 900/900 (c76ff19). NVAE's and CNVAE's grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
 FIRST_SEED_ONLY_TASKS = ("grasping",)
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
-TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "blob", "blob.one_goal",
-                 "regressor", "regressor.aug", "oracle")  # the paper's columns first
+TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust",
+                 "nvae.robust.one_goal", "cnvae.robust.one_goal", "blob", "blob.one_goal", "regressor", "regressor.aug",
+                 "oracle")  # the paper's columns first
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
@@ -159,10 +163,11 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     jobs = {}
     for seed in seeds:
         folder = model_folder(run_dir, seed, options)
-        for model_name in ("nvae", "cnvae"):
-            jobs[(seed, model_name)] = profile_train_job(folder / model_name, data_path, model_name, (), profile, seed)
-            jobs[(seed, f"{model_name}_table1")] = profile_train_job(folder / f"{model_name}_table1", data_path, model_name,
-                                                                     table1, profile, seed)
+        for name, (architecture, augment) in WORLD_MODELS.items():
+            jobs[(seed, name)] = profile_train_job(world_model_dir(folder, name), data_path, architecture, (), profile, seed,
+                                                   fields={"augment": augment} if augment else None)
+        for name in ("nvae", "cnvae"):  # Table I's two-object models
+            jobs[(seed, f"{name}_table1")] = profile_train_job(folder / f"{name}_table1", data_path, name, table1, profile, seed)
     trained = train_models(jobs, options)
     models_by_seed: dict[int, dict[str, Path]] = {}
     for (seed, name), path in trained.items():

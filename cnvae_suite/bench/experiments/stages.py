@@ -112,6 +112,11 @@ def fit_blob_model(data_path: Path, out_path: Path) -> Path:
     return save_blob(model, out_path)
 
 
+def world_model_dir(models_dir: Path, model: str) -> Path:
+    """Where a run trains world model `model` (a key of engine.methods.WORLD_MODELS): models/<model, '.' as '_'>."""
+    return models_dir / model.replace(".", "_")
+
+
 def baseline_artifact(models_dir: Path, method: str) -> Path | None:
     """Where a run keeps a baseline's artifact: models/blob.json, models/<regressor>/regressor.pt; None for others."""
     if method in BLOB_METHODS:

@@ -31,13 +31,18 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from cnvae_suite.bench.engine import methods as registry
 from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_manifest_meta
-from cnvae_suite.bench.engine.methods import Method, resolve_method
+from cnvae_suite.bench.engine.methods import Method, method_model, resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, init_worker, run_trial
 from cnvae_suite.bench.experiments.options import RunOptions, results_folder
-from cnvae_suite.bench.experiments.stages import baseline_artifact, frozen_manifest, run_method_trials, trial_pool
+from cnvae_suite.bench.experiments.stages import (
+    baseline_artifact,
+    frozen_manifest,
+    run_method_trials,
+    trial_pool,
+    world_model_dir,
+)
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stress_report import (
     BASELINE,
@@ -56,8 +61,8 @@ from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 
-DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae")
-DEFAULT_TRIALS_PER_OBJECT = 2
+DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
+DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects: a 20-point gap lies outside the CIs
 MANIFEST_KEYS = ("seed", "objects", "trials_per_object", "env_meta")
 
 
@@ -220,15 +225,14 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
 def _artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> str | None:
     """The method's checkpoint: --checkpoint NAME=PATH, else the run's baseline artifact (stages.baseline_artifact),
     else the run's models/<model>/checkpoint.pt."""
-    # Built-in variants (e.g. "cnvae.one_goal") run the checkpoint of their model, where the registry says so.
-    model_of = getattr(registry, "method_model", lambda name: None)
     baseline = baseline_artifact(run_dir / "models", method.name)
     if method.name in checkpoints:
         path = Path(checkpoints[method.name])
     elif baseline is not None:
         path = baseline
     elif method.needs_artifact:
-        path = run_dir / "models" / (model_of(method.name) or method.name) / CHECKPOINT_NAME
+        # built-in variants (e.g. "cnvae.one_goal") run the checkpoint of their model
+        path = world_model_dir(run_dir / "models", method_model(method.name) or method.name) / CHECKPOINT_NAME
     else:
         return None
     if not path.exists():

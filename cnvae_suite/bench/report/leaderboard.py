@@ -5,11 +5,11 @@ Table III's csv (the "Total", "Known total" and "Unseen total" rows, each method
 registered title) and the stress suite's ``stress_long.csv``. Per method: known-object successes
 within 5, 10 and 70 mm with the mean error over successes; Table III known / unseen; and over the
 image-side stress factors (what the camera sees: lighting, table, camera, image, object
-appearance, distractors) the mean success within 10 mm at levels 1-2 and 3-4 (blank for a method
-the stress run did not include), split into the
-factors the method's training randomized (``world_model.augment.SEEN_FACTORS`` for the augmented
-methods) and those it never saw, and its worst factor at levels 1-2. Sorted by the held-out
-factors at levels 1-2, then clean success within 10 mm; Wilson 95% CIs on the pooled counts.
+appearance, distractors) the mean success within 10 mm at levels 1-2 (all of them, then split
+into the factors the method's training randomized, ``world_model.augment.SEEN_FACTORS`` of its
+``engine.methods.training_augment`` level, and those it never saw) and at levels 3-4 (blank for a
+method the stress run did not include), and its worst factor at levels 1-2. Sorted by
+:data:`SORTED_BY`; Wilson 95% CIs on the pooled counts.
 """
 from __future__ import annotations
 
@@ -23,7 +23,7 @@ import matplotlib
 import numpy as np
 import pandas as pd
 
-from cnvae_suite.bench.engine.methods import registered_methods, registered_title
+from cnvae_suite.bench.engine.methods import registered_methods, registered_title, training_augment
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
@@ -36,8 +36,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is chosen)
 
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
-AUGMENTED_METHODS = ("regressor.aug",)  # the methods whose training randomized SEEN_FACTORS
 STEM = "leaderboard"
+# Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
+# then the held-out ones, then clean success.
+SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
 
 
 def leaderboard_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -47,7 +49,7 @@ def leaderboard_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
     stress = _read_csv(results_dir / "stress" / "stress_long.csv")
     methods = [m for m in registered_methods() if f"{registered_title(m)}: {SUCCESSES}" in table2]
     lines = [_row(method, table2, table3, stress) for method in methods]
-    board = pd.DataFrame(lines).sort_values(["stress_heldout_L1_2_pct", "clean_below_10_mm_pct"], ascending=False,
+    board = pd.DataFrame(lines).sort_values(SORTED_BY, ascending=False,
                                             na_position="last", kind="stable").reset_index(drop=True)
     board.insert(0, "rank", range(1, len(board) + 1))
     sources = {name: _commit(results_dir / name) for name in ("table2_positioning.json", "table3_grasping.json",
@@ -91,6 +93,7 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
+        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(_pct),
         "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(_pct),
         "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(_pct),
         "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(_pct),
@@ -99,7 +102,8 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
     note = ("\n\nClean: Table II, known objects, every training seed pooled [95% Wilson CI]; grasps: Table III. "
             "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
             "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
-            "randomized, 'held-out' the rest. Sorted by the held-out factors at levels 1-2, then clean < 10 mm.\n")
+            "randomized, 'held-out' the rest. Sorted by all image-side factors at levels 1-2, then the held-out ones, "
+            "then clean < 10 mm.\n")
     return view.to_markdown(index=False) + note
 
 
@@ -110,7 +114,7 @@ def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.Dat
     below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
     low, high = wilson_interval(*below[10])
     mine = stress[(stress["method"] == method) & stress["factor"].map(lambda f: FACTORS[f].group in IMAGE_SIDE_GROUPS)]
-    seen = SEEN_FACTORS if method in AUGMENTED_METHODS else ()
+    seen = SEEN_FACTORS.get(training_augment(method), ())
     low_levels = mine[mine["level"].isin([1, 2])]
     by_factor = low_levels.groupby("factor")["rate_10mm"].mean()
     grasp = {label: _cell(table3, f"{label} total", f"{title}: {SUCCESSES}") for label in ("Known", "Unseen")}
@@ -121,6 +125,7 @@ def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.Dat
         "clean_below_10_mm_ci": f"{100 * low:.1f}-{100 * high:.1f}%",
         "clean_below_70_mm": f"{successes}/{n}", "clean_error_mm": str(total[f"{title}: {ERROR_MM}"]).split(" ")[0],
         "grasp_known": grasp["Known"], "grasp_unseen": grasp["Unseen"],
+        "stress_all_L1_2_pct": _mean_pct(low_levels),
         "stress_heldout_L1_2_pct": _mean_pct(low_levels[~low_levels["factor"].isin(seen)]),
         "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),
         "stress_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),

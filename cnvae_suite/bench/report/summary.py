@@ -1,4 +1,4 @@
-"""The lines every long command ends with: read in seconds, at most ~15, under 120 characters each.
+"""The lines every long command ends with: read in seconds, at most ~20, under 120 characters each.
 
 `benchmark`: per method, positioning successes under 70, 10 and 5 mm, the mean error over the
 successes (training seeds pooled) and grasps of known and unseen objects; Table I's |r| per model.
