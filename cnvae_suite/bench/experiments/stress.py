@@ -15,12 +15,14 @@ Outputs (Colosseum style): ``stress_long.csv`` (one row per method, factor and l
 >= 95% while a learned method falls below 80%), ``stress_<factor>.png`` and the sidecar
 ``stress.json``.
 
-Default size, for the paper run (10 objects, 20 factors, levels 0-4, 2 trials per object and task):
-per method 73 positioning cells and 9 grasping cells of 20 trials, 1640 trials; 4920 for the three
-methods. Measured on the 2-core machine (CPU seconds per trial): oracle 0.04 positioning and 0.17
-grasping; a learned method 0.47 positioning and 0.55 grasping when it runs all 40 steps (the
-worst case), plus about 1 s per env built (4 models x 10 objects per worker). About 1900 CPU
-seconds: some 16 minutes with 2 workers on an idle machine (3 trials per object: about 23).
+Default size, for the paper run (10 objects, 20 factors, levels 0-4, 5 trials per object and task):
+per method 73 positioning cells and 9 grasping cells of 50 trials, 4,100 trials. In one cell of 50
+a 20-point gap lies outside both Wilson intervals near the ends of the scale (100% [93-100] against
+80% [67-89]) and not in the middle (60% [46-72] against 80%); the leaderboard's means pool 1,400
+trials a method (+/- 2.6 points at 50%). Measured on the 2-core machine (CPU
+seconds per trial): oracle 0.04 positioning and 0.17 grasping; a learned method 0.47 positioning
+and 0.55 grasping when it runs all 40 steps (the worst case), plus about 1 s per env built. At 2
+trials per object the six methods of 18d61db took 127-235 s each with 2 workers (the oracle 39 s).
 """
 from __future__ import annotations
 
@@ -62,7 +64,7 @@ from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 
 DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
-DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects: a 20-point gap lies outside the CIs
+DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects (see the module docstring)
 MANIFEST_KEYS = ("seed", "objects", "trials_per_object", "env_meta")
 
 
