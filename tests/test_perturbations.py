@@ -293,7 +293,11 @@ def test_the_stress_command_runs_resumes_and_writes_its_outputs(tmp_path):
     assert len((out / "trials.jsonl").read_text().splitlines()) == len(rows)
     with pytest.raises(SystemExit):
         main([*argv[:-1], "--trials-per-object", "x"])
-    assert main([*argv, "--trials-per-object", "2"]) == 2  # a frozen manifest is not silently changed
+    # another trial count remakes the manifest from the seed: the trials both share keep their rows
+    assert main([*argv[:-3], "--trials-per-object", "2", *argv[-3:]]) == 0
+    grown = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
+    assert grown[:len(rows)] == rows and len(grown) == 2 * len(rows)
+    assert main([*argv, "--seed", "1"]) == 2  # another seed is refused: the rows run are not its trials
 
 
 def test_the_summary_names_where_the_oracle_holds_and_a_learned_method_falls():

@@ -65,7 +65,9 @@ from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
 DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects (see the module docstring)
-MANIFEST_KEYS = ("seed", "objects", "trials_per_object", "env_meta")
+# A saved base manifest with other values of these is refused; one with another trial count is remade
+# from the seed, and the trials both share keep their rows (stages.frozen_manifest), as in the benchmark.
+MANIFEST_KEYS = ("seed", "objects", "env_meta")
 
 
 PUBLISHED_RUN = "paper"  # a stress run of runs/paper writes to results/stress
@@ -122,7 +124,7 @@ def stress_specs(base: Sequence, factors: Sequence[str], levels: Sequence[int], 
 
 def base_manifest(path: Path, options: StressOptions, env_meta: dict, objects: Sequence[str]) -> list[TrialSpec]:
     """The stress run's frozen base manifest (stages.frozen_manifest): positioning and grasping trials
-    per object, refused when it was frozen with other options."""
+    per object; refused when it was frozen with another seed, objects or env (MANIFEST_KEYS)."""
     groups = [(task, "known", name, name, options.trials_per_object) for name in objects for task in ("positioning", "grasping")]
     meta = {"seed": options.seed, "objects": list(objects), "trials_per_object": options.trials_per_object,
             "env_meta": env_meta, "run": str(options.run)}
