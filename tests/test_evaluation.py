@@ -67,6 +67,9 @@ def test_table_one_compares_models_on_the_same_held_out_frames(cnvae_path, nvae_
         assert (table[f"abs_corr_{axis}_high"] <= 1.0).all()
     again = correlation_table(models, data, n_bootstrap=100, seed=3)
     pd.testing.assert_frame_equal(table, again)
+    # a model's interval does not depend on the models listed before it
+    alone = correlation_table({"Conditional NewtonianVAE": models["Conditional NewtonianVAE"]}, data, n_bootstrap=100, seed=3)
+    pd.testing.assert_frame_equal(alone.reset_index(drop=True), table.iloc[[1]].reset_index(drop=True), check_dtype=False)
     csv_path, md_path = write_correlation_table(table, tmp_path / "results")
     assert pd.read_csv(csv_path).shape == table.shape
     markdown = md_path.read_text()

@@ -108,7 +108,7 @@ def make_manifest(groups: Iterable[Sequence[Any]], seed: int, sample_start_offse
         if key in seen_keys:
             raise CnvaeError(f"trial group {key!r} is listed twice; each (task, object set, object) once")
         seen_keys.add(key)
-        key_words = _stable_words(key)
+        key_words = stable_words(key)
         width = max(3, len(str(n_trials - 1)))
         for index in range(n_trials):
             # Fixed-length prefix (8 key words, index) then the seed: no two groups share entropy.
@@ -246,7 +246,7 @@ def _as_offset_xy_m(value: Any, trial_id: str) -> tuple[float, float]:
     return offset
 
 
-def _stable_words(text: str) -> list[int]:
+def stable_words(text: str) -> list[int]:
     """Eight 32-bit words of sha256(text): the same on every machine and Python run, unlike hash()."""
     digest = hashlib.sha256(text.encode()).digest()
     return [int.from_bytes(digest[i:i + 4], "little") for i in range(0, 32, 4)]

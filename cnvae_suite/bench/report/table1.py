@@ -21,6 +21,7 @@ from typing import TYPE_CHECKING, Sequence
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench.engine.manifest import stable_words
 from cnvae_suite.bench.report import paper_numbers
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_text_atomic
@@ -79,8 +80,8 @@ def correlation_table(
         latents = encode_episodes_mean(model, dataset, index)
         truth = dataset.object_rel_xy[index].astype(np.float64)
         axes, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), truth.reshape(-1, truth.shape[-1]))
-        # one bootstrap stream per model, so adding a model does not change another's interval
-        rng = np.random.default_rng([seed, len(rows)])
+        # one bootstrap stream per model, from its name: another model in the table changes no interval
+        rng = np.random.default_rng([seed, *stable_words(name)])
         row = {
             "model": name,
             "condition_size": model.condition_size,
