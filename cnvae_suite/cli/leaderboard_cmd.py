@@ -17,7 +17,8 @@ def run(args: argparse.Namespace) -> int:
     """Rank every method: clean Tables II/III beside the stress suite, into RESULTS_DIR/leaderboard.{csv,md,json}.
 
     Reads RESULTS_DIR/table2_positioning.csv, table3_grasping.csv and stress/stress_long.csv (a benchmark run and a
-    stress run of it), and writes one row per method, sorted by the stress factors it never saw in training.
+    stress run of it), and writes one row per method, sorted by its mean success over the image-side stress factors
+    at levels 1-2, then over those its training never randomized, then by clean success.
     """
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
     from cnvae_suite.bench.report.leaderboard import write_leaderboard

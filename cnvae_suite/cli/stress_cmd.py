@@ -14,13 +14,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "stress", run)
     parser.add_argument("--run", default=None, help="benchmark run folder, e.g. runs/paper (its manifest.json and models/)")
     parser.add_argument("--methods", type=names_list, default=None, metavar="M,M,...",
-                        help="method references (default oracle,blob,regressor,regressor.aug,nvae,cnvae)")
+                        help="method references (default oracle,blob,regressor,regressor.aug,nvae,cnvae,nvae.robust,cnvae.robust)")
     parser.add_argument("--factors", type=names_list, default=None, metavar="F,F,...",
                         help="perturbation factors (default: all; see --list-factors)")
     parser.add_argument("--levels", type=_levels, default=(0, 1, 2, 3, 4), metavar="L,L,...",
                         help="levels 0 (none) to 4 (hardest) (default 0,1,2,3,4)")
     parser.add_argument("--trials-per-object", type=int, default=None,
-                        help="trials per object and task in every cell (default 2)")
+                        help="trials per object and task in every cell (default 5)")
     parser.add_argument("--objects", type=names_list, default=None, metavar="O,O,...",
                         help="objects (default: the run's positioning objects)")
     add_checkpoint_option(parser, "a method's artifact as NAME=PATH, repeatable (default: RUN/models/<model>/checkpoint.pt "

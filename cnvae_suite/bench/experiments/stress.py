@@ -84,6 +84,7 @@ class StressOptions(RunOptions):
     trials_per_object: int = DEFAULT_TRIALS_PER_OBJECT  # per object and task
     objects: tuple[str, ...] | None = None  # None: the run's positioning objects
     checkpoints: Mapping[str, str] = field(default_factory=dict)  # method name -> artifact (else the run's)
+    names: Mapping[str, str] = field(default_factory=dict)  # method reference -> the name its rows take (else its own)
     max_steps: int | None = None  # default: the run manifest's
     # `seed` seeds the base manifest and the perturbations' draws
 
@@ -190,7 +191,7 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
     env_meta, run_max_steps, run_objects = read_run(run_dir)
     objects = list(options.objects or run_objects)
     max_steps = options.max_steps or run_max_steps
-    methods = [resolve_method(ref) for ref in options.methods]
+    methods = [resolve_method(ref, options.names.get(ref)) for ref in options.methods]
     artifacts = {m.name: _artifact(m, run_dir, options.checkpoints) for m in methods}
     guard_results(results_dir, output_names(factors), options.overwrite)
     sidecar_extra = {"run": str(run_dir), "seed": options.seed, "methods": [m.name for m in methods],

@@ -17,7 +17,7 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any
+from typing import Any, Mapping
 
 import matplotlib
 import numpy as np
@@ -36,25 +36,38 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is chosen)
 
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
+IMAGE_SIDE_FACTORS = tuple(name for name, factor in FACTORS.items() if factor.group in IMAGE_SIDE_GROUPS)
 STEM = "leaderboard"
 # Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
 # then the held-out ones, then clean success.
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
 
 
-def leaderboard_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, Any]]:
-    """(the leaderboard, the sources it read with their commits); CnvaeError naming a missing file."""
+def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
+    """(the leaderboard, the sources it read with their commits); CnvaeError naming a missing file.
+
+    One row per method of `titles` (name -> its column title in the tables; default: every registered
+    method) that Table II has a column for.
+    """
     table2 = _read_csv(results_dir / "table2_positioning.csv")
     table3 = _read_csv(results_dir / "table3_grasping.csv")
     stress = _read_csv(results_dir / "stress" / "stress_long.csv")
-    methods = [m for m in registered_methods() if f"{registered_title(m)}: {SUCCESSES}" in table2]
-    lines = [_row(method, table2, table3, stress) for method in methods]
-    board = pd.DataFrame(lines).sort_values(SORTED_BY, ascending=False,
-                                            na_position="last", kind="stable").reset_index(drop=True)
-    board.insert(0, "rank", range(1, len(board) + 1))
+    if titles is None:
+        titles = {method: registered_title(method) for method in registered_methods()}
+    lines = [_row(method, title, table2, table3, stress) for method, title in titles.items()
+             if f"{title}: {SUCCESSES}" in table2]
+    board = ranked(pd.DataFrame(lines))
     sources = {name: _commit(results_dir / name) for name in ("table2_positioning.json", "table3_grasping.json",
                                                                "stress/stress.json")}
     return board, sources
+
+
+def ranked(board: pd.DataFrame) -> pd.DataFrame:
+    """`board`'s rows sorted by :data:`SORTED_BY` (blanks last, ties in their order), numbered from 1 in "rank"."""
+    board = board.drop(columns="rank", errors="ignore").sort_values(SORTED_BY, ascending=False, na_position="last",
+                                                                    kind="stable").reset_index(drop=True)
+    board.insert(0, "rank", range(1, len(board) + 1))
+    return board
 
 
 def write_leaderboard(results_dir: Path, command: list[str]) -> dict[str, Path]:
@@ -63,7 +76,12 @@ def write_leaderboard(results_dir: Path, command: list[str]) -> dict[str, Path]:
     sidecar = run_metadata(command, {"seed": sources["table2_positioning.json"].get("seed"),
                                      "train_seeds": sources["table2_positioning.json"].get("train_seeds"),
                                      "sources": sources})
-    return write_table(board, results_dir, STEM, sidecar, markdown=leaderboard_markdown(board),
+    return write_board(board, results_dir, sidecar)
+
+
+def write_board(board: pd.DataFrame, out_dir: Path, sidecar: dict[str, Any]) -> dict[str, Path]:
+    """`board` as out_dir/leaderboard.{csv,md,json,png}, atomically (tables.write_table)."""
+    return write_table(board, out_dir, STEM, sidecar, markdown=leaderboard_markdown(board),
                        plot=lambda path: leaderboard_plot(board, path))
 
 
@@ -107,13 +125,12 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
     return view.to_markdown(index=False) + note
 
 
-def _row(method: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:
-    title = registered_title(method)
+def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:
     total = _line(table2, "Total")
     successes, n = _count(total[f"{title}: {SUCCESSES}"])
     below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
     low, high = wilson_interval(*below[10])
-    mine = stress[(stress["method"] == method) & stress["factor"].map(lambda f: FACTORS[f].group in IMAGE_SIDE_GROUPS)]
+    mine = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
     seen = SEEN_FACTORS.get(training_augment(method), ())
     low_levels = mine[mine["level"].isin([1, 2])]
     by_factor = low_levels.groupby("factor")["rate_10mm"].mean()

@@ -1,0 +1,140 @@
+"""`cnvae-suite score`: one method through everything the leaderboard reads, ranked among the shipped ones.
+
+A user with a method (a registered name, an entry point or ``package.module:factory``) asks "where
+does it rank?". The score runs it, resumably, on what the shipped leaderboard (the `board`,
+``results/`` by default) was measured on:
+
+1. the benchmark run's frozen manifest (``RUN/manifest.json``: Table II positioning, Table III
+   grasps of known and unseen objects), through `evaluate trials` (experiments/evaluate.py);
+2. the board's stress run at its size (its seed, levels and trials per object), on the image-side
+   factors the leaderboard reads, through the stress suite (experiments/stress.py);
+3. the leaderboard row of the method (report/leaderboard.py), ranked among the board's rows.
+
+Outputs in ``RUN/results/score/<name>/`` (``--results-dir``): the method's Tables II and III and
+trials, ``stress/``, and ``leaderboard.{csv,md,json,png}``: the board with the method's row in its
+place. The run must be the board's (the same profile and seed), or the trials would not be the
+same; a score refuses another.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import pandas as pd
+
+from cnvae_suite.bench.engine.manifest import load_manifest_meta
+from cnvae_suite.bench.engine.methods import Method, resolve_method
+from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
+from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, results_folder
+from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
+from cnvae_suite.bench.report.leaderboard import IMAGE_SIDE_FACTORS, leaderboard_table, ranked, write_board
+from cnvae_suite.bench.report.provenance import run_metadata
+from cnvae_suite.bench.report.summary import command_summary
+from cnvae_suite.errors import CnvaeError
+
+SHOWN_COLUMNS = ("rank", "method", "clean_below_10_mm", "stress_all_L1_2_pct", "stress_heldout_L1_2_pct",
+                 "stress_L3_4_pct", "worst_factor_L1_2")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScoreOptions(RunOptions):
+    """One `cnvae-suite score` run: the shared options, the benchmark run, the method and the board."""
+
+    run: str  # the benchmark run folder whose manifest the board's tables were made on, e.g. runs/paper
+    method: str  # a method reference (engine.methods.resolve_method)
+    name: str | None = None  # the method's rows and row take this name (default: the method's own)
+    checkpoint: str | None = None
+    board: str | None = None  # the results folder of the shipped leaderboard (default results/)
+
+
+def run_score(options: ScoreOptions) -> dict[str, Path]:
+    """Run the method's missing trials, write its tables, stress outputs and the ranked board; returns the board's paths."""
+    run_dir = Path(options.run)
+    board_dir = Path(options.board) if options.board is not None else PUBLISHED_RESULTS
+    method = resolve_method(options.method, options.name)
+    stress_meta = board_stress(board_dir)
+    check_same_run(run_dir, board_dir, stress_meta)
+    out = results_folder(options, run_dir, published=False, subfolder=f"score/{method.name}")
+    evaluate_method(MethodTrialsOptions(
+        **_shared(options), manifest=str(run_dir / "manifest.json"), method=options.method, name=method.name,
+        checkpoint=options.checkpoint, trials_file=str(out / "trials.jsonl"), results_dir=str(out)))
+    factors = tuple(f for f in stress_meta["factors"] if f in IMAGE_SIDE_FACTORS)
+    run_stress(StressOptions(
+        **_shared(options), run=str(run_dir), methods=(options.method,), names={options.method: method.name},
+        checkpoints={method.name: options.checkpoint} if options.checkpoint else {}, factors=factors,
+        levels=tuple(stress_meta["levels"]), trials_per_object=int(stress_meta["trials_per_object"]),
+        objects=tuple(stress_meta["objects"]), seed=int(stress_meta["seed"]), results_dir=str(out / "stress")))
+    board, sources = leaderboard_table(board_dir)
+    mine, _ = leaderboard_table(out, titles={method.name: title_of(method)})
+    if mine.empty:
+        raise CnvaeError(f"method {method.name!r} has no complete Table II column in {out}; rerun to finish its trials")
+    combined = ranked(pd.concat([board[board["method"] != method.name], mine], ignore_index=True))
+    sidecar = run_metadata(list(options.command), {"method": method.name, "method_ref": options.method,
+                                                   "checkpoint": options.checkpoint, "run": str(run_dir),
+                                                   "board": str(board_dir), "board_sources": sources,
+                                                   "stress": {k: stress_meta[k] for k in ("seed", "levels", "trials_per_object")},
+                                                   "factors": list(factors)})
+    paths = write_board(combined, out, sidecar)
+    print(command_summary(f"cnvae-suite score: {method.name} on {run_dir}, ranked among {len(board)} methods of {board_dir}",
+                          score_lines(combined, method.name), paths.values()))
+    return paths
+
+
+def title_of(method: Method) -> str:
+    """The column title `evaluate trials` gives the method (tables.positioning_table's method_titles)."""
+    return method.title or method.name
+
+
+def board_stress(board_dir: Path) -> dict[str, Any]:
+    """The board's stress sidecar (seed, factors, levels, trials per object, objects); CnvaeError if it has none."""
+    path = board_dir / "stress" / "stress.json"
+    try:
+        meta = json.loads(path.read_text())
+    except (OSError, ValueError):
+        raise CnvaeError(f"the board {board_dir} has no readable stress sidecar {path}; run `cnvae-suite stress` and "
+                         "`cnvae-suite leaderboard` there first, or pass --board") from None
+    missing = [k for k in ("seed", "factors", "levels", "trials_per_object", "objects") if k not in meta]
+    if missing or meta.get("status") != "complete":
+        raise CnvaeError(f"{path} is not a finished stress run's sidecar (missing {missing or 'status: complete'})")
+    return meta
+
+
+def check_same_run(run_dir: Path, board_dir: Path, stress_meta: dict[str, Any]) -> None:
+    """CnvaeError unless the run froze its manifest with the board's profile and seed."""
+    manifest = run_dir / "manifest.json"
+    if not manifest.exists():
+        raise CnvaeError(f"{manifest} does not exist; run `cnvae-suite benchmark` for the board's profile first")
+    meta = load_manifest_meta(manifest)
+    try:
+        table2 = json.loads((board_dir / "table2_positioning.json").read_text())
+    except (OSError, ValueError):
+        raise CnvaeError(f"the board {board_dir} has no readable table2_positioning.json") from None
+    board = {"profile": (table2.get("profile") or {}).get("name"), "seed": table2.get("seed")}
+    mine = {"profile": meta.get("profile"), "seed": meta.get("seed")}
+    if board != mine or stress_meta.get("seed") is None:
+        raise CnvaeError(f"run {run_dir} froze its trials with profile {mine['profile']!r}, seed {mine['seed']}; the board "
+                         f"{board_dir} was made with profile {board['profile']!r}, seed {board['seed']}: the trials would differ")
+
+
+def score_lines(board: pd.DataFrame, name: str) -> list[str]:
+    """The ranked board, one short line per method, the scored one marked."""
+    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all':>8} {'held-out':>8} {'L3-4':>6}  worst L1-2"
+    lines = [header]
+    for _, row in board.iterrows():
+        mark = "->" if row["method"] == name else ""
+        lines.append(f"{mark:2}{row['rank']:>4} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
+                     f"{_pct(row['stress_all_L1_2_pct']):>8} {_pct(row['stress_heldout_L1_2_pct']):>8} "
+                     f"{_pct(row['stress_L3_4_pct']):>6}  {row['worst_factor_L1_2']}")
+    return lines
+
+
+def _pct(value: float) -> str:
+    return "-" if value != value else f"{value:.0f}%"
+
+
+def _shared(options: ScoreOptions) -> dict[str, Any]:
+    """The shared RunOptions fields of `options`, but the results folder and the seed: each stage gets its own
+    (the stress run the board's seed; the clean trials are fixed by the run's manifest)."""
+    return {name: getattr(options, name) for name in RunOptions.__dataclass_fields__ if name not in ("results_dir", "seed")}
