@@ -24,6 +24,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.results_doc_cmd",
     "cnvae_suite.cli.leaderboard_cmd",
     "cnvae_suite.cli.score_cmd",
+    "cnvae_suite.cli.report_cmd",
 )
 
 

@@ -41,6 +41,11 @@ STEM = "leaderboard"
 # Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
 # then the held-out ones, then clean success.
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
+NOTE = ("Clean: Table II, known objects, every training seed pooled [95% Wilson CI]; grasps: Table III. "
+        "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
+        "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
+        "randomized, 'held-out' the rest. Sorted by all image-side factors at levels 1-2, then the held-out ones, "
+        "then clean < 10 mm.")
 
 
 def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -86,18 +91,19 @@ def write_board(board: pd.DataFrame, out_dir: Path, sidecar: dict[str, Any]) -> 
 
 
 def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
-    """Per method with stress rows: clean success within 10 mm beside the stress means (held-out L1-2, seen L1-2, L3-4)."""
+    """Per method with stress rows: clean success within 10 mm beside the stress means (L1-2 all, held-out and seen; L3-4)."""
     shown = board[board["stress_trials"] > 0] if "stress_trials" in board else board.iloc[:0]
-    bars = (("clean < 10 mm", shown["clean_below_10_mm_pct"]), ("stress L1-2, held-out", shown["stress_heldout_L1_2_pct"]),
+    bars = (("clean < 10 mm", shown["clean_below_10_mm_pct"]), ("stress L1-2, all", shown["stress_all_L1_2_pct"]),
+            ("stress L1-2, held-out", shown["stress_heldout_L1_2_pct"]),
             ("stress L1-2, seen", shown["stress_seen_L1_2_pct"]), ("stress L3-4", shown["stress_L3_4_pct"]))
     fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(shown) + 2), 3.8))
     positions = np.arange(len(shown))
     for offset, (label, values) in enumerate(bars):
-        ax.bar(positions + (offset - 1.5) * 0.2, np.nan_to_num(values.to_numpy(dtype=float)), width=0.2, label=label)
+        ax.bar(positions + (offset - 2) * 0.16, np.nan_to_num(values.to_numpy(dtype=float)), width=0.16, label=label)
     ax.set_xticks(positions, shown["method"], rotation=20, ha="right", fontsize=8)
     ax.set_ylabel("success within 10 mm (%)")
     ax.set_ylim(0, 125)  # room above the bars for the legend
-    ax.legend(fontsize=7, ncol=4, loc="upper center")
+    ax.legend(fontsize=7, ncol=5, loc="upper center")
     ax.set_title("Leaderboard: clean positioning and the image-side stress factors", fontsize=10)
     fig.tight_layout()
     write_png_atomic(fig, path, dpi=100)
@@ -106,7 +112,12 @@ def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
 
 def leaderboard_markdown(board: pd.DataFrame) -> str:
     """The leaderboard as Markdown: counts with their CIs, stress means in percent."""
-    view = pd.DataFrame({
+    return leaderboard_view(board).to_markdown(index=False) + "\n\n" + NOTE + "\n"
+
+
+def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
+    """The leaderboard as people read it (Markdown, the report page): titles, counts with CIs, percentages."""
+    return pd.DataFrame({
         "Rank": board["rank"], "Method": board["title"],
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
@@ -117,12 +128,6 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
         "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(_pct),
         "Worst factor, L1-2": board["worst_factor_L1_2"],
     })
-    note = ("\n\nClean: Table II, known objects, every training seed pooled [95% Wilson CI]; grasps: Table III. "
-            "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
-            "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
-            "randomized, 'held-out' the rest. Sorted by all image-side factors at levels 1-2, then the held-out ones, "
-            "then clean < 10 mm.\n")
-    return view.to_markdown(index=False) + note
 
 
 def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:

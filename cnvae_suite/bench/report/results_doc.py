@@ -94,17 +94,17 @@ def _section(results_dir: Path, doc_dir: Path, shown: str, spec: ResultSet) -> s
     sidecar_path, table_path = results_dir / spec.sidecar, results_dir / spec.table
     if not sidecar_path.is_file() or not table_path.is_file():
         return None
-    sidecar = _read_sidecar(sidecar_path)
+    sidecar = read_sidecar(sidecar_path)
     lines = [f"### {spec.title}", "",
              f"- Table: `{shown}/{spec.table}` (sidecar `{shown}/{spec.sidecar}`)",
-             f"- Command: `{_command(sidecar)}`",
+             f"- Command: `{command_text(sidecar)}`",
              f"- Seed: {sidecar.get('seed', 'not recorded')}"]
     if sidecar.get("train_seeds") is not None:
         lines[-1] += "; training seeds: " + ", ".join(str(s) for s in sidecar["train_seeds"])
     commit = sidecar.get("git_commit")
     lines.append(f"- Commit: `{str(commit)[:7]}`" if commit else "- Commit: not recorded")
     lines[-1] += f"; git_dirty: {json.dumps(sidecar['git_dirty'])}" if "git_dirty" in sidecar else ""
-    wall = _wall_time(sidecar.get("wall_time_s"))
+    wall = wall_time_text(sidecar.get("wall_time_s"))
     if wall:
         lines.append(f"- Wall time: {wall}")
     lines += ["", _demote(table_path.read_text(), 3).strip("\n")]
@@ -115,7 +115,7 @@ def _section(results_dir: Path, doc_dir: Path, shown: str, spec: ResultSet) -> s
     return "\n".join(lines)
 
 
-def _read_sidecar(path: Path) -> dict[str, Any]:
+def read_sidecar(path: Path) -> dict[str, Any]:
     """The sidecar's JSON object; CnvaeError naming the file when it is not one."""
     try:
         data = json.loads(path.read_text())
@@ -126,7 +126,7 @@ def _read_sidecar(path: Path) -> dict[str, Any]:
     return data
 
 
-def _command(sidecar: dict[str, Any]) -> str:
+def command_text(sidecar: dict[str, Any]) -> str:
     """`command_line` as recorded, else the `command` list joined; 'not recorded' without either."""
     if sidecar.get("command_line"):
         return str(sidecar["command_line"])
@@ -136,7 +136,7 @@ def _command(sidecar: dict[str, Any]) -> str:
     return str(command) if command else "not recorded"
 
 
-def _wall_time(value: Any) -> str | None:
+def wall_time_text(value: Any) -> str | None:
     """'1033.4 s in total' from a number or a dict with total_s; the parts from a dict without a total."""
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         return f"{value} s in total"

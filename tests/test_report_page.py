@@ -1,0 +1,52 @@
+"""results/index.html: built from a results folder alone, and checked in a real (headless) browser."""
+from __future__ import annotations
+
+import re
+import shutil
+import subprocess
+
+import matplotlib.image
+import pytest
+from test_leaderboard import METHODS, results  # noqa: F401  (the fixture: a results folder with tables and a stress run)
+
+from cnvae_suite.bench.report.leaderboard import write_leaderboard
+from cnvae_suite.bench.report.report_page import render_report, write_report
+from cnvae_suite.errors import CnvaeError
+
+CHROMIUM = next((shutil.which(name) for name in ("chromium", "chromium-browser", "google-chrome") if shutil.which(name)), None)
+
+
+@pytest.fixture
+def page(results):  # noqa: F811  (the imported fixture)
+    write_leaderboard(results, ["cnvae-suite", "leaderboard"])  # its plot is a picture of the page
+    return write_report(results)
+
+
+def test_the_page_has_the_leaderboard_the_heat_map_and_every_picture(page, results):  # noqa: F811
+    text = page.read_text()
+    board = text[text.index('id="leaderboard-table"'):]
+    board = board[:board.index("</table>")]
+    assert board.count("<tr") == 1 + len(METHODS)  # the header and a row per method
+    assert "Stress heat map" in text and "hsl(" in text and "camera_tilt" in text
+    sources = re.findall(r'<img src="([^"]+)"', text)
+    assert "leaderboard.png" in sources and all((results / src).is_file() for src in sources)
+    (results / "stress" / "stress_long.csv").unlink()
+    with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
+        render_report(results)
+
+
+@pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium (.ci/run installs Debian's chromium)")
+def test_the_page_loads_in_a_browser_with_no_console_error_and_every_image_resolves(page, tmp_path):
+    flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
+             "--virtual-time-budget=5000", "--window-size=1200,1600", "--hide-scrollbars"]
+    dom = subprocess.run([*flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
+    assert dom.returncode == 0, dom.stderr[-2000:]
+    assert not [line for line in dom.stderr.splitlines() if ":CONSOLE" in line], dom.stderr[-2000:]
+    found = re.search(r'data-images="([^"]*)"', dom.stdout)
+    assert found and re.fullmatch(r"ok [1-9]\d*", found.group(1)), found and found.group(1)
+    assert dom.stdout.count("<tr") >= 1 + len(METHODS)
+    shot = tmp_path / "page.png"
+    done = subprocess.run([*flags, f"--screenshot={shot}", page.as_uri()], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and shot.is_file(), done.stderr[-2000:]
+    pixels = matplotlib.image.imread(shot)
+    assert pixels.std() > 0.05 and (pixels[..., :3] < 0.5).mean() > 0.01  # not blank: text and tables drawn
