@@ -9,7 +9,7 @@ from cnvae_suite.cli.options import add_command, add_run_options
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "leaderboard", run)
-    add_run_options(parser, "results_dir", results_dir="the results folder to read and write (default results/)")
+    add_run_options(parser, "results_dir", "overwrite", results_dir="the results folder to read and write (default results/)")
     parser.set_defaults(results_dir="results")
 
 
@@ -21,8 +21,10 @@ def run(args: argparse.Namespace) -> int:
     at levels 1-2, then over those its training never randomized, then by clean success.
     """
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
-    from cnvae_suite.bench.report.leaderboard import write_leaderboard
+    from cnvae_suite.bench.report.leaderboard import BOARD_FILES, write_leaderboard
+    from cnvae_suite.io_utils import guard_results
 
+    guard_results(Path(args.results_dir), BOARD_FILES, args.overwrite)
     paths = write_leaderboard(Path(args.results_dir), args.command_line)
     print(f"wrote {', '.join(str(p) for p in paths.values())}")
     return 0

@@ -10,7 +10,7 @@ from cnvae_suite.cli.options import add_command, add_run_options
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `report`."""
     parser = add_command(subparsers, "report", run)
-    add_run_options(parser, "results_dir", results_dir="the results folder to read and write into (default results/)")
+    add_run_options(parser, "results_dir", "overwrite", results_dir="the results folder to read and write into (default results/)")
     parser.set_defaults(results_dir="results")
 
 
@@ -18,7 +18,9 @@ def run(args: argparse.Namespace) -> int:
     """Write RESULTS_DIR/index.html: the leaderboard, a stress heat map, every table with its command, seed and
     commit, the figures and rollouts, from RESULTS_DIR alone (opens from disk, no server)."""
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
-    from cnvae_suite.bench.report.report_page import write_report
+    from cnvae_suite.bench.report.report_page import PAGE, write_report
+    from cnvae_suite.io_utils import guard_results
 
+    guard_results(Path(args.results_dir), [PAGE], args.overwrite)
     print(f"wrote {write_report(Path(args.results_dir))}")
     return 0

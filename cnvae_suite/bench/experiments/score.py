@@ -29,10 +29,11 @@ from cnvae_suite.bench.engine.methods import Method, resolve_method
 from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
 from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, results_folder
 from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
-from cnvae_suite.bench.report.leaderboard import IMAGE_SIDE_FACTORS, leaderboard_table, ranked, write_board
+from cnvae_suite.bench.report.leaderboard import BOARD_FILES, IMAGE_SIDE_FACTORS, leaderboard_table, ranked, write_board
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.io_utils import guard_results
 
 SHOWN_COLUMNS = ("rank", "method", "clean_below_10_mm", "stress_all_L1_2_pct", "stress_heldout_L1_2_pct",
                  "stress_L3_4_pct", "worst_factor_L1_2")
@@ -57,6 +58,7 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
     stress_meta = board_stress(board_dir)
     check_same_run(run_dir, board_dir, stress_meta)
     out = results_folder(options, run_dir, published=False, subfolder=f"score/{method.name}")
+    guard_results(out, BOARD_FILES, options.overwrite)
     evaluate_method(MethodTrialsOptions(
         **_shared(options), manifest=str(run_dir / "manifest.json"), method=options.method, name=method.name,
         checkpoint=options.checkpoint, trials_file=str(out / "trials.jsonl"), results_dir=str(out)))

@@ -38,6 +38,7 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is ch
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
 IMAGE_SIDE_FACTORS = tuple(name for name, factor in FACTORS.items() if factor.group in IMAGE_SIDE_GROUPS)
 STEM = "leaderboard"
+BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
 # then the held-out ones, then clean success.
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
