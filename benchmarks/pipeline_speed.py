@@ -14,12 +14,9 @@ before and after says how much the machine's speed moved during the measurement.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import shlex
 import subprocess
 import sys
-import tempfile
 import time
 from pathlib import Path
 from typing import Any
@@ -28,6 +25,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import env_step_speed  # noqa: E402  (the stock-Lift worker lives there)
+
+from cnvae_suite.io_utils import write_json_atomic  # noqa: E402
 
 
 def yardstick(repeats: int, steps: int, seed: int) -> list[float]:
@@ -61,15 +60,6 @@ def measure(command: list[str], repeats: int, steps: int, seed: int) -> dict[str
     }
 
 
-def write_json(path: Path, record: dict[str, Any]) -> None:
-    """Write `record` to `path` atomically (a temporary file beside it, then a rename)."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    with os.fdopen(fd, "w") as handle:
-        json.dump(record, handle, indent=2)
-    os.replace(tmp, path)
-
-
 def parse_args(argv: list[str]) -> tuple[argparse.Namespace, list[str]]:
     """The script's options and the command after ``--``; exits with a one-line error on bad input."""
     if "--" not in argv or argv.index("--") == len(argv) - 1:
@@ -94,7 +84,7 @@ def main() -> None:
           f"(stock Lift {record['stock_lift_step_ms']:.1f} ms a step; before {record['stock_lift_step_ms_before']}, "
           f"after {record['stock_lift_step_ms_after']}, drift {record['yardstick_drift_pct']:+.1f}%)")
     if args.out:
-        write_json(args.out, record)
+        write_json_atomic(args.out, record)
     sys.exit(record["exit_status"])
 
 

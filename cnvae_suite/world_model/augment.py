@@ -12,9 +12,10 @@ Two recipes, by level (the ``augment`` field of TrainConfig and RegressorConfig)
 The stress suite's factors stay the test (envs/perturbations.py); this module never reads them.
 Every range stays below the stress suite's level-3 magnitude of the factor it resembles (light
 gain 1.67x against 2.2x, tint 0.15 against 0.35, hue 20 deg against 40, blotches 0.3 against 0.5,
-noise 7.7 grey levels against 12), so levels 3-4 are beyond anything training drew. :data:`SEEN_FACTORS` names, per level, the stress
-factors the recipe resembles, so a report can split the factors a model saw in training from those
-it never saw (camera pose and field of view, blur, JPEG, object scale, distractors, dynamics).
+noise 7.7 grey levels against 12), so levels 3-4 are beyond anything training drew.
+:data:`SEEN_FACTORS` names, per level, the stress factors the recipe resembles, so a report can
+split the factors a model saw in training from those it never saw (camera pose and field of view,
+blur, JPEG, object scale, distractors, dynamics).
 """
 from __future__ import annotations
 

@@ -26,6 +26,7 @@ from cnvae_suite.bench.engine.methods import BLOB_METHODS, WORLD_MODELS, method_
 from cnvae_suite.bench.engine.store import row_result
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import (
+    artifact_dir,
     baseline_artifact,
     collect_dataset,
     first_seed_rows,
@@ -36,7 +37,6 @@ from cnvae_suite.bench.experiments.stages import (
     train_models,
     train_regressor_models,
     trial_pool,
-    world_model_dir,
 )
 from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
 from cnvae_suite.bench.report.fig3 import traversal_figures
@@ -164,7 +164,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     for seed in seeds:
         folder = model_folder(run_dir, seed, options)
         for name, (architecture, augment) in WORLD_MODELS.items():
-            jobs[(seed, name)] = profile_train_job(world_model_dir(folder, name), data_path, architecture, (), profile, seed,
+            jobs[(seed, name)] = profile_train_job(artifact_dir(folder, name), data_path, architecture, (), profile, seed,
                                                    fields={"augment": augment} if augment else None)
         for name in ("nvae", "cnvae"):  # Table I's two-object models
             jobs[(seed, f"{name}_table1")] = profile_train_job(folder / f"{name}_table1", data_path, name, table1, profile, seed)

@@ -29,14 +29,18 @@ from cnvae_suite.bench.engine.methods import Method, resolve_method
 from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
 from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, results_folder
 from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
-from cnvae_suite.bench.report.leaderboard import BOARD_FILES, IMAGE_SIDE_FACTORS, leaderboard_table, ranked, write_board
+from cnvae_suite.bench.report.leaderboard import (
+    BOARD_FILES,
+    IMAGE_SIDE_FACTORS,
+    leaderboard_table,
+    percent_text,
+    ranked,
+    write_board,
+)
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
-
-SHOWN_COLUMNS = ("rank", "method", "clean_below_10_mm", "stress_all_L1_2_pct", "stress_heldout_L1_2_pct",
-                 "stress_L3_4_pct", "worst_factor_L1_2")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -56,7 +60,7 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
     board_dir = Path(options.board) if options.board is not None else PUBLISHED_RESULTS
     method = resolve_method(options.method, options.name)
     stress_meta = board_stress(board_dir)
-    check_same_run(run_dir, board_dir, stress_meta)
+    check_same_run(run_dir, board_dir)
     out = results_folder(options, run_dir, published=False, subfolder=f"score/{method.name}")
     guard_results(out, BOARD_FILES, options.overwrite)
     evaluate_method(MethodTrialsOptions(
@@ -103,7 +107,7 @@ def board_stress(board_dir: Path) -> dict[str, Any]:
     return meta
 
 
-def check_same_run(run_dir: Path, board_dir: Path, stress_meta: dict[str, Any]) -> None:
+def check_same_run(run_dir: Path, board_dir: Path) -> None:
     """CnvaeError unless the run froze its manifest with the board's profile and seed."""
     manifest = run_dir / "manifest.json"
     if not manifest.exists():
@@ -115,25 +119,21 @@ def check_same_run(run_dir: Path, board_dir: Path, stress_meta: dict[str, Any]) 
         raise CnvaeError(f"the board {board_dir} has no readable table2_positioning.json") from None
     board = {"profile": (table2.get("profile") or {}).get("name"), "seed": table2.get("seed")}
     mine = {"profile": meta.get("profile"), "seed": meta.get("seed")}
-    if board != mine or stress_meta.get("seed") is None:
+    if board != mine:
         raise CnvaeError(f"run {run_dir} froze its trials with profile {mine['profile']!r}, seed {mine['seed']}; the board "
                          f"{board_dir} was made with profile {board['profile']!r}, seed {board['seed']}: the trials would differ")
 
 
 def score_lines(board: pd.DataFrame, name: str) -> list[str]:
     """The ranked board, one short line per method, the scored one marked."""
-    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all':>8} {'held-out':>8} {'L3-4':>6}  worst L1-2"
+    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>6}  worst L1-2"
     lines = [header]
     for _, row in board.iterrows():
         mark = "->" if row["method"] == name else ""
         lines.append(f"{mark:2}{row['rank']:>4} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
-                     f"{_pct(row['stress_all_L1_2_pct']):>8} {_pct(row['stress_heldout_L1_2_pct']):>8} "
-                     f"{_pct(row['stress_L3_4_pct']):>6}  {row['worst_factor_L1_2']}")
+                     f"{percent_text(row['stress_all_L1_2_pct']):>9} {percent_text(row['stress_heldout_L1_2_pct']):>9} "
+                     f"{percent_text(row['stress_L3_4_pct']):>6}  {row['worst_factor_L1_2']}")
     return lines
-
-
-def _pct(value: float) -> str:
-    return "-" if value != value else f"{value:.0f}%"
 
 
 def _shared(options: ScoreOptions) -> dict[str, Any]:

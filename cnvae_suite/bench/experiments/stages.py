@@ -21,6 +21,7 @@ from cnvae_suite.bench.engine.manifest import (
     manifest_groups,
     save_manifest,
 )
+from cnvae_suite.bench.engine.methods import BLOB_METHODS, REGRESSOR_METHODS
 from cnvae_suite.bench.engine.runner import TrialPool, default_workers, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, manifest_sampler, run_trial, settings_dict
@@ -29,7 +30,6 @@ from cnvae_suite.data.collection import CollectionConfig, collect, existing_coll
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.envs.factory import make_env
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.bench.engine.methods import BLOB_METHODS, REGRESSOR_METHODS
 from cnvae_suite.policies.blob import BLOB_FILE, BlobModel, fit_blob, save_blob
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
 from cnvae_suite.world_model.config import TrainConfig
@@ -112,9 +112,10 @@ def fit_blob_model(data_path: Path, out_path: Path) -> Path:
     return save_blob(model, out_path)
 
 
-def world_model_dir(models_dir: Path, model: str) -> Path:
-    """Where a run trains world model `model` (a key of engine.methods.WORLD_MODELS): models/<model, '.' as '_'>."""
-    return models_dir / model.replace(".", "_")
+def artifact_dir(models_dir: Path, name: str) -> Path:
+    """Where a run keeps what model or baseline `name` trains (a key of engine.methods.WORLD_MODELS, a
+    regressor method): models/<name, '.' as '_'>."""
+    return models_dir / name.replace(".", "_")
 
 
 def baseline_artifact(models_dir: Path, method: str) -> Path | None:
@@ -122,7 +123,7 @@ def baseline_artifact(models_dir: Path, method: str) -> Path | None:
     if method in BLOB_METHODS:
         return models_dir / BLOB_FILE
     if method in REGRESSOR_METHODS:
-        return models_dir / method.replace(".", "_") / "regressor.pt"
+        return artifact_dir(models_dir, method) / "regressor.pt"
     return None
 
 

@@ -39,11 +39,11 @@ from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, init_worker, run_trial
 from cnvae_suite.bench.experiments.options import RunOptions, results_folder
 from cnvae_suite.bench.experiments.stages import (
+    artifact_dir,
     baseline_artifact,
     frozen_manifest,
     run_method_trials,
     trial_pool,
-    world_model_dir,
 )
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stress_report import (
@@ -230,14 +230,15 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
 def _artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> str | None:
     """The method's checkpoint: --checkpoint NAME=PATH, else the run's baseline artifact (stages.baseline_artifact),
     else the run's models/<model>/checkpoint.pt."""
-    baseline = baseline_artifact(run_dir / "models", method.name)
+    # built-ins by their registered name (method.ref), also when renamed
+    baseline = baseline_artifact(run_dir / "models", method.ref)
     if method.name in checkpoints:
         path = Path(checkpoints[method.name])
     elif baseline is not None:
         path = baseline
     elif method.needs_artifact:
         # built-in variants (e.g. "cnvae.one_goal") run the checkpoint of their model
-        path = world_model_dir(run_dir / "models", method_model(method.name) or method.name) / CHECKPOINT_NAME
+        path = artifact_dir(run_dir / "models", method_model(method.ref) or method.name) / CHECKPOINT_NAME
     else:
         return None
     if not path.exists():

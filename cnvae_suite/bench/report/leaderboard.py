@@ -123,10 +123,10 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
-        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(_pct),
-        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(_pct),
-        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(_pct),
-        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(_pct),
+        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(percent_text),
+        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(percent_text),
+        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(percent_text),
+        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(percent_text),
         "Worst factor, L1-2": board["worst_factor_L1_2"],
     })
 
@@ -188,7 +188,8 @@ def _mean_pct(rows: pd.DataFrame) -> float:
     return float(100.0 * rows["rate_10mm"].mean()) if len(rows) else math.nan
 
 
-def _pct(value: float) -> str:
+def percent_text(value: float) -> str:
+    """A stress mean as the boards show it: '97', or '-' where there is none."""
     return "-" if value != value else f"{value:.0f}"
 
 

@@ -11,14 +11,13 @@ loaded (``<body data-images="ok N">``, or ``broken: NAMES``), which the browser 
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 from typing import Any
 
 import pandas as pd
 
 from cnvae_suite.bench.report.leaderboard import IMAGE_SIDE_FACTORS, NOTE, leaderboard_table, leaderboard_view
-from cnvae_suite.bench.report.results_doc import GROUPS, ResultSet, command_text, read_sidecar, wall_time_text
+from cnvae_suite.bench.report.results_doc import GROUPS, ResultSet, provenance, read_sidecar
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_text_atomic
 
@@ -136,14 +135,11 @@ def _result_set(results_dir: Path, spec: ResultSet) -> str | None:
 
 
 def _provenance(sidecar: dict[str, Any]) -> str:
-    commit = str(sidecar.get("git_commit") or "not recorded")[:7]
-    seeds = f"seed {sidecar.get('seed', 'not recorded')}"
-    if sidecar.get("train_seeds") is not None:
-        seeds += ", training seeds " + ", ".join(str(s) for s in sidecar["train_seeds"])
-    wall = wall_time_text(sidecar.get("wall_time_s"))
-    dirty = f", git_dirty {json.dumps(sidecar['git_dirty'])}" if "git_dirty" in sidecar else ""
-    return (f'<p class="provenance">Command <code>{html.escape(command_text(sidecar))}</code>; {html.escape(seeds)}; '
-            f"commit <code>{html.escape(commit)}</code>{dirty}" + (f"; {html.escape(wall)}" if wall else "") + "</p>")
+    facts = {key: html.escape(value) if value else value for key, value in provenance(sidecar).items()}
+    dirty = f", git_dirty {facts['git_dirty']}" if facts["git_dirty"] else ""
+    wall = f"; {facts['wall_time']}" if facts["wall_time"] else ""
+    return (f'<p class="provenance">Command <code>{facts["command"]}</code>; seed {facts["seeds"]}; '
+            f'commit <code>{facts["commit"] or "not recorded"}</code>{dirty}{wall}</p>')
 
 
 def _table(frame: pd.DataFrame, table_id: str | None = None) -> str:

@@ -94,19 +94,15 @@ def _section(results_dir: Path, doc_dir: Path, shown: str, spec: ResultSet) -> s
     sidecar_path, table_path = results_dir / spec.sidecar, results_dir / spec.table
     if not sidecar_path.is_file() or not table_path.is_file():
         return None
-    sidecar = read_sidecar(sidecar_path)
+    facts = provenance(read_sidecar(sidecar_path))
     lines = [f"### {spec.title}", "",
              f"- Table: `{shown}/{spec.table}` (sidecar `{shown}/{spec.sidecar}`)",
-             f"- Command: `{command_text(sidecar)}`",
-             f"- Seed: {sidecar.get('seed', 'not recorded')}"]
-    if sidecar.get("train_seeds") is not None:
-        lines[-1] += "; training seeds: " + ", ".join(str(s) for s in sidecar["train_seeds"])
-    commit = sidecar.get("git_commit")
-    lines.append(f"- Commit: `{str(commit)[:7]}`" if commit else "- Commit: not recorded")
-    lines[-1] += f"; git_dirty: {json.dumps(sidecar['git_dirty'])}" if "git_dirty" in sidecar else ""
-    wall = wall_time_text(sidecar.get("wall_time_s"))
-    if wall:
-        lines.append(f"- Wall time: {wall}")
+             f"- Command: `{facts['command']}`",
+             f"- Seed: {facts['seeds']}",
+             f"- Commit: `{facts['commit']}`" if facts["commit"] else "- Commit: not recorded"]
+    lines[-1] += f"; git_dirty: {facts['git_dirty']}" if facts["git_dirty"] else ""
+    if facts["wall_time"]:
+        lines.append(f"- Wall time: {facts['wall_time']}")
     lines += ["", _demote(table_path.read_text(), 3).strip("\n")]
     pictures = sorted({p for pattern in spec.pictures for p in sidecar_path.parent.glob(pattern) if p.is_file()})
     if pictures:
@@ -124,6 +120,18 @@ def read_sidecar(path: Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise CnvaeError(f"{path} is not a JSON object; rerun the command that wrote it")
     return data
+
+
+def provenance(sidecar: dict[str, Any]) -> dict[str, str | None]:
+    """What made a table, as text: command, seeds ("0; training seeds: 0, 1, 2"), the commit's short
+    hash and git_dirty ("false") and the wall time, each None where the sidecar records none."""
+    seeds = str(sidecar.get("seed", "not recorded"))
+    if sidecar.get("train_seeds") is not None:
+        seeds += "; training seeds: " + ", ".join(str(s) for s in sidecar["train_seeds"])
+    commit = sidecar.get("git_commit")
+    return {"command": command_text(sidecar), "seeds": seeds, "commit": str(commit)[:7] if commit else None,
+            "git_dirty": json.dumps(sidecar["git_dirty"]) if "git_dirty" in sidecar else None,
+            "wall_time": wall_time_text(sidecar.get("wall_time_s"))}
 
 
 def command_text(sidecar: dict[str, Any]) -> str:
