@@ -20,6 +20,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.ablation_cmd",
     "cnvae_suite.cli.stress_cmd",
     "cnvae_suite.cli.scaling_cmd",
+    "cnvae_suite.cli.grasp_curve_cmd",
     "cnvae_suite.cli.fourdof_cmd",
     "cnvae_suite.cli.results_doc_cmd",
     "cnvae_suite.cli.leaderboard_cmd",

@@ -131,10 +131,8 @@ class PreGraspPositioning(ManipulationEnv):
         robot_names = [robots] if isinstance(robots, str) else list(robots)
         if robot_names != ["UR5e"]:
             raise CnvaeError(f"robots={robots!r} is not supported; allowed: 'UR5e'")
-        if gripper_types not in ("Robotiq140Gripper", "Robotiq85Gripper"):
-            raise CnvaeError(
-                f"gripper_types={gripper_types!r} is not supported; allowed: 'Robotiq140Gripper', 'Robotiq85Gripper'"
-            )
+        if gripper_types not in GRIPPER_TYPES:
+            raise CnvaeError(f"gripper_types={gripper_types!r} is not supported; allowed: {', '.join(GRIPPER_TYPES)}")
         low, high = (float(v) for v in start_radius_m)
         if not 0.0 <= low < high <= 0.2:
             raise CnvaeError(f"start_radius_m={tuple(start_radius_m)} is invalid; need 0 <= min < max <= 0.2 m")
@@ -604,6 +602,28 @@ def _unseen_decor_off(vopt: mujoco.MjvOption) -> Iterator[None]:
     finally:
         vopt.sitegroup[:] = sitegroup
         vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON] = tendon
+
+
+# Height of the eye-in-hand camera above each gripper's grip site with the hand straight down
+# (measured at the home pose). The gripper's own geoms are hidden from that camera, so a swap of
+# grippers that keeps the camera's height keeps every image: see :func:`gripper_swap_kwargs`.
+CAMERA_ABOVE_GRIP_SITE_M = {"Robotiq140Gripper": 0.1075, "Robotiq85Gripper": 0.045}
+GRIPPER_TYPES = tuple(CAMERA_ABOVE_GRIP_SITE_M)
+
+
+def gripper_swap_kwargs(env_kwargs: dict[str, Any], gripper_types: str) -> dict[str, Any]:
+    """Keywords that put ``gripper_types`` on the env ``env_kwargs`` records with the camera where it was.
+
+    The grip site's working height changes by the difference in the grippers' camera-to-grip-site
+    distances, so the camera sees the same images (measured: at most 1 grey level apart at reset)
+    and a model trained with one gripper positions the other.
+    """
+    if gripper_types not in CAMERA_ABOVE_GRIP_SITE_M:
+        raise CnvaeError(f"gripper_types={gripper_types!r} is not supported; allowed: {', '.join(GRIPPER_TYPES)}")
+    recorded = env_kwargs.get("gripper_types", "Robotiq140Gripper")
+    height = float(env_kwargs.get("working_height_m", 0.30))
+    shift = CAMERA_ABOVE_GRIP_SITE_M[recorded] - CAMERA_ABOVE_GRIP_SITE_M[gripper_types]
+    return {"gripper_types": gripper_types, "working_height_m": round(height + shift, 6)}
 
 
 def normalised_env_kwargs(kwargs: dict[str, Any]) -> dict[str, Any]:

@@ -20,7 +20,7 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic
 
 
-TASKS = ("positioning", "grasping")
+TASKS = ("positioning", "grasping", "grasping_2f85")  # the grasping tasks: engine.trial.GRASP_TASK_GRIPPERS
 OBJECT_SETS = ("known", "unseen")
 MANIFEST_FORMAT = "cnvae-suite trial manifest"
 MANIFEST_VERSION = 1
@@ -35,7 +35,8 @@ class TrialSpec:
     """Everything that determines one trial.
 
     trial_id: unique, stable name, "<task>/<object_set>/<object_name>/<index>".
-    task: "positioning" or "grasping".  object_set: "known" or "unseen".
+    task: "positioning", "grasping" (with the env's gripper) or "grasping_2f85" (with the Robotiq
+        2F-85, the camera kept where it was).  object_set: "known" or "unseen".
     condition: the object name given to the model as condition (the object itself when known,
         its `similar_to` object when unseen).
     start_offset_xy_m: where the object starts relative to the target pre-grasp place, metres.

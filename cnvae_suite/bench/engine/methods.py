@@ -41,6 +41,7 @@ from cnvae_suite.policies.latent_p import (
 from cnvae_suite.policies.blob import BlobModel, BlobPolicy
 from cnvae_suite.policies.oracle import Oracle4DoFPolicy, OraclePolicy
 from cnvae_suite.policies.regressor import RegressorPolicy
+from cnvae_suite.policies.stay import StayPolicy
 from cnvae_suite.world_model.regressor import Regressor, load_regressor
 
 ENTRY_POINT_GROUP = "cnvae_suite.methods"
@@ -162,6 +163,11 @@ def _as_method(thing: Any, ref: str, default_name: str) -> Method:
 def oracle_factory(context: MethodContext) -> Policy:
     """The scripted upper baseline: moves by the true object position (privileged)."""
     return OraclePolicy(context.max_step_m)
+
+
+def stay_factory(context: MethodContext) -> Policy:
+    """The do-nothing baseline: a zero action, done at once (the grasp starts where the trial starts)."""
+    return StayPolicy(len(context.action_scale) if context.action_scale else 2)
 
 
 @functools.lru_cache(maxsize=8)
@@ -286,6 +292,7 @@ def _register_builtins() -> None:
     if "oracle" in _REGISTRY:
         return
     register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)")
+    register_method("stay", stay_factory, uses_camera=False, title="Do nothing (stays at the start)")
     for name, (_, goal, control) in LATENT_METHODS.items():
         register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
                         title=latent_method_title(name))

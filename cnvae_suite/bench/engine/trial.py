@@ -21,10 +21,15 @@ from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
 from cnvae_suite.envs.factory import check_same_rendering, make_env
 from cnvae_suite.envs.perturbations import model_key, set_perturbation
+from cnvae_suite.envs.pregrasp_positioning import gripper_swap_kwargs
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_FORMAT, read_checkpoint
 from cnvae_suite.world_model.regressor import REGRESSOR_FORMAT
 
+# The grasping tasks and the gripper each grasps with (None: the gripper the manifest's env records).
+# A swapped gripper keeps the camera where it was (envs.pregrasp_positioning.gripper_swap_kwargs),
+# so every method positions exactly as with the recorded one.
+GRASP_TASK_GRIPPERS: dict[str, str | None] = {"grasping": None, "grasping_2f85": "Robotiq85Gripper"}
 DEFAULT_MAX_STEPS = 40  # control steps before a positioning trial gives up (the learned ones stop in about 10)
 
 
@@ -51,7 +56,7 @@ class TaskHooks:
 
     def env_name(self, task: str) -> str:
         """The env a trial of `task` builds."""
-        return "PreGraspGrasping" if task == "grasping" else "PreGraspPositioning"
+        return "PreGraspGrasping" if task in GRASP_TASK_GRIPPERS else "PreGraspPositioning"
 
     def sample_start_offset(self, env, rng: np.random.Generator) -> tuple[float, float]:
         """A manifest's start offset for this env's object (it must be fully in view)."""
@@ -165,7 +170,8 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
     settings: TrialSettings = _CACHE["settings"]
     envs: dict = _CACHE["envs"]
     env_name = _CACHE["hooks"].env_name(task)
-    key = (env_name, object_name, model_key(perturbation))
+    gripper = GRASP_TASK_GRIPPERS.get(task)
+    key = (env_name, gripper, object_name, model_key(perturbation))
     if key in envs:
         envs[key] = env = envs.pop(key)  # most recently used last
         set_perturbation(env, perturbation)
@@ -183,6 +189,7 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
         has_offscreen_renderer=uses_camera,
         ignore_done=True,
         perturbation=perturbation,
+        **(gripper_swap_kwargs(settings.env_meta["env_kwargs"], gripper) if gripper else {}),
     )
     return envs[key]
 
@@ -243,7 +250,7 @@ def _condition_used(policy) -> str | None:
 def grasp_if_grasping(env, task: str, result: dict) -> dict:
     """Finish a positioned trial: a grasping one grasps (its outcome joins `result`); `success` is
     the grasp's, or the positioning's."""
-    if task == "grasping":
+    if task in GRASP_TASK_GRIPPERS:
         grasp = env.grasp()
         result.update({k: v for k, v in grasp.items() if k != "pregrasp_error_m"})
         result["success"] = bool(grasp["grasp_success"])

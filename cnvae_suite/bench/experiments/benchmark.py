@@ -77,16 +77,18 @@ class Profile:
     early_stop_patience: int = 0  # stop a training on a plateau of held-out |r| and loss (TrainConfig); 0: every epoch
     table1_early_stop_patience: int = 0  # the same for the Table I models
     eval_every: int = 1  # held-out |r| every this many epochs (and at the last) where no plateau rule reads it
+    grasping_2f85_objects: tuple[str, ...] = ()  # known objects also grasped with the 2F-85 (its Table III)
 
 
 # Both goal protocols (engine/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
 # cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
 # *.robust: the same models trained under the "cell" randomization (world_model/augment.py).
-BUILTIN_METHODS = ("oracle", "blob", "blob.one_goal", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.one_goal",
+BUILTIN_METHODS = ("oracle", "stay", "blob", "blob.one_goal", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.one_goal",
                    "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust", "nvae.robust.one_goal",
                    "cnvae.robust.one_goal")  # run in this order
 RESULT_FILES = (
-    *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping") for ext in ("csv", "md", "json")),
+    *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping",
+                                   "table3_grasping_2f85") for ext in ("csv", "md", "json")),
     "auto_condition.csv", "auto_condition.md", "auto_condition.json",
     "fig3_traversal_nvae_table1.png", "fig3_traversal_cnvae_table1.png", "positioning_error_over_steps.png",
     "trial_nvae.gif", "trial_cnvae.gif",
@@ -97,23 +99,30 @@ RESULT_FILES = (
 # positioning plus about 730 physics substeps of scripted grasp, and it forgives nearly every
 # positioning error: at 3 seeds CNVAE grasped 900/900 and NVAE 899/900 (005f156), both one-goal
 # models 900/900 (c76ff19). NVAE's and CNVAE's grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
-FIRST_SEED_ONLY_TASKS = ("grasping",)
+FIRST_SEED_ONLY_TASKS = ("grasping", "grasping_2f85")
 FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust",
                  "nvae.robust.one_goal", "cnvae.robust.one_goal", "blob", "blob.one_goal", "regressor", "regressor.aug",
-                 "oracle")  # the paper's columns first
+                 "stay", "oracle")  # the paper's columns first, the floor and the ceiling last
+# The known objects the Robotiq 2F-85 holds under the strict grasp rule at the task's fixed yaw,
+# with the gripper straight above them (benchmarks/grasp_curve: the oracle with injected offsets).
+# Its fingers stop about 60 mm apart (robosuite 1.5.2's linkage collides with itself as it closes),
+# so the narrower objects and the cans its fingertips pinch are left out.
+GRASPING_2F85_OBJECTS = ("cracker_box", "pudding_box", "tuna_fish_can")
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,
-                     table1_epochs=30),
+                     table1_epochs=30, grasping_2f85_objects=GRASPING_2F85_OBJECTS),
     # Smoke: every stage wired end to end in about a minute (tests; numbers mean nothing).
-    "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2),
+    # Its 2F-85 object is one the gripper cannot hold: the smoke run wires the table, not its numbers.
+    "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2,
+                     grasping_2f85_objects=("tomato_soup_can",)),
     # The 10-object models train every epoch: CNVAE's held-out |r| climbs to 0.99 by epoch 30 and
     # stays (3 seeds at c76ff19: 0.991, 0.989, 0.990 at epoch 30; 0.989, 0.992, 0.988 at 40), while
     # a plateau rule stopped it at 0.986-0.990. The two-object models stop on a plateau.
     # Their held-out |r| is logged every 5 epochs: 0.3 s an epoch, and it changes no weight.
     "paper": Profile("paper", None, 30, 15, 30, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5,
-                     eval_every=5),
+                     eval_every=5, grasping_2f85_objects=GRASPING_2F85_OBJECTS),
 }
 
 
@@ -188,7 +197,7 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     t0 = time.perf_counter()
     _media(first_seed_rows(rows, seeds[0]), models, results_dir, known, options, env_meta)
     timings["media_s"] = time.perf_counter() - t0
-    tables = _build_tables(rows, catalog, known, unseen)  # before any table file is replaced
+    tables = _build_tables(rows, catalog, known, unseen, gripper_2f85_objects(profile, known))  # before any file is replaced
     t0 = time.perf_counter()
     _auto_condition(models["cnvae"], data_path, first_seed_rows(rows, seeds[0]), results_dir,
                     _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, fixed))
@@ -263,8 +272,14 @@ def trial_manifest(run_dir: Path, known: tuple[str, ...], unseen: tuple[str, ...
     groups = [("positioning", "known", n, n, profile.positioning_trials) for n in known]
     groups += [("grasping", "known", n, n, profile.grasping_trials) for n in known]
     groups += [("grasping", "unseen", n, catalog[n].similar_to, profile.grasping_trials) for n in unseen]
+    groups += [("grasping_2f85", "known", n, n, profile.grasping_trials) for n in gripper_2f85_objects(profile, known)]
     meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps}
     return frozen_manifest(run_dir / "manifest.json", groups, env_meta, options, meta)
+
+
+def gripper_2f85_objects(profile: Profile, known: tuple[str, ...]) -> tuple[str, ...]:
+    """The run's known objects that the profile also grasps with the 2F-85, in the known order."""
+    return tuple(name for name in known if name in profile.grasping_2f85_objects)
 
 
 def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: dict[str, Path], known: tuple[str, ...],
@@ -312,17 +327,24 @@ def _sidecar(options: BenchmarkOptions, profile: Profile, models_by_seed: dict[i
     })
 
 
-def _build_tables(rows: list[dict], catalog: ObjectCatalog, known: tuple[str, ...], unseen: tuple[str, ...]) -> dict:
-    """Tables II and III (tighter thresholds, the spread over seeds, the paper's numbers beside ours)."""
+def _build_tables(rows: list[dict], catalog: ObjectCatalog, known: tuple[str, ...], unseen: tuple[str, ...],
+                  known_2f85: tuple[str, ...]) -> dict:
+    """Tables II and III (tighter thresholds, the spread over seeds, the paper's numbers beside ours), and
+    Table III with the 2F-85 where the profile grasps with it."""
     display = {name: catalog[name].display_name for name in list(known) + list(unseen)}
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
-    return {
+    tables = {
         "table2_positioning": positioning_table(positioning, TABLE_METHODS, display, list(known),
                                                 thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True),
         "table3_grasping": grasping_table(grasping, display, list(known), list(unseen), methods=TABLE_METHODS,
                                           thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True),
     }
+    if known_2f85:
+        tables["table3_grasping_2f85"] = grasping_table(
+            [r for r in rows if r["task"] == "grasping_2f85"], display, list(known_2f85), [], methods=TABLE_METHODS,
+            thresholds_mm=TIGHT_THRESHOLDS_MM, task="grasping_2f85")
+    return tables
 
 
 def _write_tables(tables: dict, rows: list[dict], results_dir: Path, sidecar: dict, table1_df: pd.DataFrame) -> None:

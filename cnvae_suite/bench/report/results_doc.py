@@ -35,6 +35,8 @@ def _benchmark_sets(folder: str, label: str) -> list[ResultSet]:
         ResultSet(f"{label}Table II: positioning", f"{prefix}table2_positioning.json",
                   f"{prefix}table2_positioning.md", ("positioning_error_over_steps.png",)),
         ResultSet(f"{label}Table III: grasping", f"{prefix}table3_grasping.json", f"{prefix}table3_grasping.md"),
+        ResultSet(f"{label}Table III: grasping with the Robotiq 2F-85", f"{prefix}table3_grasping_2f85.json",
+                  f"{prefix}table3_grasping_2f85.md"),
         ResultSet(f"{label}Automatic condition", f"{prefix}auto_condition.json", f"{prefix}auto_condition.md"),
     ]
 
@@ -46,6 +48,8 @@ GROUPS: tuple[tuple[str, list[ResultSet]], ...] = (
     ("Paper profile, `paper_real` object set", _benchmark_sets("paper_real", "paper_real: ")),
     ("Ablation", [ResultSet("Ablation ladder", "ablation.json", "ablation.md", ("ablation.png",))]),
     ("Scaling", [ResultSet("Scaling curves", "scaling.json", "scaling.md", ("scaling.png",))]),
+    ("Grasp against pre-grasp error", [ResultSet("Grasp-vs-error curve", "grasp_curve/grasp_curve.json",
+                                                 "grasp_curve/grasp_curve.md", ("grasp_curve.png",))]),
     ("Stress suite", [ResultSet("Stress suite", "stress/stress.json", "stress/summary.md", ("stress_*.png",))]),
     ("4-DoF pre-grasp", [ResultSet("4-DoF Table II: positioning", "table2_4dof.json", "table2_4dof.md"),
                          ResultSet("4-DoF Table III: grasping", "table3_4dof.json", "table3_4dof.md")]),

@@ -21,6 +21,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench.engine.manifest import TASKS
 from cnvae_suite.bench.engine.methods import registered_title
 from cnvae_suite.bench.report import paper_numbers
 from cnvae_suite.bench.report.provenance import utc_now
@@ -95,8 +96,9 @@ def grasping_table(
     *,
     thresholds_mm: Sequence[float] = (),
     paper: bool = False,
+    task: str = "grasping",
 ) -> pd.DataFrame:
-    """Table III: known objects, "Known total", unseen objects, "Unseen total", "Total".
+    """Table III (of `task`'s rows: "grasping", or "grasping_2f85" for the 2F-85's): known objects, "Known total", unseen objects, "Unseen total", "Total".
 
     Columns: Object, "<title>: Successes" per method ("#/20"; totals "166/200 (83.0%)"), with
     "Condition" (display name of the object given as condition) just before the cnvae column (after
@@ -112,9 +114,9 @@ def grasping_table(
     stray = [m for m in on_unseen if m not in methods]
     if stray:
         raise CnvaeError(f"methods_on_unseen names {stray}, which are not among the table's methods {list(methods)}")
-    cells = _cells(rows, "grasping", methods, "known", object_order_known, "object_order_known")
-    cells.update(_cells(rows, "grasping", on_unseen, "unseen", object_order_unseen, "object_order_unseen"))
-    unexpected = sorted({(r["method"], r["object_name"]) for r in rows if r["task"] == "grasping"
+    cells = _cells(rows, task, methods, "known", object_order_known, "object_order_known")
+    cells.update(_cells(rows, task, on_unseen, "unseen", object_order_unseen, "object_order_unseen"))
+    unexpected = sorted({(r["method"], r["object_name"]) for r in rows if r["task"] == task
                          and r["object_set"] == "unseen" and r["method"] in methods and r["method"] not in on_unseen})
     if unexpected:
         raise CnvaeError(f"grasping rows of unseen objects for {_names(unexpected)} exist, but those methods are "
@@ -337,7 +339,7 @@ def seed_summary(rows: Rows, methods: Sequence[str], thresholds_mm: Sequence[flo
     counts below each threshold; for the JSON sidecars (keys are strings: JSON has no int keys)."""
     summary: dict[str, Any] = {}
     for method in methods:
-        for task in ("positioning", "grasping"):
+        for task in TASKS:
             own = [r for r in rows if r["method"] == method and r["task"] == task]
             for seed, group in _by_seed(own).items():
                 errors = [1000.0 * float(r["final_error_m"]) for r in group if r["success"]]
