@@ -15,6 +15,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--train-seeds", type=seed_list, default=(), metavar="K,K,...",
                         help="train NVAE/CNVAE once per seed and run the same trials with each; tables report the mean "
                         "and spread over seeds (default: --seed alone; seed --seed keeps the single-seed paths)")
+    parser.add_argument("--data-seeds", type=seed_list, default=(), metavar="D,D,...",
+                        help="collect, train and freeze a manifest once per data seed; tables pool them and report the "
+                        "spread over data seeds beside that over training seeds (default: --seed alone; the first "
+                        "keeps runs/<profile>, data seed d runs in runs/<profile>_seed<d> with training seed d)")
     parser.add_argument("--object-set", default=None,
                         help="a packaged object set instead of the Table II objects: paper_real (the paper's Table III "
                         "objects, primitive proxies where YCB_sim has no mesh); runs go to runs/<profile>_<set>/")
@@ -35,7 +39,7 @@ def run(args: argparse.Namespace) -> int:
     require_at_least_one(args, "workers", "epochs")
     _ensure_assets(args.ycb_root)
     run_benchmark(BenchmarkOptions(**RunOptions.fields_from_args(args), profile=args.profile, train_seeds=args.train_seeds,
-                                   object_set=args.object_set, epochs=args.epochs))
+                                   data_seeds=args.data_seeds, object_set=args.object_set, epochs=args.epochs))
     return 0
 
 

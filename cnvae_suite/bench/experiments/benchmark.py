@@ -12,6 +12,9 @@ runs/<profile>/models/seed<k>/<model> and trials_seed<k>.jsonl. The oracle learn
 runs once; the grasps (Table III) and the automatic condition run for the first training seed
 only (FIRST_SEED_ONLY_TASKS, FIRST_SEED_ONLY_METHODS). Tables pool every seed's trials (counts,
 Wilson CI) and add the mean and spread over seeds; the sidecars hold the per-seed values.
+
+Several data seeds (`data_seeds`, experiments/data_seeds.py): each its own data set, models and
+manifest; the tables pool them too and add the spread over data seeds.
 """
 from __future__ import annotations
 
@@ -24,6 +27,13 @@ import pandas as pd
 from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.engine.methods import BLOB_METHODS, WORLD_MODELS, method_model, resolve_method
 from cnvae_suite.bench.engine.store import row_result
+from cnvae_suite.bench.experiments.data_seeds import (
+    DataSeedRun,
+    combined_rows,
+    combined_table1,
+    data_run_dir,
+    data_seeds_of,
+)
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import (
     artifact_dir,
@@ -135,6 +145,7 @@ class BenchmarkOptions(RunOptions):
 
     profile: str = "quick"
     train_seeds: tuple[int, ...] = ()  # training seeds of NVAE/CNVAE (empty: `seed` alone, the single-seed run)
+    data_seeds: tuple[int, ...] = ()  # data seeds, each its own data set and manifest (empty: `seed` alone)
     object_set: str | None = None  # a packaged object set (e.g. "paper_real"): its own runs/ and results/ folders
     epochs: int | None = None
 
@@ -145,7 +156,7 @@ def get_profile(name: str, epochs: int | None = None) -> Profile:
 
 
 def run_benchmark(options: BenchmarkOptions) -> dict:
-    """Run every stage; returns the sidecar metadata (also written beside each table)."""
+    """Run every stage for every data seed; returns the sidecar metadata (also written beside each table)."""
     profile = get_profile(options.profile, options.epochs)
     if options.object_set is not None:
         options = replace(options, objects_file=(str(object_set_file(options.object_set)), *options.objects_file))
@@ -155,17 +166,56 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
         catalog.get(name)
     unseen = tuple(n for n in catalog.unseen if catalog[n].similar_to in known)
     table1 = tuple(profile.table1_objects or catalog.table1)
+    data_seeds = data_seeds_of(options.data_seeds, options.seed)
+    options = replace(options, seed=data_seeds[0])
     run_name = profile.name if options.object_set is None else f"{profile.name}_{options.object_set}"
-    run_dir = Path(options.runs_dir) / run_name
-    results_dir = results_folder(options, run_dir, profile.name == PUBLISHED_PROFILE, options.object_set or "")
-    fresh = fresh_run(run_dir)
+    run_dirs = {seed: data_run_dir(Path(options.runs_dir) / run_name, seed, options.seed) for seed in data_seeds}
+    results_dir = results_folder(options, run_dirs[options.seed], profile.name == PUBLISHED_PROFILE,
+                                 options.object_set or "")
+    fresh = all(fresh_run(path) for path in run_dirs.values())
     timings: dict[str, float] = {}
     started = time.perf_counter()
+    guard_results(results_dir, RESULT_FILES, options.overwrite)
+    parts = []
+    for index, seed in enumerate(data_seeds):
+        # The first data seed trains every --train-seeds seed; the others one, their own (as `--seed d` would).
+        part_options = options if index == 0 else replace(options, seed=seed, train_seeds=())
+        parts.append(_data_seed_run(part_options, run_dirs[seed], profile, catalog, known, unseen, table1, results_dir,
+                                    timings, figures=index == 0))
+    first = parts[0]
+    seeds = list(first.models_by_seed)
+    t0 = time.perf_counter()
+    _media(first_seed_rows(first.rows, seeds[0]), first.models_by_seed[seeds[0]], results_dir, known, options,
+           first.env_meta)
+    timings["media_s"] = time.perf_counter() - t0
+    rows = combined_rows(parts)
+    table1_df = combined_table1(parts)
+    tables = _build_tables(rows, catalog, known, unseen, gripper_2f85_objects(profile, known))  # before any file is replaced
+    t0 = time.perf_counter()
+    _auto_condition(first.models_by_seed[seeds[0]]["cnvae"], first.data_path, first_seed_rows(first.rows, seeds[0]),
+                    results_dir, _sidecar(options, profile, parts, timings, fresh, known, unseen))
+    timings["auto_condition_s"] = time.perf_counter() - t0
+    timings["total_s"] = time.perf_counter() - started
+    sidecar = _sidecar(options, profile, parts, timings, fresh, known, unseen)
+    _write_tables(tables, rows, results_dir, sidecar, table1_df)
+    data_shown = "" if len(parts) == 1 else f", data seeds {','.join(str(p.seed) for p in parts)}"
+    print(benchmark_summary(rows, TABLE_METHODS, table1_df, results_dir,
+                            f"cnvae-suite benchmark: profile {profile.name}, seed {options.seed}{data_shown}, training "
+                            f"seeds {','.join(map(str, seeds))}, {timings['total_s']:.0f} s "
+                            f"({'fresh run' if fresh else 'resumed'})"))
+    return sidecar
+
+
+def _data_seed_run(options: BenchmarkOptions, run_dir: Path, profile: Profile, catalog: ObjectCatalog,
+                   known: tuple[str, ...], unseen: tuple[str, ...], table1: tuple[str, ...], results_dir: Path,
+                   timings: dict[str, float], figures: bool) -> DataSeedRun:
+    """Collect, train, Table I and every trial of data seed `options.seed` in `run_dir`; stage times add to `timings`."""
+    def add(key: str, seconds: float) -> None:
+        timings[key] = timings.get(key, 0.0) + seconds
 
     data_path = run_dir / "data.hdf5"
-    guard_results(results_dir, RESULT_FILES, options.overwrite)
-    timings["collect_s"] = _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
-                                                          profile.steps_per_episode, options))
+    add("collect_s", _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
+                                                    profile.steps_per_episode, options)))
     blob_path = fit_blob_model(data_path, baseline_artifact(run_dir / "models", "blob"))
     seeds = training_seeds(options)
     t0 = time.perf_counter()
@@ -181,35 +231,19 @@ def run_benchmark(options: BenchmarkOptions) -> dict:
     models_by_seed: dict[int, dict[str, Path]] = {}
     for (seed, name), path in trained.items():
         models_by_seed.setdefault(seed, {})[name] = path
-    models = models_by_seed[seeds[0]]
     regressors = train_regressor_models(data_path, run_dir / "models", options.seed, profile.epochs, options.progress)
-    # the baselines' artifacts: trained once, on the run's seed (their rows carry no train_seed)
+    # the baselines' artifacts: trained once per data seed, on its seed (their rows carry no train_seed)
     fixed = {**{method: blob_path for method in BLOB_METHODS}, **regressors}
-    timings["train_s"] = time.perf_counter() - t0
+    add("train_s", time.perf_counter() - t0)
     t0 = time.perf_counter()
-    table1_df = _table1(models_by_seed, data_path, table1, results_dir, options)
+    table1_df = _table1(models_by_seed, data_path, table1, results_dir if figures else None, options)
     kill_point("table1")
-    timings["table1_s"] = time.perf_counter() - t0
+    add("table1_s", time.perf_counter() - t0)
     t0 = time.perf_counter()
     env_meta = load_dataset(data_path).env_meta
     rows = _trials(run_dir, models_by_seed, fixed, known, unseen, catalog, profile, options, env_meta)
-    timings["trials_s"] = time.perf_counter() - t0
-    t0 = time.perf_counter()
-    _media(first_seed_rows(rows, seeds[0]), models, results_dir, known, options, env_meta)
-    timings["media_s"] = time.perf_counter() - t0
-    tables = _build_tables(rows, catalog, known, unseen, gripper_2f85_objects(profile, known))  # before any file is replaced
-    t0 = time.perf_counter()
-    _auto_condition(models["cnvae"], data_path, first_seed_rows(rows, seeds[0]), results_dir,
-                    _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, fixed))
-    timings["auto_condition_s"] = time.perf_counter() - t0
-    timings["total_s"] = time.perf_counter() - started
-    sidecar = _sidecar(options, profile, models_by_seed, timings, fresh, known, unseen, fixed)
-    _write_tables(tables, rows, results_dir, sidecar, table1_df)
-    seeds_shown = ",".join(map(str, seeds))
-    print(benchmark_summary(rows, TABLE_METHODS, table1_df, results_dir,
-                            f"cnvae-suite benchmark: profile {profile.name}, seed {options.seed}, training seeds "
-                            f"{seeds_shown}, {timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})"))
-    return sidecar
+    add("trials_s", time.perf_counter() - t0)
+    return DataSeedRun(options.seed, run_dir, data_path, env_meta, models_by_seed, fixed, rows, table1_df)
 
 
 def training_seeds(options: BenchmarkOptions) -> tuple[int, ...]:
@@ -245,9 +279,10 @@ def profile_train_job(out_dir: Path, data_path: Path, model: str, objects: tuple
                      eval_every=profile.eval_every, variant=variant, fields=fields)
 
 
-def _table1(models_by_seed: dict[int, dict[str, Path]], data_path: Path, table1: tuple[str, ...], results_dir: Path,
+def _table1(models_by_seed: dict[int, dict[str, Path]], data_path: Path, table1: tuple[str, ...], results_dir: Path | None,
             options: BenchmarkOptions) -> pd.DataFrame:
-    """Table I (written with the other tables once the run succeeds) and the Fig. 3 traversals."""
+    """Table I (written with the other tables once the run succeeds) and the Fig. 3 traversals (not without a
+    results_dir)."""
     dataset = load_dataset(data_path)
     seeds = list(models_by_seed)
     if len(seeds) == 1:
@@ -261,7 +296,8 @@ def _table1(models_by_seed: dict[int, dict[str, Path]], data_path: Path, table1:
         table.insert(1, "train_seed", [seed for _, seed in keys])
         table = seed_summary_rows(table)
     first = {name: loaded[name if len(seeds) == 1 else f"{name}@seed{seeds[0]}"] for name in models_by_seed[seeds[0]]}
-    traversal_figures({k: v for k, v in first.items() if k.endswith("_table1")}, results_dir)
+    if results_dir is not None:
+        traversal_figures({k: v for k, v in first.items() if k.endswith("_table1")}, results_dir)
     return table
 
 
@@ -311,16 +347,23 @@ def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: di
     return rows
 
 
-def _sidecar(options: BenchmarkOptions, profile: Profile, models_by_seed: dict[int, dict[str, Path]], timings: dict,
-             fresh: bool, known: tuple[str, ...], unseen: tuple[str, ...], fixed: dict[str, Path]) -> dict:
+def _sidecar(options: BenchmarkOptions, profile: Profile, parts: list[DataSeedRun], timings: dict, fresh: bool,
+             known: tuple[str, ...], unseen: tuple[str, ...]) -> dict:
+    first = parts[0]
+    checkpoints = {}
+    for part in parts:
+        prefix = "" if part is first else f"data{part.seed}/"
+        for seed, models in part.models_by_seed.items():
+            checkpoints.update({f"{prefix}{k if len(part.models_by_seed) == 1 else f'seed{seed}/{k}'}": str(v)
+                                for k, v in models.items()})
+        checkpoints.update({f"{prefix}{method}": str(path) for method, path in part.fixed.items()})
     return run_metadata(list(options.command), {
         "profile": asdict(profile),
         "seed": options.seed,
-        "train_seeds": list(models_by_seed),
+        **({"data_seeds": [part.seed for part in parts]} if len(parts) > 1 else {}),
+        "train_seeds": list(first.models_by_seed),
         "workers": options.workers,
-        "checkpoints": {**{(k if len(models_by_seed) == 1 else f"seed{seed}/{k}"): str(v)
-                           for seed, models in models_by_seed.items() for k, v in models.items()},
-                        **{method: str(path) for method, path in fixed.items()}},
+        "checkpoints": checkpoints,
         **wall_time_record(timings, fresh),
         "objects_known": list(known),
         "objects_unseen": list(unseen),

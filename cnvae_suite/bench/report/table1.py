@@ -125,6 +125,32 @@ def seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def data_seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
+    """`table` (with `data_seed` and `train_seed` columns) plus one row per model over the data seeds:
+    the mean and sample std (`abs_corr_<axis>_data_seed_std`) of each data seed's first training seed
+    (each data seed trained on its own data set and scored on its own held-out episodes)."""
+    if "data_seed" not in table or table["data_seed"].nunique() < 2:
+        return table
+    summaries = []
+    plain = table[~table["train_seed"].astype(str).str.startswith("mean")]
+    for model, group in plain.groupby("model", sort=False):
+        firsts = group.groupby("data_seed", sort=False).head(1)
+        if len(firsts) < 2:
+            continue
+        row = {key: firsts[key].iloc[0] for key in ("model", "condition_size", "objects", "episodes", "frames", "split")
+               if key in firsts}
+        row["data_seed"] = f"mean of {len(firsts)}"
+        row["train_seed"] = "each data seed's first"
+        for axis in TRUE_AXES:
+            if f"abs_corr_{axis}" in firsts:
+                row[f"abs_corr_{axis}"] = float(firsts[f"abs_corr_{axis}"].mean())
+                row[f"abs_corr_{axis}_data_seed_std"] = float(firsts[f"abs_corr_{axis}"].std(ddof=1))
+        summaries.append(row)
+    out = pd.concat([table, pd.DataFrame(summaries)], ignore_index=True) if summaries else table.copy()
+    out.attrs = dict(table.attrs)
+    return out
+
+
 def paper_rows() -> pd.DataFrame:
     """The paper's Table I (simulation, two objects) as rows of our table: |r| per axis, no intervals."""
     rows = []
@@ -143,6 +169,9 @@ def _interval_cell(row: pd.Series, prefix: str, axis: str) -> str:
     spread = row.get(f"{prefix}_{axis}_seed_std")
     if spread is not None and not pd.isna(spread):
         return f"{value:.3f} ± {spread:.3f} ({row['train_seed']} seeds)"
+    spread = row.get(f"{prefix}_{axis}_data_seed_std")
+    if spread is not None and not pd.isna(spread):
+        return f"{value:.3f} ± {spread:.3f} ({row['data_seed']} data seeds)"
     low, high = row.get(f"{prefix}_{axis}_low"), row.get(f"{prefix}_{axis}_high")
     if low is None or pd.isna(low):
         return f"{value:.3f}"
@@ -153,6 +182,8 @@ def correlation_markdown(table: pd.DataFrame) -> str:
     """Table I in the paper's layout (X, Y), signed and absolute, with the CI in brackets."""
     confidence = int(round(100 * table.attrs.get("confidence", 0.95)))
     view = pd.DataFrame({"Model": table["model"]})
+    if "data_seed" in table:
+        view["Data seed"] = ["" if pd.isna(v) else str(v) for v in table["data_seed"]]
     if "train_seed" in table:
         view["Training seed"] = ["" if pd.isna(v) else str(v) for v in table["train_seed"]]
     for axis in TRUE_AXES:
@@ -169,6 +200,10 @@ def correlation_markdown(table: pd.DataFrame) -> str:
     )
     if "train_seed" in table:
         note += "Rows \"mean of k\": mean ± sample std of |r| over k training seeds (each seed's CI in its own row).\n"
+    if "data_seed" in table:
+        note += ("Data seeds: each collects its own data set, trains on it and scores on its own held-out episodes; "
+                 "the training-seed means are of the first data seed, the data-seed means take each data seed's "
+                 "first training seed.\n")
     if table["model"].isin(paper_numbers.PAPER_TITLES.values()).any():
         note += "Paper rows: the published Table I (single run, no interval reported).\n"
     return view.to_markdown(index=False) + note

@@ -6,8 +6,11 @@ Cells are strings laid out as in the paper ("50/50", "1.30 ± 0.00"); Wilson 95%
 success rates follow the paper's columns. Optional columns follow those, so the paper's columns keep
 their names and places: success at tighter thresholds (`thresholds_mm`; Table III: positioned
 before the grasp), the mean and spread over training seeds (rows with a `train_seed` field, when a
-method has several; counts and CIs then pool every seed's trials), and the paper's own numbers
-(`paper=True`, from bench/paper_numbers.py).
+method has several; counts and CIs then pool every seed's trials), the same over data seeds (rows
+with a `data_seed` field: each data seed's own data set and manifest), and the paper's own numbers
+(`paper=True`, from bench/paper_numbers.py). With both, the training-seed spread is that of the
+first data seed alone and the data-seed spread takes each data seed's first training seed, so
+neither mixes in the other.
 """
 from __future__ import annotations
 
@@ -35,6 +38,8 @@ ERROR_MM = "Error (x10^-3 m)"
 CI95 = "Success 95% CI"
 SEED_SPREAD = "Success over seeds"
 SEED_ERROR = "Error over seeds (x10^-3 m)"
+DATA_SEED_SPREAD = "Success over data seeds"
+DATA_SEED_ERROR = "Error over data seeds (x10^-3 m)"
 # Tighter success thresholds beside the paper's 70 mm: the methods differ at 3-48 mm (docs/findings.md).
 TIGHT_THRESHOLDS_MM = (5.0, 10.0, 20.0)
 Rows = Iterable[Mapping[str, Any]]
@@ -205,9 +210,9 @@ def _valid(rows: Rows) -> list[Mapping[str, Any]]:
         if missing:
             raise CnvaeError(f"trial row {row.get('trial_id', '?')!r} lacks the fields {missing}; tables need {list(REQUIRED_ROW_FIELDS)}")
         key = (row["method"], row["trial_id"])
-        if (*key, row.get("train_seed")) in seen:
+        if (*key, row.get("train_seed"), row.get("data_seed")) in seen:
             raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} appears twice in the rows; each trial counts once")
-        seen.add((*key, row.get("train_seed")))
+        seen.add((*key, row.get("train_seed"), row.get("data_seed")))
         if not isinstance(row["success"], (bool, np.bool_)):
             raise CnvaeError(f"trial {key[1]!r} of method {key[0]!r} has success={row['success']!r}; expected true or false")
         error_m = row["final_error_m"]
@@ -251,10 +256,13 @@ def _cells(
                     f"methods ran different {task} trials of {name!r}: {methods[0]!r} has {len(reference)}, "
                     f"{method!r} has {len(ids)} ({len(ids ^ reference)} differ); finish or rerun the unfinished method"
                 )
-            for seed, seed_rows in _by_seed(cells[method, name]).items():
-                if len(seed_rows) != len(ids):
-                    raise CnvaeError(f"training seed {seed} of {method!r} ran {len(seed_rows)} of the {len(ids)} {task} "
-                                     f"trials of {name!r}; finish or rerun that seed")
+            for data_seed, data_rows in _by_seed(cells[method, name], "data_seed").items():
+                wanted = {r["trial_id"] for r in data_rows}
+                for seed, seed_rows in _by_seed(data_rows).items():
+                    if len(seed_rows) != len(wanted):
+                        where = "" if data_seed is None else f" on data seed {data_seed}"
+                        raise CnvaeError(f"training seed {seed} of {method!r} ran {len(seed_rows)} of the {len(wanted)} {task} "
+                                         f"trials of {name!r}{where}; finish or rerun that seed")
     return dict(cells)
 
 
@@ -277,18 +285,29 @@ def _row_objects(known: Sequence[str], unseen: Sequence[str]) -> list[list[str]]
 # Optional columns: tighter thresholds, spread over training seeds, the paper's numbers
 
 
-def _by_seed(rows: Cell) -> dict[Any, Cell]:
-    """Rows grouped by their `train_seed` (None for rows without one), in first-seen order."""
+def _by_seed(rows: Cell, field: str = "train_seed") -> dict[Any, Cell]:
+    """Rows grouped by their `field` (`train_seed` or `data_seed`; None for rows without one), in first-seen order."""
     groups: dict[Any, Cell] = {}
     for row in rows:
-        groups.setdefault(row.get("train_seed"), []).append(row)
+        groups.setdefault(row.get(field), []).append(row)
     return groups
+
+
+def _first_data_seed(rows: Cell) -> Cell:
+    """The rows of the first data seed (all rows where none has a data seed): where training seeds are compared."""
+    return next(iter(_by_seed(rows, "data_seed").values()), [])
+
+
+def _per_data_seed(rows: Cell) -> list[Cell]:
+    """Each data seed's rows of its first training seed: what data seeds are compared on."""
+    return [next(iter(_by_seed(group).values())) for group in _by_seed(rows, "data_seed").values()]
 
 
 def _add_optional_columns(table: list[dict[str, str]], groups: Sequence[Sequence[str]], cells: Mapping[tuple[str, str], Cell],
                           methods: Sequence[str], titles: Mapping[str, str], thresholds_mm: Sequence[float], word: str) -> list[str]:
     """Add the threshold and seed-spread columns to each line (line i covers objects groups[i]); return their names."""
-    seeded = [m for m in methods if any(len(_by_seed(rows)) > 1 for (method, _), rows in cells.items() if method == m)]
+    seeded = [m for m in methods if any(len(_by_seed(_first_data_seed(rows))) > 1 for (method, _), rows in cells.items() if method == m)]
+    data_seeded = [m for m in methods if any(len(_by_seed(rows, "data_seed")) > 1 for (method, _), rows in cells.items() if method == m)]
     names: list[str] = []
     for line, objects in zip(table, groups):
         for method in methods:
@@ -297,10 +316,17 @@ def _add_optional_columns(table: list[dict[str, str]], groups: Sequence[Sequence
                 column = f"{titles[method]}: {word} < {threshold:g} mm"
                 line[column] = _count_below(group, threshold) if group else "-"
                 names.append(column)
+            spreads = []
             if method in seeded:
-                for column, value in ((SEED_SPREAD, _seed_spread(group)), (SEED_ERROR, _seed_error(group))):
-                    line[f"{titles[method]}: {column}"] = value if group else "-"
-                    names.append(f"{titles[method]}: {column}")
+                first = _first_data_seed(group)
+                spreads += [(SEED_SPREAD, _seed_spread(list(_by_seed(first).values()), "seeds")),
+                            (SEED_ERROR, _seed_error(list(_by_seed(first).values()), "seeds"))]
+            if method in data_seeded:
+                spreads += [(DATA_SEED_SPREAD, _seed_spread(_per_data_seed(group), "data seeds")),
+                            (DATA_SEED_ERROR, _seed_error(_per_data_seed(group), "data seeds"))]
+            for column, value in spreads:
+                line[f"{titles[method]}: {column}"] = value if group else "-"
+                names.append(f"{titles[method]}: {column}")
     return list(dict.fromkeys(names))
 
 
@@ -316,40 +342,43 @@ def _count_below(rows: Cell, threshold_mm: float) -> str:
     return f"{_below(rows, threshold_mm)}/{len(rows)}"
 
 
-def _seed_spread(rows: Cell) -> str:
-    """Success rate over training seeds: "mean ± sample std% (k seeds)"."""
-    rates = [100.0 * sum(bool(r["success"]) for r in group) / len(group) for group in _by_seed(rows).values()]
+def _seed_spread(groups: Sequence[Cell], word: str = "seeds") -> str:
+    """Success rate over seed groups (training or data seeds): "mean ± sample std% (k seeds)"."""
+    rates = [100.0 * sum(bool(r["success"]) for r in group) / len(group) for group in groups]
     spread = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
-    return f"{np.mean(rates):.1f} ± {spread:.1f}% ({len(rates)} seeds)"
+    return f"{np.mean(rates):.1f} ± {spread:.1f}% ({len(rates)} {word})"
 
 
-def _seed_error(rows: Cell) -> str:
-    """Mean error over successes per training seed, then "mean ± sample std (k seeds)" over the seeds
+def _seed_error(groups: Sequence[Cell], word: str = "seeds") -> str:
+    """Mean error over successes per seed group, then "mean ± sample std (k seeds)" over the groups
     with a success (mm)."""
     means = [1000.0 * np.mean([float(r["final_error_m"]) for r in group if r["success"]])
-             for group in _by_seed(rows).values() if any(r["success"] for r in group)]
+             for group in groups if any(r["success"] for r in group)]
     if not means:
         return "-"
     spread = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
-    return f"{np.mean(means):.2f} ± {spread:.2f} ({len(means)} seed{'s' if len(means) > 1 else ''})"
+    return f"{np.mean(means):.2f} ± {spread:.2f} ({len(means)} {word if len(means) > 1 else word[:-1]})"
 
 
 def seed_summary(rows: Rows, methods: Sequence[str], thresholds_mm: Sequence[float] = TIGHT_THRESHOLDS_MM) -> dict[str, Any]:
     """Per method and training seed, per task: trials, successes, success rate, mean error (mm) and
-    counts below each threshold; for the JSON sidecars (keys are strings: JSON has no int keys)."""
+    counts below each threshold; for the JSON sidecars (keys are strings: JSON has no int keys).
+    Rows with a data seed are keyed "data<d>/<training seed>"."""
     summary: dict[str, Any] = {}
     for method in methods:
         for task in TASKS:
             own = [r for r in rows if r["method"] == method and r["task"] == task]
-            for seed, group in _by_seed(own).items():
-                errors = [1000.0 * float(r["final_error_m"]) for r in group if r["success"]]
-                summary.setdefault(method, {}).setdefault(task, {})[str(seed)] = {
-                    "trials": len(group),
-                    "successes": sum(bool(r["success"]) for r in group),
-                    "success_rate": sum(bool(r["success"]) for r in group) / len(group),
-                    "mean_error_mm": float(np.mean(errors)) if errors else None,
-                    **{f"below_{t:g}_mm": _below(group, t) for t in thresholds_mm},
-                }
+            for data_seed, data_rows in _by_seed(own, "data_seed").items():
+                for seed, group in _by_seed(data_rows).items():
+                    errors = [1000.0 * float(r["final_error_m"]) for r in group if r["success"]]
+                    key = str(seed) if data_seed is None else f"data{data_seed}/{seed}"
+                    summary.setdefault(method, {}).setdefault(task, {})[key] = {
+                        "trials": len(group),
+                        "successes": sum(bool(r["success"]) for r in group),
+                        "success_rate": sum(bool(r["success"]) for r in group) / len(group),
+                        "mean_error_mm": float(np.mean(errors)) if errors else None,
+                        **{f"below_{t:g}_mm": _below(group, t) for t in thresholds_mm},
+                    }
     return summary
 
 
