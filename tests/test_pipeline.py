@@ -252,13 +252,36 @@ def test_two_training_seeds_share_data_and_manifest_and_report_the_spread(tmp_pa
         assert json.loads((run / "models" / model / "config.json").read_text())["augment"] == 0
     # Every learned method positions for every seed and grasps for the first seed only.
     for method in learned:
-        assert {r["task"] for r in first if r["method"] == method} == {"positioning", "grasping"}
+        assert {r["task"] for r in first if r["method"] == method} == {"positioning", "grasping", "grasping_2f85"}
         assert {r["task"] for r in second if r["method"] == method} == {"positioning"}
     ids = {r["trial_id"] for r in first if r["method"] == "cnvae" and r["task"] == "positioning"}
     assert ids == {r["trial_id"] for r in second if r["method"] == "cnvae"}  # the same frozen manifest
     sidecar = json.loads((tmp_path / "results" / "table2_positioning.json").read_text())
     assert sidecar["train_seeds"] == [0, 1] and "seed1/cnvae" in sidecar["checkpoints"]
     assert "Success over seeds" in (tmp_path / "results" / "table2_positioning.md").read_text()
+
+
+def test_a_second_data_seed_resumes_the_first_and_the_tables_report_the_spread_over_data_seeds(smoke_run):
+    tmp, _ = smoke_run
+    run = tmp / "runs" / "smoke"
+    before = (run / "trials.jsonl").read_bytes()
+    done = benchmark(tmp, "--data-seeds", "0,1", "--results-dir", str(tmp / "results_data"))
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert (run / "trials.jsonl").read_bytes() == before  # data seed 0: every trial reused
+    second = tmp / "runs" / "smoke_seed1"
+    assert (second / "data.hdf5").exists() and (second / "models" / "cnvae" / "checkpoint.pt").exists()
+    first_manifest = json.loads((run / "manifest.json").read_text())
+    second_manifest = json.loads((second / "manifest.json").read_text())
+    assert second_manifest["meta"]["seed"] == 1 and first_manifest["meta"]["seed"] == 0
+    results = tmp / "results_data"
+    sidecar = json.loads((results / "table2_positioning.json").read_text())
+    assert sidecar["data_seeds"] == [0, 1] and "data1/cnvae" in sidecar["checkpoints"]
+    assert "data1/1" in sidecar["per_seed"]["cnvae"]["positioning"]  # data seed 1 trains with training seed 1
+    table2 = (results / "table2_positioning.md").read_text()
+    assert "Success over data seeds" in table2 and "(2 data seeds)" in table2
+    assert "Total" in table2 and "4/4" in table2  # the oracle: 2 trials on each data seed
+    assert "mean of 2" in (results / "table1_correlation.md").read_text()
+    assert (results / "table3_grasping_2f85.md").exists()
 
 
 def test_a_saved_manifest_is_remade_for_new_counts_and_refused_for_another_seed_or_max_steps(tmp_path):

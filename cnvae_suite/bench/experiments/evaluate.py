@@ -26,7 +26,8 @@ from cnvae_suite.io_utils import guard_results
 from cnvae_suite.objects.specs import load_object_specs
 
 
-TABLE_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_positioning", "table3_grasping") for ext in ("csv", "md", "json"))
+TABLE_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_positioning", "table3_grasping", "table3_grasping_2f85")
+                    for ext in ("csv", "md", "json"))
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -92,11 +93,14 @@ def write_method_tables(rows: list[dict], manifest: list[TrialSpec], results_dir
     complete = [m for m in methods if {r["trial_id"] for r in rows if r["method"] == m} == ids]
     positioning = [r for r in rows if r["task"] == "positioning"]
     grasping = [r for r in rows if r["task"] == "grasping"]
+    grasping_2f85 = [r for r in rows if r["task"] == "grasping_2f85"]
+    known_2f85 = list(dict.fromkeys(s.object_name for s in manifest if s.task == "grasping_2f85"))
     records = {name: run_metadata(list(options.command), {"method_ref": options.method, "title": title,
                                                           "checkpoint": options.checkpoint, "manifest": str(options.manifest)})
                for name, title in titles.items()}  # this run's methods: one record for both tables
     tables = {}
-    for stem, task_rows in (("table2_positioning", positioning), ("table3_grasping", grasping)):
+    for stem, task_rows in (("table2_positioning", positioning), ("table3_grasping", grasping),
+                            ("table3_grasping_2f85", grasping_2f85)):
         if not task_rows:
             continue
         sidecar = _merged_sidecar(results_dir / f"{stem}.json", records, methods, complete, options)
@@ -105,6 +109,9 @@ def write_method_tables(rows: list[dict], manifest: list[TrialSpec], results_dir
         if stem == "table2_positioning":
             table = positioning_table(task_rows, shown, display, known, method_titles=all_titles,
                                       thresholds_mm=TIGHT_THRESHOLDS_MM, paper=True)
+        elif stem == "table3_grasping_2f85":
+            table = grasping_table(task_rows, display, known_2f85, [], methods=shown, method_titles=all_titles,
+                                   thresholds_mm=TIGHT_THRESHOLDS_MM, task="grasping_2f85")
         else:
             on_unseen = [m for m in methods if any(r["method"] == m and r["object_set"] == "unseen" for r in task_rows)]
             table = grasping_table(task_rows, display, known, unseen, methods=shown, methods_on_unseen=on_unseen,
@@ -112,7 +119,7 @@ def write_method_tables(rows: list[dict], manifest: list[TrialSpec], results_dir
         tables[stem] = (table, sidecar)
     paths = {}
     for stem, (table, sidecar) in tables.items():  # every table built: only now is any file replaced
-        prefix = stem.split("_")[0]
+        prefix = "table3_2f85" if stem.endswith("2f85") else stem.split("_")[0]
         paths.update({f"{prefix}_{k}": v for k, v in write_table(table, results_dir, stem, sidecar).items()})
     return paths
 

@@ -42,7 +42,8 @@ BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
 # then the held-out ones, then clean success.
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
-NOTE = ("Clean: Table II, known objects, every training seed pooled [95% Wilson CI]; grasps: Table III. "
+NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95% Wilson CI]; grasps: Table III "
+        "(strict rule) with the 2F-140 (known / unseen) and the 2F-85 (its objects). "
         "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
         "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
         "randomized, 'held-out' the rest. Sorted by all image-side factors at levels 1-2, then the held-out ones, "
@@ -57,14 +58,16 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     """
     table2 = _read_csv(results_dir / "table2_positioning.csv")
     table3 = _read_csv(results_dir / "table3_grasping.csv")
+    table3_2f85 = _read_csv(results_dir / "table3_grasping_2f85.csv") if (results_dir / "table3_grasping_2f85.csv").exists() else None
     stress = _read_csv(results_dir / "stress" / "stress_long.csv")
     if titles is None:
         titles = {method: registered_title(method) for method in registered_methods()}
-    lines = [_row(method, title, table2, table3, stress) for method, title in titles.items()
+    lines = [_row(method, title, table2, table3, table3_2f85, stress) for method, title in titles.items()
              if f"{title}: {SUCCESSES}" in table2]
     board = ranked(pd.DataFrame(lines))
-    sources = {name: _commit(results_dir / name) for name in ("table2_positioning.json", "table3_grasping.json",
-                                                               "stress/stress.json")}
+    read = ("table2_positioning.json", "table3_grasping.json", *(("table3_grasping_2f85.json",) if table3_2f85 is not None
+                                                                  else ()), "stress/stress.json")
+    sources = {name: _commit(results_dir / name) for name in read}
     return board, sources
 
 
@@ -123,6 +126,7 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
+        "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
         "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(percent_text),
         "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(percent_text),
         "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(percent_text),
@@ -131,7 +135,8 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
     })
 
 
-def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, stress: pd.DataFrame) -> dict[str, Any]:
+def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None,
+         stress: pd.DataFrame) -> dict[str, Any]:
     total = _line(table2, "Total")
     successes, n = _count(total[f"{title}: {SUCCESSES}"])
     below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
@@ -148,6 +153,7 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, st
         "clean_below_10_mm_ci": f"{100 * low:.1f}-{100 * high:.1f}%",
         "clean_below_70_mm": f"{successes}/{n}", "clean_error_mm": str(total[f"{title}: {ERROR_MM}"]).split(" ")[0],
         "grasp_known": grasp["Known"], "grasp_unseen": grasp["Unseen"],
+        "grasp_2f85": "-" if table3_2f85 is None else _cell(table3_2f85, "Known total", f"{title}: {SUCCESSES}"),
         "stress_all_L1_2_pct": _mean_pct(low_levels),
         "stress_heldout_L1_2_pct": _mean_pct(low_levels[~low_levels["factor"].isin(seen)]),
         "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),

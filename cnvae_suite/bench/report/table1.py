@@ -109,20 +109,8 @@ def seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
     the mean of |r| per axis over the seeds and its sample std (`abs_corr_<axis>_seed_std`)."""
     if "train_seed" not in table:
         return table
-    summaries = []
-    for model, group in table.groupby("model", sort=False):
-        if len(group) < 2:
-            continue
-        row = {key: group[key].iloc[0] for key in ("model", "condition_size", "objects", "episodes", "frames", "split")}
-        row["train_seed"] = f"mean of {len(group)}"
-        for axis in TRUE_AXES:
-            if f"abs_corr_{axis}" in group:
-                row[f"abs_corr_{axis}"] = float(group[f"abs_corr_{axis}"].mean())
-                row[f"abs_corr_{axis}_seed_std"] = float(group[f"abs_corr_{axis}"].std(ddof=1))
-        summaries.append(row)
-    out = pd.concat([table, pd.DataFrame(summaries)], ignore_index=True) if summaries else table.copy()
-    out.attrs = dict(table.attrs)
-    return out
+    groups = [group for _, group in table.groupby("model", sort=False)]
+    return _with_means(table, groups, lambda n: {"train_seed": f"mean of {n}"}, "seed_std")
 
 
 def data_seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
@@ -131,20 +119,26 @@ def data_seed_summary_rows(table: pd.DataFrame) -> pd.DataFrame:
     (each data seed trained on its own data set and scored on its own held-out episodes)."""
     if "data_seed" not in table or table["data_seed"].nunique() < 2:
         return table
-    summaries = []
     plain = table[~table["train_seed"].astype(str).str.startswith("mean")]
-    for model, group in plain.groupby("model", sort=False):
-        firsts = group.groupby("data_seed", sort=False).head(1)
-        if len(firsts) < 2:
+    groups = [group.groupby("data_seed", sort=False).head(1) for _, group in plain.groupby("model", sort=False)]
+    return _with_means(table, groups, lambda n: {"data_seed": f"mean of {n}", "train_seed": "each data seed's first"},
+                       "data_seed_std")
+
+
+def _with_means(table: pd.DataFrame, groups: list[pd.DataFrame], labels, std_suffix: str) -> pd.DataFrame:
+    """`table` plus, per group of two or more rows (one model's), the mean |r| per axis and its sample std
+    (`abs_corr_<axis>_<std_suffix>`); `labels(n)` names the row's seed columns."""
+    summaries = []
+    for group in groups:
+        if len(group) < 2:
             continue
-        row = {key: firsts[key].iloc[0] for key in ("model", "condition_size", "objects", "episodes", "frames", "split")
-               if key in firsts}
-        row["data_seed"] = f"mean of {len(firsts)}"
-        row["train_seed"] = "each data seed's first"
+        row = {key: group[key].iloc[0] for key in ("model", "condition_size", "objects", "episodes", "frames", "split")
+               if key in group}
+        row.update(labels(len(group)))
         for axis in TRUE_AXES:
-            if f"abs_corr_{axis}" in firsts:
-                row[f"abs_corr_{axis}"] = float(firsts[f"abs_corr_{axis}"].mean())
-                row[f"abs_corr_{axis}_data_seed_std"] = float(firsts[f"abs_corr_{axis}"].std(ddof=1))
+            if f"abs_corr_{axis}" in group:
+                row[f"abs_corr_{axis}"] = float(group[f"abs_corr_{axis}"].mean())
+                row[f"abs_corr_{axis}_{std_suffix}"] = float(group[f"abs_corr_{axis}"].std(ddof=1))
         summaries.append(row)
     out = pd.concat([table, pd.DataFrame(summaries)], ignore_index=True) if summaries else table.copy()
     out.attrs = dict(table.attrs)
