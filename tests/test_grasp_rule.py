@@ -52,10 +52,10 @@ def test_an_object_lifted_by_its_edge_does_not_count(env_140):
     assert not result["grasp_success"] and not env_140._check_success()
 
 
-def test_the_2f85_sees_what_the_2f140_sees_and_holds_the_cracker_box():
+def test_the_2f85_sees_what_the_2f140_sees_and_holds_the_pudding_box():
     images, cameras = {}, {}
     for gripper in ("Robotiq140Gripper", "Robotiq85Gripper"):
-        env = grasping_env(gripper, "cracker_box")
+        env = grasping_env(gripper, "pudding_box")
         obs = env.reset(start_offset_xy_m=(0.08, 0.02))
         images[gripper] = eye_in_hand_image(obs).astype(int)
         cameras[gripper] = env._home_camera_pose[0]

@@ -114,11 +114,12 @@ FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
 TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust",
                  "nvae.robust.one_goal", "cnvae.robust.one_goal", "blob", "blob.one_goal", "regressor", "regressor.aug",
                  "stay", "oracle")  # the paper's columns first, the floor and the ceiling last
-# The known objects the Robotiq 2F-85 holds under the strict grasp rule at the task's fixed yaw,
-# with the gripper straight above them (benchmarks/grasp_curve: the oracle with injected offsets).
+# The known objects the Robotiq 2F-85 holds under the strict grasp rule at the task's fixed yaw once
+# the oracle has positioned it: pudding box 20/20 and tuna fish can 19/20 (paper profile, 8bc55d6).
 # Its fingers stop about 60 mm apart (robosuite 1.5.2's linkage collides with itself as it closes),
-# so the narrower objects and the cans its fingertips pinch are left out.
-GRASPING_2F85_OBJECTS = ("cracker_box", "pudding_box", "tuna_fish_can")
+# so the narrower objects and the cans its fingertips pinch are left out, and so is the 66 mm
+# cracker box, held at the home pose but by the pads in only 8 of 20 positioned grasps.
+GRASPING_2F85_OBJECTS = ("pudding_box", "tuna_fish_can")
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
     "quick": Profile("quick", ("mustard_bottle", "tomato_soup_can", "cracker_box"), 20, 15, 20, 5, 3,

@@ -50,7 +50,7 @@ class CurveSize:
 
 SIZES = {
     "default": CurveSize("default", (0, 5, 10, 15, 20, 25, 30, 40), 8, None, GRASPING_2F85_OBJECTS),
-    "smoke": CurveSize("smoke", (0, 40), 1, ("tomato_soup_can",), ("cracker_box",)),
+    "smoke": CurveSize("smoke", (0, 40), 1, ("tomato_soup_can",), ("pudding_box",)),
 }
 PUBLISHED_SIZE = "default"
 
