@@ -28,6 +28,7 @@ from cnvae_suite.bench.engine.manifest import TASKS
 from cnvae_suite.bench.engine.methods import registered_title
 from cnvae_suite.bench.report import paper_numbers
 from cnvae_suite.bench.report.provenance import utc_now
+from cnvae_suite.bench.report.seed_groups import by_seed, first_data_seed, per_data_seed, seed_error, seed_spread
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
@@ -256,9 +257,9 @@ def _cells(
                     f"methods ran different {task} trials of {name!r}: {methods[0]!r} has {len(reference)}, "
                     f"{method!r} has {len(ids)} ({len(ids ^ reference)} differ); finish or rerun the unfinished method"
                 )
-            for data_seed, data_rows in _by_seed(cells[method, name], "data_seed").items():
+            for data_seed, data_rows in by_seed(cells[method, name], "data_seed").items():
                 wanted = {r["trial_id"] for r in data_rows}
-                for seed, seed_rows in _by_seed(data_rows).items():
+                for seed, seed_rows in by_seed(data_rows).items():
                     if len(seed_rows) != len(wanted):
                         where = "" if data_seed is None else f" on data seed {data_seed}"
                         raise CnvaeError(f"training seed {seed} of {method!r} ran {len(seed_rows)} of the {len(wanted)} {task} "
@@ -285,29 +286,11 @@ def _row_objects(known: Sequence[str], unseen: Sequence[str]) -> list[list[str]]
 # Optional columns: tighter thresholds, spread over training seeds, the paper's numbers
 
 
-def _by_seed(rows: Cell, field: str = "train_seed") -> dict[Any, Cell]:
-    """Rows grouped by their `field` (`train_seed` or `data_seed`; None for rows without one), in first-seen order."""
-    groups: dict[Any, Cell] = {}
-    for row in rows:
-        groups.setdefault(row.get(field), []).append(row)
-    return groups
-
-
-def _first_data_seed(rows: Cell) -> Cell:
-    """The rows of the first data seed (all rows where none has a data seed): where training seeds are compared."""
-    return next(iter(_by_seed(rows, "data_seed").values()), [])
-
-
-def _per_data_seed(rows: Cell) -> list[Cell]:
-    """Each data seed's rows of its first training seed: what data seeds are compared on."""
-    return [next(iter(_by_seed(group).values())) for group in _by_seed(rows, "data_seed").values()]
-
-
 def _add_optional_columns(table: list[dict[str, str]], groups: Sequence[Sequence[str]], cells: Mapping[tuple[str, str], Cell],
                           methods: Sequence[str], titles: Mapping[str, str], thresholds_mm: Sequence[float], word: str) -> list[str]:
     """Add the threshold and seed-spread columns to each line (line i covers objects groups[i]); return their names."""
-    seeded = [m for m in methods if any(len(_by_seed(_first_data_seed(rows))) > 1 for (method, _), rows in cells.items() if method == m)]
-    data_seeded = [m for m in methods if any(len(_by_seed(rows, "data_seed")) > 1 for (method, _), rows in cells.items() if method == m)]
+    seeded = [m for m in methods if any(len(by_seed(first_data_seed(rows))) > 1 for (method, _), rows in cells.items() if method == m)]
+    data_seeded = [m for m in methods if any(len(by_seed(rows, "data_seed")) > 1 for (method, _), rows in cells.items() if method == m)]
     names: list[str] = []
     for line, objects in zip(table, groups):
         for method in methods:
@@ -318,12 +301,12 @@ def _add_optional_columns(table: list[dict[str, str]], groups: Sequence[Sequence
                 names.append(column)
             spreads = []
             if method in seeded:
-                first = _first_data_seed(group)
-                spreads += [(SEED_SPREAD, _seed_spread(list(_by_seed(first).values()), "seeds")),
-                            (SEED_ERROR, _seed_error(list(_by_seed(first).values()), "seeds"))]
+                first = first_data_seed(group)
+                spreads += [(SEED_SPREAD, seed_spread(list(by_seed(first).values()), "seeds")),
+                            (SEED_ERROR, seed_error(list(by_seed(first).values()), "seeds"))]
             if method in data_seeded:
-                spreads += [(DATA_SEED_SPREAD, _seed_spread(_per_data_seed(group), "data seeds")),
-                            (DATA_SEED_ERROR, _seed_error(_per_data_seed(group), "data seeds"))]
+                spreads += [(DATA_SEED_SPREAD, seed_spread(per_data_seed(group), "data seeds")),
+                            (DATA_SEED_ERROR, seed_error(per_data_seed(group), "data seeds"))]
             for column, value in spreads:
                 line[f"{titles[method]}: {column}"] = value if group else "-"
                 names.append(f"{titles[method]}: {column}")
@@ -342,24 +325,6 @@ def _count_below(rows: Cell, threshold_mm: float) -> str:
     return f"{_below(rows, threshold_mm)}/{len(rows)}"
 
 
-def _seed_spread(groups: Sequence[Cell], word: str = "seeds") -> str:
-    """Success rate over seed groups (training or data seeds): "mean ± sample std% (k seeds)"."""
-    rates = [100.0 * sum(bool(r["success"]) for r in group) / len(group) for group in groups]
-    spread = float(np.std(rates, ddof=1)) if len(rates) > 1 else 0.0
-    return f"{np.mean(rates):.1f} ± {spread:.1f}% ({len(rates)} {word})"
-
-
-def _seed_error(groups: Sequence[Cell], word: str = "seeds") -> str:
-    """Mean error over successes per seed group, then "mean ± sample std (k seeds)" over the groups
-    with a success (mm)."""
-    means = [1000.0 * np.mean([float(r["final_error_m"]) for r in group if r["success"]])
-             for group in groups if any(r["success"] for r in group)]
-    if not means:
-        return "-"
-    spread = float(np.std(means, ddof=1)) if len(means) > 1 else 0.0
-    return f"{np.mean(means):.2f} ± {spread:.2f} ({len(means)} {word if len(means) > 1 else word[:-1]})"
-
-
 def seed_summary(rows: Rows, methods: Sequence[str], thresholds_mm: Sequence[float] = TIGHT_THRESHOLDS_MM) -> dict[str, Any]:
     """Per method and training seed, per task: trials, successes, success rate, mean error (mm) and
     counts below each threshold; for the JSON sidecars (keys are strings: JSON has no int keys).
@@ -368,8 +333,8 @@ def seed_summary(rows: Rows, methods: Sequence[str], thresholds_mm: Sequence[flo
     for method in methods:
         for task in TASKS:
             own = [r for r in rows if r["method"] == method and r["task"] == task]
-            for data_seed, data_rows in _by_seed(own, "data_seed").items():
-                for seed, group in _by_seed(data_rows).items():
+            for data_seed, data_rows in by_seed(own, "data_seed").items():
+                for seed, group in by_seed(data_rows).items():
                     errors = [1000.0 * float(r["final_error_m"]) for r in group if r["success"]]
                     key = str(seed) if data_seed is None else f"data{data_seed}/{seed}"
                     summary.setdefault(method, {}).setdefault(task, {})[key] = {
