@@ -102,7 +102,7 @@ def test_ray_workers_end_with_their_executor():
 def test_a_failing_worker_init_on_ray_is_reported():
     with RayExecutor(1, initializer=trial_fns.failing_init) as pool:
         with pytest.raises(FileNotFoundError, match="checkpoint"):
-            pool.submit(abs, -1).result(timeout=60)
+            pool.submit(abs, -1).result(timeout=300)  # a Ray actor on a loaded 2-core machine can take over a minute to start
 
 
 # --- the simulator --------------------------------------------------------------------------
