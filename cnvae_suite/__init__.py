@@ -1,7 +1,7 @@
 """cnvae-suite: Conditional NewtonianVAE pre-grasp positioning benchmark for robosuite.
 
 Importing this package registers the tasks ``PreGraspPositioning``, ``PreGraspGrasping`` and
-``PreGrasp4DoF`` and the composite controllers ``PLANAR_XY``, ``POSE_4DOF`` and ``CNVAE`` with robosuite,
+``PreGrasp4DoF`` and the composite controllers ``PLANAR_XY``, ``POSE_4DOF``, ``CNVAE`` and ``CNVAE_4DOF`` with robosuite,
 and runs numpy's BLAS and OpenMP (so torch) on one thread in this process and its children
 (runtime.pin_numeric_threads): every number is then the same on any machine, executor and worker count.
 
@@ -15,7 +15,7 @@ configure_headless_rendering()
 
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402  (registers the tasks, PLANAR_XY)
 from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF  # noqa: E402  (registers PreGrasp4DoF, POSE_4DOF)
-from cnvae_suite.policies import cnvae_controller  # noqa: E402,F401  (registers CNVAE)
+from cnvae_suite.policies import cnvae_controller  # noqa: E402,F401  (registers CNVAE, CNVAE_4DOF)
 
 __version__ = "0.1.0"
 __all__ = ["PreGraspPositioning", "PreGraspGrasping", "PreGrasp4DoF", "__version__"]

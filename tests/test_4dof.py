@@ -257,8 +257,29 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert set(sidecar["latent_4dof"]["abs_r"]) == {"x", "y", "z", "yaw"}
     trials = tmp_path / "runs" / "fourdof_smoke" / "trials.jsonl"
     rows = [json.loads(line) for line in trials.read_text().splitlines()]
-    assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 4 * len(METHODS)
+    # two objects' pose trials, and a grasp of the elongated one only (the profile's grasp_objects)
+    assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 3 * len(METHODS)
+    assert {row["object_name"] for row in rows if row["task"] == "grasping"} == {"cracker_box"}
+    assert set(sidecar["latent_4dof_nvae"]["abs_r"]) == {"x", "y", "z", "yaw"} and sidecar["grasp_objects"] == ["cracker_box"]
+    table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
+    assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()
-    assert "Elongated objects" in table3 and "66 x 160" in table3
+    assert "Elongated objects" in table3 and "66 x 160" in table3 and "Tomato soup can" not in table3
     assert main(args) == 0  # resumes: nothing is collected, trained or run again
     assert trials.read_text().count("\n") == len(rows)
+
+
+def test_tight_pose_success_needs_every_axis_within_its_threshold_and_the_table_counts_both():
+    from cnvae_suite.bench.report.fourdof_tables import positioning_table_4dof, tight_success
+
+    def row(error_mm, yaw_deg, height_mm, success=True):
+        return {"task": "positioning", "method": "oracle.4dof", "object_name": "cracker_box", "success": success,
+                "final_error_m": error_mm / 1000, "yaw_error_deg": yaw_deg, "height_error_m": height_mm / 1000}
+
+    rows = [row(9.9, -4.9, 9.9), row(10.0, 0.0, 0.0), row(1.0, 5.0, 0.0), row(1.0, 0.0, -10.0), row(60.0, 14.0, 19.0),
+            row(80.0, 1.0, 1.0, success=False)]
+    assert [tight_success(r) for r in rows] == [True, False, False, False, False, False]
+    table = positioning_table_4dof(rows, ["oracle.4dof"], {"cracker_box": "Cracker box"}, ["cracker_box"])
+    total = table.set_index("Object").loc["Total"]
+    assert total["Oracle 4-DoF (true state): Successes"] == "5/6"
+    assert total["Oracle 4-DoF (true state): Successes within 10 mm, 5 deg, 10 mm"] == "1/6"

@@ -37,6 +37,19 @@ def test_the_task_can_be_swapped_but_not_the_rendering():
         check_same_rendering(meta, default_env_meta(camera_fovy_deg=60.0), "checkpoint x")
 
 
+def test_a_4dof_model_needs_its_z_and_yaw_steps_and_a_planar_model_runs_xy_only_in_the_4dof_task():
+    import copy
+
+    four = default_env_meta("PreGrasp4DoF")
+    check_same_rendering(default_env_meta(), four, "planar checkpoint")  # xy-only: z and yaw never moved
+    check_same_rendering(four, copy.deepcopy(four), "4-DoF checkpoint")
+    for key, value in (("max_step_z_m", 0.02), ("max_step_yaw_deg", 10.0)):
+        other = copy.deepcopy(four)
+        other["env_kwargs"]["controller_configs"]["composite_controller_specific_configs"][key] = value
+        with pytest.raises(CnvaeError, match="controller_configs"):
+            check_same_rendering(four, other, "4-DoF checkpoint")
+
+
 def test_bad_records_are_one_line_errors():
     with pytest.raises(CnvaeError, match="not a cnvae-suite task"):
         make_env({"env_name": "Lift", "env_kwargs": {}})

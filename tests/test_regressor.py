@@ -55,3 +55,21 @@ def test_the_registered_methods_load_the_checkpoint_and_refuse_a_foreign_file(da
     (tmp_path / "foreign.pt").write_bytes(b"not a checkpoint")
     with pytest.raises(CnvaeError, match="foreign.pt"):
         load_regressor(tmp_path / "foreign.pt")
+
+
+def test_a_regressor_trained_in_the_shared_pool_is_the_one_trained_alone_and_is_not_trained_twice(data, tmp_path, capsys):
+    """stages.train_models puts the regressors in the world models' worker pool: same weights as in-process,
+    and a second call finds them trained on this data set and skips them."""
+    from cnvae_suite.bench.experiments.options import RunOptions
+    from cnvae_suite.bench.experiments.stages import regressor_jobs, train_models
+
+    jobs = regressor_jobs(data.path, tmp_path / "models", seed=3, epochs=2)
+    assert set(jobs) == {"regressor", "regressor.aug"}
+    pooled = train_models(jobs, RunOptions(workers=2, progress=False))
+    for method, job in jobs.items():
+        alone = load_regressor(train_regressor(job.config, data, tmp_path / f"{method}_alone.pt", progress=False))
+        for name, weight in load_regressor(pooled[method]).network.state_dict().items():
+            assert torch.equal(weight, alone.network.state_dict()[name]), (method, name)
+    capsys.readouterr()
+    assert train_models(jobs, RunOptions(workers=2, progress=False)) == pooled
+    assert capsys.readouterr().out.count("is trained: skipped") == 2

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import copy
 import inspect
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
 from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF
 from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
@@ -115,7 +115,10 @@ def check_same_rendering(trained: Mapping[str, Any] | None, trial: Mapping[str, 
         if key == "controller_configs":
             # The composite on top may differ (PLANAR_XY in the data, CNVAE in a trial); the arm's
             # gains and the step size may not.
-            a_value, b_value = _arm_and_step(a.get(key)), _arm_and_step(b.get(key))
+            # The step sizes the model's data moved by: max_step_m, and POSE_4DOF's z and yaw steps when its
+            # data had them (a planar model may run xy-only in the 4-DoF task, whose z and yaw it never moves).
+            steps = ("max_step_m", *(k for k in POSE_STEP_KEYS if k in _specific(a.get(key))))
+            a_value, b_value = _arm_and_step(a.get(key), steps), _arm_and_step(b.get(key), steps)
         else:
             a_value, b_value = a.get(key), b.get(key)
         if a_value != b_value:
@@ -125,11 +128,16 @@ def check_same_rendering(trained: Mapping[str, Any] | None, trial: Mapping[str, 
             )
 
 
-def _arm_and_step(controller_configs: Mapping[str, Any] | None) -> tuple:
-    """What of a composite controller config shapes the motion: the part controllers and max_step_m."""
-    config = controller_configs or {}
-    specific = config.get("composite_controller_specific_configs") or {}
-    return config.get("body_parts"), specific.get("max_step_m")
+POSE_STEP_KEYS = ("max_step_z_m", "max_step_yaw_deg")  # POSE_4DOF's step sizes beside max_step_m
+
+
+def _specific(controller_configs: Mapping[str, Any] | None) -> Mapping[str, Any]:
+    return (controller_configs or {}).get("composite_controller_specific_configs") or {}
+
+
+def _arm_and_step(controller_configs: Mapping[str, Any] | None, steps: Sequence[str]) -> tuple:
+    """What of a composite controller config shapes the motion: the part controllers and the step sizes `steps`."""
+    return (controller_configs or {}).get("body_parts"), *(_specific(controller_configs).get(key) for key in steps)
 
 
 def max_step_m_of(meta: Mapping[str, Any]) -> float | None:

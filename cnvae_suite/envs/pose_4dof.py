@@ -57,6 +57,7 @@ class Pose4DoFController(PlanarXYController):
     default_max_step_m = 0.02
     default_max_step_z_m = 0.01
     default_max_step_yaw_deg = 15.0
+    config_keys = ("max_step_m", "max_step_z_m", "max_step_yaw_deg")  # its composite_controller_specific_configs
 
     def __init__(self, sim, robot_model, grippers):
         super().__init__(sim, robot_model, grippers)
@@ -68,9 +69,10 @@ class Pose4DoFController(PlanarXYController):
     def _validate_composite_controller_specific_config(self) -> None:
         super()._validate_composite_controller_specific_config()
         config = self.composite_controller_specific_config or {}
-        unknown = sorted(set(config) - {"max_step_m", "max_step_z_m", "max_step_yaw_deg"})
+        allowed = set(self.config_keys) | self.extra_config_keys()
+        unknown = sorted(set(config) - allowed)
         if unknown:
-            raise CnvaeError(f"POSE_4DOF config has unknown keys {unknown}; allowed: max_step_m, max_step_z_m, max_step_yaw_deg")
+            raise CnvaeError(f"{self.name} config has unknown keys {unknown}; allowed: {', '.join(sorted(allowed))}")
         max_step_z_m = float(config.get("max_step_z_m", self.default_max_step_z_m))
         if not 0.0 < max_step_z_m <= 0.05:
             raise CnvaeError(f"POSE_4DOF max_step_z_m={max_step_z_m} is out of range; allowed: (0, 0.05] metres")
@@ -79,6 +81,10 @@ class Pose4DoFController(PlanarXYController):
             raise CnvaeError(f"POSE_4DOF max_step_yaw_deg={max_step_yaw_deg} is out of range; allowed: (0, 45] degrees")
         self.max_step_z_m = max_step_z_m
         self.max_step_yaw_rad = float(np.deg2rad(max_step_yaw_deg))
+
+    def extra_config_keys(self) -> frozenset[str]:
+        """Keys of composite_controller_specific_configs a subclass reads (the CNVAE_4DOF controller's)."""
+        return frozenset()
 
     @property
     def action_scale(self) -> np.ndarray:

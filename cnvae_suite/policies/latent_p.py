@@ -1,8 +1,8 @@
 """Latent P control: image -> latent -> u = Kp W (x_goal - x), the paper's Eq. (5)-(6).
 
 Three ways in, one core (:class:`LatentPController`):
-- the robosuite composite controller ``CNVAE`` (policies/cnvae_controller.py, selected with
-  ``controllers/cnvae.json``), which renders and acts itself;
+- the robosuite composite controllers ``CNVAE`` and ``CNVAE_4DOF`` (policies/cnvae_controller.py,
+  selected with ``controllers/cnvae.json`` and ``controllers/cnvae_4dof.json``), which render and act themselves;
 - :class:`CNVAEPolicy`, a plain ``obs -> action`` policy for the default PLANAR_XY controller;
 - the core itself, ``LatentPController.act(image)``, for users with their own loop.
 
@@ -71,18 +71,21 @@ class ControllerSettings:
     goal: str = "per_object"  # per_object: the condition's own goal | one_goal: one goal for every object
 
     @classmethod
-    def from_dict(cls, raw: dict[str, Any]) -> "ControllerSettings":
+    def from_dict(cls, raw: dict[str, Any], motion_keys: tuple[str, ...] = ("max_step_m",),
+                  controller: str = "CNVAE") -> "ControllerSettings":
+        """The settings in ``raw``; ``motion_keys`` belong to the motion controller underneath (PLANAR_XY's
+        max_step_m, POSE_4DOF's step sizes) and are left to it. CnvaeError on anything else unknown."""
         allowed = set(cls.__dataclass_fields__)
-        unknown = sorted(set(raw) - allowed - {"max_step_m"})
+        unknown = sorted(set(raw) - allowed - set(motion_keys))
         if unknown:
-            raise CnvaeError(f"CNVAE config has unknown keys {unknown}; allowed: {sorted(allowed | {'max_step_m'})}")
+            raise CnvaeError(f"{controller} config has unknown keys {unknown}; allowed: {sorted(allowed | set(motion_keys))}")
         if "checkpoint" not in raw:
-            raise CnvaeError("CNVAE config needs 'checkpoint' (path to a trained model) in composite_controller_specific_configs")
+            raise CnvaeError(f"{controller} config needs 'checkpoint' (path to a trained model) in composite_controller_specific_configs")
         settings = cls(**{k: v for k, v in raw.items() if k in allowed})
         if not settings.kp > 0:
-            raise CnvaeError(f"CNVAE kp={settings.kp} must be > 0")
+            raise CnvaeError(f"{controller} kp={settings.kp} must be > 0")
         if not settings.stop_tolerance >= 0:
-            raise CnvaeError(f"CNVAE stop_tolerance={settings.stop_tolerance} must be >= 0")
+            raise CnvaeError(f"{controller} stop_tolerance={settings.stop_tolerance} must be >= 0")
         _check_choice("control", settings.control, CONTROLS)
         _check_choice("goal", settings.goal, GOAL_PROTOCOLS)
         return settings
@@ -136,7 +139,7 @@ class LatentPController:
         self.condition = name
 
     def act(self, image_uint8: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
-        """One control step: action in [-1, 1]^2 and what it was computed from."""
+        """One control step: the action (in [-1, 1] on each of W's action axes) and what it was computed from."""
         if self.auto and self.condition is None:
             self._pick_condition(image_uint8)
         latent = self.world_model.encode_mean(image_uint8[None], [self.condition])[0]

@@ -12,7 +12,8 @@ Three ways to name a method (``resolve_method``):
   models ``nvae.robust`` and ``cnvae.robust``), the baselines ``blob``, ``blob.one_goal``,
   ``regressor`` and ``regressor.aug``, ``cnvae.auto`` (the
   condition inferred from the image), the 4-DoF methods of :data:`FOURDOF_METHODS` (``oracle.4dof``,
-  ``cnvae.4dof``, ``cnvae.xy_only``, ``oracle.xy_only``; PreGrasp4DoF only), and anything
+  ``cnvae.4dof``, ``nvae.4dof`` and their ``.one_goal``, ``cnvae.xy_only``, ``oracle.xy_only``;
+  PreGrasp4DoF only), and anything
   :func:`register_method` added;
 - an entry point of the group ``cnvae_suite.methods`` in an installed package (name -> factory or
   :class:`Method`);
@@ -241,6 +242,10 @@ def latent_p_xy_only_factory(context: MethodContext) -> Policy:
 FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] = {
     "oracle.4dof": (oracle_4dof_factory, False, "Oracle 4-DoF (true state)"),
     "cnvae.4dof": (latent_p_factory, True, "Conditional NewtonianVAE 4-DoF"),
+    "cnvae.4dof.one_goal": (functools.partial(latent_p_factory, goal="one_goal"), True,
+                            "Conditional NewtonianVAE 4-DoF, one goal"),
+    "nvae.4dof": (latent_p_factory, True, "NewtonianVAE 4-DoF"),
+    "nvae.4dof.one_goal": (functools.partial(latent_p_factory, goal="one_goal"), True, "NewtonianVAE 4-DoF, one goal"),
     "cnvae.xy_only": (latent_p_xy_only_factory, True, "Conditional NewtonianVAE, xy only"),
     "oracle.xy_only": (functools.partial(oracle_4dof_factory, axes=(0, 1)), False, "Oracle, xy only (true state)"),
 }

@@ -170,8 +170,7 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
     settings: TrialSettings = _CACHE["settings"]
     envs: dict = _CACHE["envs"]
     env_name = _CACHE["hooks"].env_name(task)
-    gripper = GRASP_TASK_GRIPPERS.get(task)
-    key = (env_name, gripper, object_name, model_key(perturbation))
+    key = (env_name, GRASP_TASK_GRIPPERS.get(task), object_name, model_key(perturbation))
     if key in envs:
         envs[key] = env = envs.pop(key)  # most recently used last
         set_perturbation(env, perturbation)
@@ -189,9 +188,16 @@ def _env(task: str, object_name: str, perturbation: dict | None = None):
         has_offscreen_renderer=uses_camera,
         ignore_done=True,
         perturbation=perturbation,
-        **(gripper_swap_kwargs(settings.env_meta["env_kwargs"], gripper) if gripper else {}),
+        **task_gripper_kwargs(settings.env_meta, task),
     )
     return envs[key]
+
+
+def task_gripper_kwargs(env_meta: dict, task: str) -> dict:
+    """Keywords that put `task`'s own gripper (GRASP_TASK_GRIPPERS) on the env `env_meta` records, camera
+    kept where it was; none for a task with the recorded gripper."""
+    gripper = GRASP_TASK_GRIPPERS.get(task)
+    return gripper_swap_kwargs(env_meta["env_kwargs"], gripper) if gripper else {}
 
 
 def run_positioning(env, policy, max_steps: int, obs: dict, action: np.ndarray) -> tuple[dict, list[float]]:

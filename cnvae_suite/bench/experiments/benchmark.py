@@ -42,10 +42,10 @@ from cnvae_suite.bench.experiments.stages import (
     first_seed_rows,
     fit_blob_model,
     frozen_manifest,
+    regressor_jobs,
     run_method_trials,
     train_job,
     train_models,
-    train_regressor_models,
     trial_pool,
 )
 from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
@@ -228,13 +228,13 @@ def _data_seed_run(options: BenchmarkOptions, run_dir: Path, profile: Profile, c
                                                    fields={"augment": augment} if augment else None)
         for name in ("nvae", "cnvae"):  # Table I's two-object models
             jobs[(seed, f"{name}_table1")] = profile_train_job(folder / f"{name}_table1", data_path, name, table1, profile, seed)
-    trained = train_models(jobs, options)
+    # the regressors: trained once per data seed, on its seed (their rows carry no train_seed), in the same pool
+    regressors = regressor_jobs(data_path, run_dir / "models", options.seed, profile.epochs)
+    trained = train_models({**jobs, **regressors}, options)
     models_by_seed: dict[int, dict[str, Path]] = {}
-    for (seed, name), path in trained.items():
-        models_by_seed.setdefault(seed, {})[name] = path
-    regressors = train_regressor_models(data_path, run_dir / "models", options.seed, profile.epochs, options.progress)
-    # the baselines' artifacts: trained once per data seed, on its seed (their rows carry no train_seed)
-    fixed = {**{method: blob_path for method in BLOB_METHODS}, **regressors}
+    for seed, name in jobs:
+        models_by_seed.setdefault(seed, {})[name] = trained[(seed, name)]
+    fixed = {**{method: blob_path for method in BLOB_METHODS}, **{method: trained[method] for method in regressors}}
     add("train_s", time.perf_counter() - t0)
     t0 = time.perf_counter()
     table1_df = _table1(models_by_seed, data_path, table1, results_dir if figures else None, options)

@@ -2,10 +2,12 @@
 
 Beyond the paper (issue 11, part 2): the object stands at a random yaw, the gripper starts at a
 random height, and a policy must reach the pre-grasp pose in x, y, z and yaw (mod 180 degrees).
-Four methods run the same frozen trials:
+These methods run the same frozen trials:
 
 - ``cnvae.4dof``: a CNVAE with a 4-D latent trained on 4-D random walks (POSE_4DOF actions), with
   latent P control u = Kp W (x_goal - x) on all four axes (W fitted on the achieved 4-D move);
+  ``nvae.4dof`` the same with the unconditioned NVAE; ``.one_goal`` of each with one goal latent for
+  every object instead of the object's own;
 - ``cnvae.xy_only``: the paper's CNVAE (2-D latent, trained on planar walks), positioning in xy
   while height and yaw stay where they started;
 - ``oracle.4dof`` and ``oracle.xy_only``: the true pose error on four or two axes.
@@ -13,8 +15,10 @@ Four methods run the same frozen trials:
 Everything but the sizes, the 4-D latent's correlation and the tables is the common engine: the
 stages (collect, train, frozen manifest, trials) and one trial function whose PreGrasp4DoF hooks
 (engine/trial.py) draw the start yaw and height from the spec's seed and add the pose errors.
-Outputs: ``table2_4dof`` and ``table3_4dof`` (report/fourdof_tables.py), each as .csv, .md and a
-.json sidecar with the command, seed and commit. Every stage resumes.
+Outputs: ``table2_4dof`` (pose success within the task's 70 mm / 15 deg / 20 mm and within the
+tight 10 mm / 5 deg / 10 mm) and ``table3_4dof`` (grasps; the paper profile grasps the elongated
+objects only) (report/fourdof_tables.py), each as .csv, .md and a .json sidecar with the command,
+seed and commit. Every stage resumes.
 """
 from __future__ import annotations
 
@@ -29,6 +33,7 @@ from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, re
 from cnvae_suite.bench.experiments import stages
 from cnvae_suite.bench.report.fourdof_tables import (
     ELONGATED,
+    TIGHT_POSE,
     display_names,
     footprints_mm,
     grasping_table_4dof,
@@ -43,12 +48,17 @@ from cnvae_suite.io_utils import guard_results
 from cnvae_suite.world_model.checkpoint import load_world_model
 from cnvae_suite.world_model.metrics import matched_correlation
 
-METHODS = ("cnvae.4dof", "cnvae.xy_only", "oracle.4dof", "oracle.xy_only")  # run and tabled in this order
+METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
+           "oracle.xy_only")  # run and tabled in this order
 RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof") for ext in ("csv", "md", "json"))
-MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", 4), "cnvae_xy": ("data_xy.hdf5", 2)}  # model -> (data set, dof)
-METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.xy_only": "cnvae_xy"}
+DATA_DOF = {"data_4dof.hdf5": 4, "data_xy.hdf5": 2}  # data set -> its walks' degrees of freedom
+# model -> (its data set, architecture)
+MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", "cnvae"), "nvae_4dof": ("data_4dof.hdf5", "nvae"),
+              "cnvae_xy": ("data_xy.hdf5", "cnvae")}
+METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.4dof.one_goal": "cnvae_4dof", "nvae.4dof": "nvae_4dof",
+                "nvae.4dof.one_goal": "nvae_4dof", "cnvae.xy_only": "cnvae_xy"}
 AXES = ("x", "y", "z", "yaw")
-PUBLISHED_PROFILE = "small"  # its tables go to results/
+PUBLISHED_PROFILE = "paper"  # its tables go to results/
 
 
 @dataclass(frozen=True)
@@ -65,14 +75,26 @@ class FourDoFProfile:
     max_steps: int = 40
     early_stop_patience: int = 0
     eval_every: int = 1  # held-out |r| every epoch
+    grasp_objects: tuple[str, ...] | None = None  # the objects Table III 4-DoF grasps (None: every object)
+
+    @property
+    def grasped(self) -> tuple[str, ...]:
+        """The objects grasped, in the profile's order."""
+        return tuple(n for n in self.objects if self.grasp_objects is None or n in self.grasp_objects)
 
 
 PROFILES = {
+    # The paper's 10 known objects, 30 walks of 15 frames each as its data, 50 pose trials per object
+    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw).
+    "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
+                                      "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
+                            30, 15, 30, 50, 50, grasp_objects=ELONGATED),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
     # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
-    "smoke": FourDoFProfile("smoke", ("cracker_box", "tomato_soup_can"), 3, 5, 1, 1, 1, max_steps=4),
+    "smoke": FourDoFProfile("smoke", ("cracker_box", "tomato_soup_can"), 3, 5, 1, 1, 1, max_steps=4,
+                            grasp_objects=ELONGATED),
 }
 
 
@@ -98,21 +120,24 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
-    for model, (data_name, dof) in MODEL_DATA.items():
+    for data_name, dof in DATA_DOF.items():
         t0 = time.perf_counter()
         stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
-                        options, dof=dof)
+                               options, dof=dof)
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, "cnvae", options.seed, profile.epochs,
-                             early_stop_patience=profile.early_stop_patience, eval_every=profile.eval_every,
-                             fields={"latent_size": dof})
-            for model, (data_name, dof) in MODEL_DATA.items()}
+    jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, architecture, options.seed,
+                                    profile.epochs, early_stop_patience=profile.early_stop_patience,
+                                    eval_every=profile.eval_every, fields={"latent_size": DATA_DOF[data_name]})
+            for model, (data_name, architecture) in MODEL_DATA.items()}
     checkpoints = stages.train_models(jobs, options)
     timings["train_s"] = time.perf_counter() - t0
-    latent = latent_correlation(checkpoints["cnvae_4dof"], run_dir / MODEL_DATA["cnvae_4dof"][0])
-    print("[4dof] held-out |r| of the 4-D latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
-          + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}")
+    latents = {model: latent_correlation(checkpoints[model], run_dir / MODEL_DATA[model][0])
+               for model in ("cnvae_4dof", "nvae_4dof")}
+    for model, latent in latents.items():
+        print(f"[4dof] held-out |r| of the {model} latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
+              + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}")
+    latent = latents["cnvae_4dof"]
     t0 = time.perf_counter()
     env_meta = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0]).env_meta
     kwargs = env_meta["env_kwargs"]
@@ -135,16 +160,19 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "objects": list(profile.objects),
         "elongated": [n for n in profile.objects if n in ELONGATED],
         "latent_4dof": latent,
+        "latent_4dof_nvae": latents["nvae_4dof"],
+        "grasp_objects": list(profile.grasped),
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
                 f"[-{kwargs['yaw_range_deg']:g}, {kwargs['yaw_range_deg']:g}) degrees; the CNVAE latent is "
                 "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees"),
         "success": {"position_m": kwargs["success_threshold_m"], "yaw_deg": kwargs["success_yaw_deg"],
                     "height_m": kwargs["success_height_m"]},
+        "tight_success": dict(zip(("position_m", "yaw_deg", "height_m"), TIGHT_POSE)),
     })
     display = display_names(options.objects_file, profile.objects)
     table2 = positioning_table_4dof(rows, METHODS, display, profile.objects)
-    table3 = grasping_table_4dof(rows, METHODS, display, profile.objects,
-                                 footprints_mm(options.objects_file, options.ycb_root, profile.objects))
+    table3 = grasping_table_4dof(rows, METHODS, display, profile.grasped,
+                                 footprints_mm(options.objects_file, options.ycb_root, profile.grasped))
     paths = [*write_table(table2, results_dir, "table2_4dof", sidecar).values(),
              *write_table(table3, results_dir, "table3_4dof", sidecar).values()]
     print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}, "
@@ -169,7 +197,8 @@ def latent_correlation(checkpoint: Path, data_path: Path) -> dict[str, Any]:
 def trial_manifest(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict) -> list:
     """The run's frozen 4-DoF manifest (stages.frozen_manifest): each object's positioning and grasping trials."""
     groups = [(task, "known", name, name, count) for name in profile.objects
-              for task, count in (("positioning", profile.positioning_trials), ("grasping", profile.grasping_trials))]
+              for task, count in (("positioning", profile.positioning_trials),
+                                  ("grasping", profile.grasping_trials if name in profile.grasped else 0))]
     kwargs = env_meta["env_kwargs"]
     meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps,
             "objects": list(profile.objects), "yaw_range_deg": kwargs["yaw_range_deg"],

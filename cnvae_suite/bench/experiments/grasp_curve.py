@@ -22,14 +22,13 @@ import numpy as np
 from cnvae_suite.bench.engine.manifest import TrialSpec, stable_words
 from cnvae_suite.bench.engine.runner import run_trials
 from cnvae_suite.bench.engine.store import TrialStore
-from cnvae_suite.bench.engine.trial import GRASP_TASK_GRIPPERS
+from cnvae_suite.bench.engine.trial import task_gripper_kwargs
 from cnvae_suite.bench.experiments.benchmark import GRASPING_2F85_OBJECTS
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments.stages import workers_of
 from cnvae_suite.bench.report.grasp_curve_report import RESULT_FILES, grasp_curve_table, write_grasp_curve
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
 from cnvae_suite.envs.factory import default_env_meta, make_env
-from cnvae_suite.envs.pregrasp_positioning import gripper_swap_kwargs
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 from cnvae_suite.objects.specs import load_object_specs
@@ -95,10 +94,9 @@ def run_curve_trial(spec: TrialSpec) -> dict:
     key = (spec.task, spec.object_name)
     if key not in _ENVS:
         meta = default_env_meta("PreGraspGrasping")
-        gripper = GRASP_TASK_GRIPPERS[spec.task]
         _ENVS[key] = make_env(meta, object=spec.object_name, objects_file=list(_SETTINGS["objects_file"]) or None,
                               ycb_root=_SETTINGS["ycb_root"], use_camera_obs=False, has_offscreen_renderer=False,
-                              ignore_done=True, **(gripper_swap_kwargs(meta["env_kwargs"], gripper) if gripper else {}))
+                              ignore_done=True, **task_gripper_kwargs(meta, spec.task))
     env = _ENVS[key]
     env.rng = np.random.default_rng(spec.seed)
     env.reset(start_offset_xy_m=spec.start_offset_xy_m)

@@ -33,8 +33,8 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.policies.blob import BLOB_FILE, BlobModel, fit_blob, save_blob
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
 from cnvae_suite.world_model.config import TrainConfig
-from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor, train_regressor
-from cnvae_suite.world_model.train_many import TrainJob, train_many
+from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor
+from cnvae_suite.world_model.train_many import RegressorJob, TrainJob, train_many
 
 
 def workers_of(options: RunOptions) -> int:
@@ -73,27 +73,47 @@ def train_job(out_dir: Path, data_path: Path, model: str, seed: int, epochs: int
     return TrainJob(config, str(data_path), str(out_dir))
 
 
-def train_models(jobs: Mapping[Any, TrainJob], options: RunOptions) -> dict[Any, Path]:
-    """Train every job not finished yet, `options.workers` at a time; {key: checkpoint path}.
+def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOptions) -> dict[Any, Path]:
+    """Train every job not trained yet, world models and regressors in one pool, `options.workers` at
+    a time; {key: checkpoint path}.
 
-    Each model trains on one torch thread however many run at once, so the checkpoints do not
-    depend on the worker count (world_model/train_many.py).
+    Each trains on one torch thread however many run at once, so the checkpoints do not depend on
+    the worker count (world_model/train_many.py).
     """
     paths, pending = {}, {}
     for key, job in jobs.items():
-        checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
-        try:
-            if checkpoint.exists() and load_world_model(checkpoint).finished:
-                print(f"[train] {checkpoint} is finished: skipped")
-                paths[key] = checkpoint
-                continue
-        except CnvaeError:
-            pass  # unfinished: resumed below
+        if _trained(job):
+            paths[key] = Path(job.out_dir) / CHECKPOINT_NAME if isinstance(job, TrainJob) else Path(job.out_dir)
+            continue
         pending[key] = job
     trained = train_many(list(pending.values()), workers=workers_of(options), executor=options.executor,
                          ray_address=options.ray_address, progress=options.progress)
     paths.update({key: trained[job.out_dir] for key, job in pending.items()})
     return {key: paths[key] for key in jobs}
+
+
+def _trained(job: TrainJob | RegressorJob) -> bool:
+    """Whether the job's output is already there: a finished checkpoint, or a regressor trained with
+    this config on this very data set (anything else is trained, or resumed, again)."""
+    if isinstance(job, RegressorJob):
+        path = Path(job.out_dir)
+        try:
+            record = load_regressor(path).record if path.exists() else {}
+        except CnvaeError:
+            record = {}  # unreadable: retrained
+        done = (record.get("data_fingerprint") == load_dataset(job.data_path).fingerprint
+                and record.get("config") == dataclasses.asdict(job.config))
+        if done:
+            print(f"[regressor] {path} is trained: skipped")
+        return done
+    checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
+    try:
+        if checkpoint.exists() and load_world_model(checkpoint).finished:
+            print(f"[train] {checkpoint} is finished: skipped")
+            return True
+    except CnvaeError:
+        pass  # unfinished: resumed
+    return False
 
 
 def fit_blob_model(data_path: Path, out_path: Path) -> Path:
@@ -127,24 +147,11 @@ def baseline_artifact(models_dir: Path, method: str) -> Path | None:
     return None
 
 
-def train_regressor_models(data_path: Path, models_dir: Path, seed: int, epochs: int,
-                           progress: bool = True) -> dict[str, Path]:
-    """Both regressors (with and without augmentation) on the data set, unless already trained so; {method: path}."""
-    dataset = load_dataset(data_path)  # once, for both
-    paths = {}
-    for method, augment in REGRESSOR_METHODS.items():
-        config = RegressorConfig(epochs=epochs, seed=seed, augment=augment)
-        path = baseline_artifact(models_dir, method)
-        try:
-            record = load_regressor(path).record if path.exists() else {}
-        except CnvaeError:
-            record = {}  # unreadable: retrained below
-        if record.get("data_fingerprint") == dataset.fingerprint and record.get("config") == dataclasses.asdict(config):
-            print(f"[regressor] {path} is trained: skipped")
-        else:
-            train_regressor(config, dataset, path, progress=progress)
-        paths[method] = path
-    return paths
+def regressor_jobs(data_path: Path, models_dir: Path, seed: int, epochs: int) -> dict[str, RegressorJob]:
+    """Both regressors (with and without augmentation) on the data set, as jobs for :func:`train_models`; {method: job}."""
+    return {method: RegressorJob(RegressorConfig(epochs=epochs, seed=seed, augment=augment), str(data_path),
+                                 str(baseline_artifact(models_dir, method)))
+            for method, augment in REGRESSOR_METHODS.items()}
 
 
 # ---- freeze the trial manifest ---------------------------------------------------------------------------

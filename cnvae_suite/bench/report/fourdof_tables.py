@@ -1,7 +1,9 @@
 """The 4-DoF Tables II and III: pose success with position, yaw and height errors; grasps at random yaw.
 
 Per object and in total, per method; the elongated objects (where an xy-only gripper may close
-along the long side) are flagged and pooled. Success rates carry their Wilson 95% CI.
+along the long side) are flagged and pooled. Pose success is counted at the task's thresholds (the
+row's ``success``: 70 mm, 15 deg, 20 mm by default) and at the tight :data:`TIGHT_POSE`. Success
+rates carry their Wilson 95% CI.
 """
 from __future__ import annotations
 
@@ -20,6 +22,9 @@ from cnvae_suite.objects.specs import load_object_specs
 
 # The issue's elongated objects: at a random yaw an xy-only gripper may close along their long side.
 ELONGATED = ("power_drill", "cracker_box", "mustard_bottle")
+# The tight pose thresholds: planar position (m), |yaw| (deg), |height| (m), each strictly below.
+TIGHT_POSE = (0.010, 5.0, 0.010)
+TIGHT_LABEL = "within 10 mm, 5 deg, 10 mm"
 
 
 def display_names(objects_file: Sequence[str], objects: Sequence[str]) -> dict[str, str]:
@@ -54,9 +59,16 @@ def _cells(rows: Sequence[dict], task: str, methods: Sequence[str], objects: Seq
     return cells
 
 
-def _ci(cell: list) -> str:
-    low, high = wilson_interval(sum(bool(r["success"]) for r in cell), len(cell))
+def _ci(cell: list, success=lambda row: bool(row["success"])) -> str:
+    low, high = wilson_interval(sum(success(r) for r in cell), len(cell))
     return f"{100 * low:.0f}-{100 * high:.0f} %"
+
+
+def tight_success(row: dict) -> bool:
+    """Whether a positioning row's final pose is within :data:`TIGHT_POSE` on every axis."""
+    position_m, yaw_deg, height_m = TIGHT_POSE
+    return bool(row["final_error_m"] < position_m and abs(row["yaw_error_deg"]) < yaw_deg
+                and abs(row["height_error_m"]) < height_m)
 
 
 def _mean_std(values: Sequence[float], digits: int = 1) -> str:
@@ -65,9 +77,10 @@ def _mean_std(values: Sequence[float], digits: int = 1) -> str:
 
 
 def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str]) -> pd.DataFrame:
-    """Table II (4-DoF): per object and in total, per method: pose successes, and the mean ± std over
-    every trial (successful or not) of the planar position error (mm), |yaw error| (degrees, mod 180)
-    and |height error| (mm) where the policy stopped; then the Wilson 95% CI of the success rate."""
+    """Table II (4-DoF): per object and in total, per method: pose successes at the task's thresholds
+    and at the tight ones, and the mean ± std over every trial (successful or not) of the planar
+    position error (mm), |yaw error| (degrees, mod 180) and |height error| (mm) where the policy
+    stopped; then the Wilson 95% CIs of both success rates."""
     titles, cells = _titles(methods), _cells(rows, "positioning", methods, objects)
     table = []
     for label, names in [*((display.get(n, n), [n]) for n in objects), ("Total", list(objects))]:
@@ -75,11 +88,14 @@ def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display
         for m in methods:
             cell = [r for n in names for r in cells[m, n]]
             line[f"{titles[m]}: Successes"] = count_cell(cell)
+            line[f"{titles[m]}: Successes {TIGHT_LABEL}"] = f"{sum(map(tight_success, cell))}/{len(cell)}"
             line[f"{titles[m]}: Position error (mm)"] = _mean_std([1000 * r["final_error_m"] for r in cell])
             line[f"{titles[m]}: Yaw error (deg)"] = _mean_std([r["yaw_error_deg"] for r in cell])
             line[f"{titles[m]}: Height error (mm)"] = _mean_std([1000 * r["height_error_m"] for r in cell])
         for m in methods:
-            line[f"{titles[m]}: Success 95% CI"] = _ci([r for n in names for r in cells[m, n]])
+            cell = [r for n in names for r in cells[m, n]]
+            line[f"{titles[m]}: Success 95% CI"] = _ci(cell)
+            line[f"{titles[m]}: Success {TIGHT_LABEL} 95% CI"] = _ci(cell, tight_success)
         table.append(line)
     return pd.DataFrame(table)
 

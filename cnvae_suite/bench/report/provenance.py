@@ -9,6 +9,8 @@ import subprocess
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from cnvae_suite.runtime import torch_cpu_capability
+
 VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
 # The checkout this package lives in: cnvae_suite/bench/report/provenance.py -> four levels up.
 REPO_ROOT = Path(__file__).resolve().parents[3]
@@ -34,6 +36,7 @@ def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None)
         "git_dirty": dirty,
         "versions": versions,
         "platform": platform.platform(),
+        "torch_cpu_capability": torch_cpu_capability(),
         "utc_time": utc_now(),
         **dict(extra or {}),
     }

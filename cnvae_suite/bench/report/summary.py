@@ -14,6 +14,7 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench.engine.methods import registered_title
+from cnvae_suite.bench.report.fourdof_tables import tight_success
 from cnvae_suite.bench.report.tables import positioning_summary
 
 WIDTH = 119  # no summary line is longer
@@ -95,11 +96,12 @@ def positioning_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
 
 
 def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any]) -> list[str]:
-    """The 4-D latent's held-out |r|, then per method: pose successes, mean position and yaw errors, grasps."""
+    """The 4-D latent's held-out |r|, then per method: pose successes (the task's thresholds, then the tight
+    ones), mean position and yaw errors, grasps."""
     abs_r = ", ".join(f"{axis} {value:.3f}" for axis, value in latent["abs_r"].items())
     lines = [f"4-D latent, held-out |r|: {abs_r}",
-             f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'pos. mm':>8} "
-             f"{'yaw deg':>8} {'grasps':>8}"]
+             f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'tight':>9} "
+             f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8}"]
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
         positioning = [r for r in mine if r["task"] == "positioning"]
@@ -108,6 +110,7 @@ def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], lat
         error_mm = np.mean([1000.0 * r["final_error_m"] for r in positioning])
         yaw_deg = np.mean([abs(r["yaw_error_deg"]) for r in positioning])
         title = (registered_title(method) or method)[:TITLE_WIDTH]
-        lines.append(f"{title:<{TITLE_WIDTH}} {_grasp_count(positioning):>9} {error_mm:>8.1f} {yaw_deg:>8.1f} "
+        tight = f"{sum(map(tight_success, positioning))}/{len(positioning)}"
+        lines.append(f"{title:<{TITLE_WIDTH}} {_grasp_count(positioning):>9} {tight:>9} {error_mm:>8.1f} {yaw_deg:>8.1f} "
                      f"{_grasp_count([r for r in mine if r['task'] == 'grasping']):>8}")
     return lines
