@@ -1,4 +1,4 @@
-"""Process-wide settings: one numeric thread, one instruction set for torch, EGL rendering and a quiet robosuite log."""
+"""Process-wide settings: one numeric thread, EGL rendering and a quiet robosuite log."""
 from __future__ import annotations
 
 import logging
@@ -15,15 +15,6 @@ import threadpoolctl
 NUMERIC_THREADS = 1
 THREAD_ENV_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS", "BLIS_NUM_THREADS",
                    "VECLIB_MAXIMUM_THREADS", "NUMEXPR_NUM_THREADS")
-
-# torch's CPU kernels are picked by instruction set: oneDNN's convolutions, MKL's GEMMs and aten's
-# vectorised loops take AVX-512 where the CPU has it and AVX2 where it does not, and the two give other
-# low digits, so the same seeded training ends in other weights on an AVX-512 machine than on an AVX2
-# one (measured: a 20-step conv training's weights differ in their hash with oneDNN capped at AVX2; the
-# paper profile's models and their Table II rows moved between two machines whose data sets and oracle
-# and blob rows were identical). Capped at AVX2, every x86-64 machine with AVX2 runs the same kernels;
-# it costs 2-10% of a training step here. Overridden on purpose, as the thread counts are.
-ISA_ENV_VARS = {"ONEDNN_MAX_CPU_ISA": "AVX2", "ATEN_CPU_CAPABILITY": "avx2", "MKL_CBWR": "AVX2"}
 
 # robosuite's log lines that say nothing about a cnvae-suite run: its import-time notices (no
 # private macro file, optional robosuite_models and mink not installed) and one INFO line per
@@ -61,8 +52,7 @@ def configure_headless_rendering() -> None:
 
 
 def pin_numeric_threads() -> None:
-    """Run BLAS and OpenMP on NUMERIC_THREADS threads, and torch's kernels on ISA_ENV_VARS' instruction
-    set, in this process and every process it starts.
+    """Run BLAS and OpenMP on NUMERIC_THREADS threads in this process and every process it starts.
 
     The environment variables reach libraries loaded later and child processes (spawned workers
     inherit them; a user's exported OMP_NUM_THREADS is overridden on purpose, since the numbers
@@ -71,13 +61,18 @@ def pin_numeric_threads() -> None:
     """
     for name in THREAD_ENV_VARS:
         os.environ[name] = str(NUMERIC_THREADS)
-    os.environ.update(ISA_ENV_VARS)  # read when torch loads: before it is imported (see ISA_ENV_VARS)
     threadpoolctl.threadpool_limits(limits=NUMERIC_THREADS)  # torch's OpenMP pool included
 
 
 def torch_cpu_capability() -> str | None:
-    """The instruction set torch's kernels run on in this process (None before torch is imported):
-    "AVX2" wherever cnvae_suite was imported first; a sidecar records it."""
+    """The instruction set torch's kernels run on in this process (None before torch is imported).
+
+    A sidecar records it: torch takes AVX-512 kernels (and AVX512-BF16 / AMX for the bf16 training)
+    where the CPU has them and AVX2 ones where not, with other low digits, so the same seeded
+    training ends in other weights on such machines. Capping torch at AVX2 would make them agree
+    but makes the default bf16 training about 30x slower (no bf16 instructions: measured 360 s an
+    epoch against 11 s), so it is not capped; tables say which kernels made them.
+    """
     import sys
 
     torch = sys.modules.get("torch")

@@ -69,3 +69,17 @@ def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(re
     (results / "stress" / "stress_long.csv").unlink()
     with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
         leaderboard_table(results)
+
+
+def test_the_leaderboard_quotes_the_error_spread_over_data_seeds_where_table_ii_has_one(results):
+    from cnvae_suite.bench.engine.methods import registered_title
+    from cnvae_suite.bench.report.leaderboard import leaderboard_markdown
+
+    table2 = pd.read_csv(results / "table2_positioning.csv")
+    column = f"{registered_title('cnvae')}: Error over data seeds (x10^-3 m)"
+    table2[column] = ["0.49 ± 0.06 (3 data seeds)" if obj == "Total" else "" for obj in table2["Object"]]
+    table2.to_csv(results / "table2_positioning.csv", index=False)
+    board = leaderboard_table(results)[0].set_index("method")
+    assert board.loc["cnvae", "clean_error_data_seeds"] == "0.49 ± 0.06"
+    assert board.loc["oracle", "clean_error_data_seeds"] == "-"  # a run or method without data seeds
+    assert "| 0.49 ± 0.06 " in leaderboard_markdown(board.reset_index())

@@ -228,6 +228,10 @@ def test_run_metadata_records_command_versions_and_time():
     assert meta["versions"]["python"] and "numpy" in meta["versions"] and "torch" in meta["versions"]
     assert meta["git_commit"] == "unknown" or len(meta["git_commit"]) == 40
     assert meta["utc_time"].endswith("+00:00")
+    import torch
+
+    # which kernels torch ran (AVX-512 and AVX2 machines train other weights: runtime.torch_cpu_capability)
+    assert meta["torch_cpu_capability"] == torch.backends.cpu.get_cpu_capability()
 
 
 def test_git_state_reports_commit_and_dirty_flag(monkeypatch, tmp_path):

@@ -1,6 +1,5 @@
-"""Numbers do not depend on the machine's thread count or instruction set: the same oracle rows, data
-set and trained weights whatever OMP_NUM_THREADS or torch instruction set the parent's environment
-sets, in this process or in workers, and on Ray."""
+"""Numbers do not depend on the machine's thread count: the same oracle rows and data set whatever
+OMP_NUM_THREADS the parent's environment sets, in this process or in workers, and on Ray."""
 from __future__ import annotations
 
 import json
@@ -16,17 +15,12 @@ pytestmark = needs_ycb
 PROBE = Path(__file__).resolve().parent / "thread_probe.py"
 
 
-# What a user's environment may ask of torch: its best instruction set (AVX-512 where the CPU has it).
-AVX512_ENV = {"ONEDNN_MAX_CPU_ISA": "AVX512_CORE", "ATEN_CPU_CAPABILITY": "avx512", "MKL_CBWR": "AUTO"}
-
-
-def probe(tmp_path: Path, omp: str | None, isa_env: dict | None = None) -> dict:
-    folder = tmp_path / f"omp_{omp}_{'isa' if isa_env else 'plain'}"
+def probe(tmp_path: Path, omp: str | None) -> dict:
+    folder = tmp_path / f"omp_{omp}"
     folder.mkdir()
-    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", *AVX512_ENV)}
+    env = {k: v for k, v in os.environ.items() if k not in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS")}
     if omp is not None:
         env["OMP_NUM_THREADS"] = env["OPENBLAS_NUM_THREADS"] = omp
-    env.update(isa_env or {})
     done = subprocess.run([sys.executable, str(PROBE), str(folder)], capture_output=True, text=True, env=env, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     return json.loads(done.stdout.strip().splitlines()[-1])
@@ -35,9 +29,7 @@ def probe(tmp_path: Path, omp: str | None, isa_env: dict | None = None) -> dict:
 @pytest.fixture(scope="module")
 def probes(tmp_path_factory) -> dict:
     tmp = tmp_path_factory.mktemp("threads")
-    found = {omp: probe(tmp, omp) for omp in (None, "1", "3")}
-    found["avx512 asked"] = probe(tmp, None, AVX512_ENV)
-    return found
+    return {omp: probe(tmp, omp) for omp in (None, "1", "3")}
 
 
 def test_every_process_runs_its_numeric_libraries_on_one_thread_whatever_the_environment(probes):
@@ -55,15 +47,6 @@ def test_oracle_rows_are_the_same_for_any_thread_setting_and_worker_count(probes
 
 def test_a_collection_is_the_same_data_set_for_any_thread_setting(probes):
     assert len({found["collection"] for found in probes.values()}) == 1
-
-
-def test_torch_runs_one_instruction_set_and_trains_the_same_weights_whatever_the_environment_asks(probes):
-    """cnvae_suite caps torch's kernels at AVX2 (runtime.ISA_ENV_VARS) before torch loads, in the command and
-    its workers, so a seeded training is the same on an AVX-512 machine as on an AVX2 one."""
-    for name, found in probes.items():
-        main, worker = found["cpu_capability"]["main"], found["cpu_capability"]["worker"]
-        assert main == worker and main in ("AVX2", "DEFAULT"), (name, found["cpu_capability"])
-    assert len({found["conv_training"] for found in probes.values()}) == 1
 
 
 def test_ray_gives_the_rows_and_data_set_of_the_probes(probes, tmp_path):

@@ -42,7 +42,8 @@ BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
 # then the held-out ones, then clean success.
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
-NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95% Wilson CI]; grasps: Table III "
+NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95% Wilson CI]; 'Error over data "
+        "seeds': the mean error's mean ± std over data seeds (each one's first training seed); grasps: Table III "
         "(strict rule) with the 2F-140 (known / unseen) and the 2F-85 (its objects). "
         "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
         "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
@@ -125,6 +126,7 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Rank": board["rank"], "Method": board["title"],
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
+        "Error over data seeds (mm)": board["clean_error_data_seeds"] if "clean_error_data_seeds" in board else "-",
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
         "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
         "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(percent_text),
@@ -152,6 +154,8 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         "clean_below_10_mm_pct": 100.0 * below[10][0] / below[10][1],
         "clean_below_10_mm_ci": f"{100 * low:.1f}-{100 * high:.1f}%",
         "clean_below_70_mm": f"{successes}/{n}", "clean_error_mm": str(total[f"{title}: {ERROR_MM}"]).split(" ")[0],
+        # mean ± std over data seeds (each one's first training seed), where the run had several
+        "clean_error_data_seeds": _data_seed_spread(total, f"{title}: Error over data seeds (x10^-3 m)"),
         "grasp_known": grasp["Known"], "grasp_unseen": grasp["Unseen"],
         "grasp_2f85": "-" if table3_2f85 is None else _cell(table3_2f85, "Known total", f"{title}: {SUCCESSES}"),
         "stress_all_L1_2_pct": _mean_pct(low_levels),
@@ -161,6 +165,12 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         "worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
         "stress_trials": int(mine["n"].sum()) if len(mine) else 0,
     }
+
+
+def _data_seed_spread(total: pd.Series, column: str) -> str:
+    """A Table II "over data seeds" cell without its count ("4.07 ± 0.39"), or "-" for a method or run without one."""
+    value = total.get(column)
+    return "-" if value is None or pd.isna(value) else str(value).split(" (")[0]
 
 
 def _read_csv(path: Path) -> pd.DataFrame:
