@@ -81,8 +81,9 @@ def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOption
     the worker count (world_model/train_many.py).
     """
     paths, pending = {}, {}
+    fingerprints: dict[str, str] = {}  # data set -> fingerprint, read once for every regressor on it
     for key, job in jobs.items():
-        if _trained(job):
+        if _trained(job, fingerprints):
             paths[key] = Path(job.out_dir) / CHECKPOINT_NAME if isinstance(job, TrainJob) else Path(job.out_dir)
             continue
         pending[key] = job
@@ -92,17 +93,20 @@ def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOption
     return {key: paths[key] for key in jobs}
 
 
-def _trained(job: TrainJob | RegressorJob) -> bool:
+def _trained(job: TrainJob | RegressorJob, fingerprints: dict[str, str]) -> bool:
     """Whether the job's output is already there: a finished checkpoint, or a regressor trained with
-    this config on this very data set (anything else is trained, or resumed, again)."""
+    this config on this very data set (anything else is trained, or resumed, again). `fingerprints`
+    caches each data set's fingerprint (loading a data set reads all of it)."""
     if isinstance(job, RegressorJob):
         path = Path(job.out_dir)
         try:
             record = load_regressor(path).record if path.exists() else {}
         except CnvaeError:
             record = {}  # unreadable: retrained
-        done = (record.get("data_fingerprint") == load_dataset(job.data_path).fingerprint
-                and record.get("config") == dataclasses.asdict(job.config))
+        if record and job.data_path not in fingerprints:
+            fingerprints[job.data_path] = load_dataset(job.data_path).fingerprint
+        done = bool(record) and (record.get("data_fingerprint") == fingerprints[job.data_path]
+                                 and record.get("config") == dataclasses.asdict(job.config))
         if done:
             print(f"[regressor] {path} is trained: skipped")
         return done
