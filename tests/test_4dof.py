@@ -96,6 +96,23 @@ def test_the_yaw_target_is_defined_mod_180_degrees(env):
     assert np.rad2deg(env.object_rel_pose()[3]) == pytest.approx(-45.0, abs=0.5)
 
 
+@needs_ycb
+def test_a_cans_yaw_is_not_scored_and_a_boxs_is(env):
+    from cnvae_suite.envs.factory import default_env_meta, make_env
+
+    can = make_env(default_env_meta("PreGrasp4DoF"), object="tomato_soup_can", use_camera_obs=False,
+                   has_offscreen_renderer=False, ignore_done=True, seed=0)
+    try:
+        for task, scored in ((env, True), (can, False)):
+            task.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=60.0, start_height_m=0.0)
+            info = task.task_info()
+            assert task.yaw_scored is scored and info["yaw_scored"] is scored
+            assert abs(info["yaw_error_deg"]) == pytest.approx(60.0, abs=1.0)  # reported either way
+            assert task.pose_success() is not scored  # on the spot in xy and height, 60 degrees off
+    finally:
+        can.close()
+
+
 # -- the oracle ---------------------------------------------------------------------------------------
 @needs_ycb
 @pytest.mark.parametrize("height_m", (-0.02, 0.06))
@@ -261,6 +278,12 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 3 * len(METHODS)
     assert {row["object_name"] for row in rows if row["task"] == "grasping"} == {"cracker_box"}
     assert set(sidecar["latent_4dof_nvae"]["abs_r"]) == {"x", "y", "z", "yaw"} and sidecar["grasp_objects"] == ["cracker_box"]
+    # the can's yaw is neither scored nor correlated; the 4-D models turn their xy by each step's yaw
+    assert sidecar["yaw_symmetric"] == ["tomato_soup_can"] and sidecar["latent_4dof"]["yaw_measured_on"] == ["cracker_box"]
+    assert {row["yaw_scored"] for row in rows if row["object_name"] == "tomato_soup_can"} == {False}
+    models = tmp_path / "runs" / "fourdof_smoke" / "models"
+    turns = {m: json.loads((models / m / "config.json").read_text())["heading_turn_rad"] for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy")}
+    assert turns == {"cnvae_4dof": pytest.approx(np.deg2rad(15.0)), "nvae_4dof": pytest.approx(np.deg2rad(15.0)), "cnvae_xy": 0.0}
     table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()
@@ -283,3 +306,20 @@ def test_tight_pose_success_needs_every_axis_within_its_threshold_and_the_table_
     total = table.set_index("Object").loc["Total"]
     assert total["Oracle 4-DoF (true state): Successes"] == "5/6"
     assert total["Oracle 4-DoF (true state): Successes within 10 mm, 5 deg, 10 mm"] == "1/6"
+
+
+def test_a_yaw_symmetric_objects_yaw_counts_in_no_success_and_no_yaw_column():
+    from cnvae_suite.bench.report.fourdof_tables import positioning_table_4dof, tight_success
+
+    def row(name, yaw_deg, scored):
+        return {"task": "positioning", "method": "oracle.4dof", "object_name": name, "success": True, "final_error_m": 0.001,
+                "yaw_error_deg": yaw_deg, "height_error_m": 0.001, **({} if scored is None else {"yaw_scored": scored})}
+
+    rows = [row("tomato_soup_can", 60.0, False), row("tomato_soup_can", -30.0, False), row("cracker_box", 6.0, True),
+            row("cracker_box", 2.0, None)]
+    assert [tight_success(r) for r in rows] == [True, True, False, True]  # rows without the flag score yaw
+    table = positioning_table_4dof(rows, ["oracle.4dof"], {}, ["tomato_soup_can", "cracker_box"]).set_index("Object")
+    yaw = "Oracle 4-DoF (true state): Yaw error (deg)"
+    assert table.loc["tomato_soup_can", yaw] == "not scored"
+    assert table.loc["Total", yaw] == "4.0 ± 2.0"  # the cracker box's two rows only
+    assert table.loc["Total", "Oracle 4-DoF (true state): Successes within 10 mm, 5 deg, 10 mm"] == "3/4"

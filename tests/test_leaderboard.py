@@ -83,3 +83,34 @@ def test_the_leaderboard_quotes_the_error_spread_over_data_seeds_where_table_ii_
     assert board.loc["cnvae", "clean_error_data_seeds"] == "0.49 ± 0.06"
     assert board.loc["oracle", "clean_error_data_seeds"] == "-"  # a run or method without data seeds
     assert "| 0.49 ± 0.06 " in leaderboard_markdown(board.reset_index())
+
+
+def pose_rows(method: str, outcomes: list[tuple[float, float]], task: str = "positioning", name: str = "cracker_box") -> list[dict]:
+    """4-DoF rows: (planar error mm, yaw error deg) per trial, height on the spot."""
+    return [{"method": method, "trial_id": f"{task}/known/{name}/{i}", "task": task, "object_name": name, "object_set": "known",
+             "success": error_mm < 70 and abs(yaw) < 15, "final_error_m": error_mm / 1000, "yaw_error_deg": yaw,
+             "height_error_m": 0.001, "yaw_scored": True} for i, (error_mm, yaw) in enumerate(outcomes)]
+
+
+def test_the_4dof_board_ranks_by_tight_pose_success_and_the_command_writes_it_beside_the_leaderboard(results):
+    from cnvae_suite.bench.report.fourdof_tables import grasping_table_4dof, positioning_table_4dof
+    from cnvae_suite.bench.report.leaderboard_4dof import leaderboard_4dof_table
+    from cnvae_suite.cli import main
+
+    assert main(["leaderboard", "--results-dir", str(results)]) == 0
+    assert not (results / "leaderboard_4dof.md").exists()  # no 4-DoF run in the folder: no 4-DoF board
+    outcomes = {"oracle.4dof": [(0.2, 0.0)] * 4, "cnvae.4dof": [(1.0, 1.0), (2.0, 2.0), (30.0, 8.0), (90.0, 1.0)],
+                "nvae.4dof": [(1.0, 6.0), (2.0, 7.0), (3.0, 8.0), (4.0, 1.0)]}
+    rows = [row for method, trials in outcomes.items() for row in pose_rows(method, trials) + pose_rows(method, trials, "grasping")]
+    methods, display = list(outcomes), {"cracker_box": "Cracker box"}
+    positioning_table_4dof(rows, methods, display, ["cracker_box"]).to_csv(results / "table2_4dof.csv", index=False)
+    grasping_table_4dof(rows, methods, display, ["cracker_box"], {"cracker_box": [66, 160]}).to_csv(results / "table3_4dof.csv", index=False)
+    board = leaderboard_4dof_table(results)[0]
+    assert list(board["method"]) == ["oracle.4dof", "cnvae.4dof", "nvae.4dof"]  # tight 4, 2, 1 of 4
+    cnvae = board.set_index("method").loc["cnvae.4dof"]
+    assert (cnvae["pose"], cnvae["tight"], cnvae["grasp_elongated"]) == ("3/4", "2/4", "3/4")
+    assert cnvae["tight_ci"] == "15.0-85.0%"
+    assert main(["leaderboard", "--results-dir", str(results), "--overwrite"]) == 0
+    text = (results / "leaderboard_4dof.md").read_text()
+    assert "Conditional NewtonianVAE 4-DoF" in text and "2/4 [15.0-85.0%]" in text
+    assert json.loads((results / "leaderboard_4dof.json").read_text())["command_line"].startswith("cnvae-suite leaderboard")

@@ -201,3 +201,28 @@ def test_reference_decoder_is_the_full_resolution_broadcast():
 
 def test_training_module_knows_the_same_transition_forms():
     assert training.TRANSITIONS == TRANSITIONS
+
+
+def test_heading_turn_turns_the_latent_xy_by_the_steps_yaw_and_leaves_z_and_yaw_alone():
+    step_rad = math.radians(15.0)
+    transition = NewtonianTransition("fixed", latent_size=4, action_size=4, dt=1.0, hidden=8, std_init=0.1,
+                                     heading_turn_rad=step_rad)
+    x, v = torch.tensor([[2.0, 0.0, 0.3, -1.0]]), torch.zeros(1, 4)
+    mean, _ = transition(x, v, torch.tensor([[0.0, 0.0, 0.0, 2.0]]))  # two full yaw steps: 30 degrees
+    torch.testing.assert_close(mean, torch.tensor([[2.0 * math.cos(-2 * step_rad), 2.0 * math.sin(-2 * step_rad), 0.3, 1.0]]))
+    # an xy move is taken before the turn: the offset the camera sees after both
+    mean, _ = transition(x, v, torch.tensor([[-2.0, 1.0, 0.5, 1.0]]))
+    torch.testing.assert_close(mean[0, :2], torch.tensor([math.sin(step_rad), math.cos(step_rad)]))
+    torch.testing.assert_close(mean[0, 2:], torch.tensor([0.8, 0.0]))
+    plain = NewtonianTransition("fixed", latent_size=4, action_size=4, dt=1.0, hidden=8, std_init=0.1)
+    u = torch.tensor([[0.1, -0.2, 0.0, 0.7]])
+    torch.testing.assert_close(plain(x, v, u)[0], x + u)  # off: the per-axis form, unchanged
+
+
+def test_heading_turn_needs_a_4d_latent():
+    with pytest.raises(CnvaeError, match="heading_turn_rad=0.2 needs a 4-D latent"):
+        NewtonianTransition("damped", latent_size=2, action_size=2, dt=1.0, hidden=8, std_init=0.1, heading_turn_rad=0.2)
+    with pytest.raises(CnvaeError, match="heading_turn_rad=0.2 needs latent_size 4"):
+        training.TrainConfig(heading_turn_rad=0.2).validate()
+    with pytest.raises(CnvaeError, match="heading_turn_rad must be >= 0"):
+        training.TrainConfig(latent_size=4, heading_turn_rad=-0.1).validate()

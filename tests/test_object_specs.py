@@ -189,6 +189,7 @@ MALFORMED = {
         collision = [{ shape = "box", pos_m = [0, 0, 0.1] }]
         mass_kg = 0.2
     """, "vase", "collision[0].size_m", "missing"),
+    "yaw_symmetric not a flag": (GOOD_PRIMITIVE + 'yaw_symmetric = "yes"\n', "block", "yaw_symmetric", "must be true or false"),
     "sphere scaled unevenly": (GOOD_PRIMITIVE.replace('"box"', '"sphere"').replace("[0.03, 0.03, 0.03]", "[0.03]")
                                + "scale = [1, 1, 2]\n", "block", "scale", "uniform"),
 }
@@ -226,3 +227,11 @@ def test_malformed_files_and_sets_say_what_is_wrong(tmp_path, text, pattern):
 def test_a_missing_spec_file_is_named(tmp_path):
     with pytest.raises(CnvaeError, match=re.escape(str(tmp_path / "nope.toml"))):
         load_object_specs([tmp_path / "nope.toml"])
+
+
+def test_the_cans_are_yaw_symmetric_and_nothing_else_is(tmp_path):
+    catalog = load_object_specs()
+    symmetric = sorted(name for name in catalog.known + catalog.unseen if catalog[name].yaw_symmetric)
+    assert symmetric == ["chips_can", "master_chef_can", "soup_can", "tomato_soup_can", "tuna_fish_can"]
+    user = load_object_specs([write_spec(tmp_path, GOOD_PRIMITIVE + "yaw_symmetric = true\n")])
+    assert user["block"].yaw_symmetric and not catalog["cracker_box"].yaw_symmetric

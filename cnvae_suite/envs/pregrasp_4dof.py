@@ -51,7 +51,9 @@ class PreGrasp4DoF(PreGraspGrasping):
 
     Success (``info["pregrasp_success"]``): planar error below ``success_threshold_m``, |yaw error|
     below ``success_yaw_deg`` and |height error| below ``success_height_m``; after ``grasp()``,
-    ``info["success"]`` is the grasp's.
+    ``info["success"]`` is the grasp's. An object whose spec says ``yaw_symmetric`` (the cans) has
+    no grasp yaw: any yaw grasps it and none shows from above, so its yaw is not scored
+    (``info["yaw_scored"]`` is false; the yaw error is still reported).
 
     Args (in addition to PreGraspGrasping's):
         yaw_range_deg: the object's start yaw offset from the grasp-aligned yaw is uniform in
@@ -111,10 +113,15 @@ class PreGrasp4DoF(PreGraspGrasping):
         return meta
 
     # --- success ----------------------------------------------------------------------------------------
+    @property
+    def yaw_scored(self) -> bool:
+        """Whether the object's yaw counts: not for a ``yaw_symmetric`` one (a can), which any yaw grasps."""
+        return not self.object_spec.yaw_symmetric
+
     def pose_success(self) -> bool:
-        """Planar, yaw and height errors all below their thresholds."""
+        """Planar, yaw (where :attr:`yaw_scored`) and height errors all below their thresholds."""
         return bool(self.pregrasp_error_m() < self.success_threshold_m
-                    and abs(np.rad2deg(self.yaw_error_rad())) < self.success_yaw_deg
+                    and (not self.yaw_scored or abs(np.rad2deg(self.yaw_error_rad())) < self.success_yaw_deg)
                     and abs(self.height_error_m()) < self.success_height_m)
 
     # --- state queries --------------------------------------------------------------------------------
@@ -147,6 +154,7 @@ class PreGrasp4DoF(PreGraspGrasping):
         info = super().task_info()
         info["object_rel_pose"] = self.object_rel_pose()
         info["yaw_error_deg"] = float(np.rad2deg(self.yaw_error_rad()))
+        info["yaw_scored"] = self.yaw_scored
         info["height_error_m"] = self.height_error_m()
         info["pregrasp_success"] = self.pose_success()
         return info

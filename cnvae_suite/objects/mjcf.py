@@ -144,7 +144,7 @@ def _source_files(spec: ObjectSpec, ycb_root: str | os.PathLike | None) -> dict[
 def _cache_key(spec: ObjectSpec, sources: dict[str, Path]) -> str:
     """Hash of everything the generated files depend on: builder settings, spec fields, source files."""
     fields = dataclasses.asdict(spec)
-    for unused in ("display_name", "similar_to", "ycb_id", "spec_file", "spec_dir", "mesh", "texture"):
+    for unused in ("display_name", "similar_to", "ycb_id", "spec_file", "spec_dir", "mesh", "texture", "yaw_symmetric"):
         fields.pop(unused)
     files = {key: [str(path), path.stat().st_size, path.stat().st_mtime_ns] for key, path in sources.items()}
     settings = [BUILDER_VERSION, TEXTURE_SIZE_PX, MATERIAL_SPECULAR, COLLISION_FRICTION, COLLISION_CONDIM]

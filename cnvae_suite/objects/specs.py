@@ -91,6 +91,9 @@ class ObjectSpec:
     rgba: Vec4 = (1.0, 1.0, 1.0, 1.0)
     scale: Vec3 = (1.0, 1.0, 1.0)
     yaw_rad: float = 0.0
+    # Looks the same at every yaw from above (a can): its yaw cannot be seen, and any yaw grasps it,
+    # so PreGrasp4DoF does not score it and the 4-D latent's yaw is not measured on it.
+    yaw_symmetric: bool = False
     # kind = "mesh"
     mesh: str | None = None
     texture: str | None = None
@@ -278,7 +281,7 @@ def _check_catalog(specs: dict[str, ObjectSpec], sets: dict[str, tuple[str, ...]
 # ---- one entry
 
 
-_COMMON_FIELDS = {"display_name", "kind", "mass_kg", "similar_to", "ycb_id", "rgba", "scale", "yaw_rad"}
+_COMMON_FIELDS = {"display_name", "kind", "mass_kg", "similar_to", "ycb_id", "rgba", "scale", "yaw_rad", "yaw_symmetric"}
 _KIND_FIELDS = {
     "mesh": _COMMON_FIELDS
     | {"mesh", "texture", "mesh_pos_m", "mesh_euler_rad", "collision", "origin_xy_m", "hue_shift_deg"},
@@ -318,6 +321,12 @@ class _Entry:
         if positive and value <= 0:
             raise self.fail(field, f"must be > 0, got {value!r}")
         return float(value)
+
+    def flag(self, field: str, default: bool = False) -> bool:
+        value = self.raw.get(field, default)
+        if not isinstance(value, bool):
+            raise self.fail(field, f"must be true or false, got {value!r}")
+        return value
 
     def vector(self, field: str, lengths: Sequence[int], default: Any = None, *, positive: bool = False) -> tuple:
         value = self.raw.get(field, default)
@@ -361,6 +370,7 @@ def _parse_entry(name: str, raw: Any, path: Path, *, packaged: bool) -> ObjectSp
         rgba=rgba,
         scale=scale,
         yaw_rad=entry.number("yaw_rad", 0.0),
+        yaw_symmetric=entry.flag("yaw_symmetric"),
         spec_file=str(path),
         spec_dir=str(path.parent),
     )

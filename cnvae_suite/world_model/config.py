@@ -64,6 +64,8 @@ class TrainConfig:
     dt: float = _help("time step of the transition; the fixed form moves the latent dt*u per step", default=1.0)
     transition_std_init: float = _help("initial transition std sigma_tr (latent units; learned)", default=0.1)
     transition_hidden: int = _help("hidden units of the learned transition's MLP f(x, v, u)", default=32)
+    heading_turn_rad: float = _help("4-D latents: gripper yaw (rad) per latent yaw unit; > 0 turns the latent's x, y by "
+                                    "each step's yaw (xy in the turning camera's heading frame; 0 = off)", default=0.0)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
     decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
     min_std: float = _help("floor on the encoder's std", default=1e-3)
@@ -112,9 +114,13 @@ class TrainConfig:
             if not getattr(self, name) > 0:
                 raise CnvaeError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std",
-                     "early_stop_patience", "early_stop_min_epochs", "train_episodes_per_object", "early_stop_corr_delta", "early_stop_loss_delta"):
+                     "early_stop_patience", "early_stop_min_epochs", "train_episodes_per_object", "early_stop_corr_delta", "early_stop_loss_delta",
+                     "heading_turn_rad"):
             if getattr(self, name) < 0:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.heading_turn_rad > 0 and self.latent_size != 4:
+            raise CnvaeError(f"heading_turn_rad={self.heading_turn_rad} needs latent_size 4 (x, y, z, yaw), got "
+                             f"{self.latent_size}; allowed: 0 (off) with any latent")
         if self.early_stop_patience and self.holdout_fraction == 0:
             raise CnvaeError("early stopping reads held-out |r|: holdout_fraction must be > 0, got 0")
         if self.early_stop_patience and self.eval_every != 1:
@@ -187,6 +193,7 @@ def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size
         transition_std_init=config.transition_std_init,
         min_std=config.min_std,
         initial_prior_std=config.initial_prior_std,
+        heading_turn_rad=config.heading_turn_rad,
     )
     return model.to(memory_format=torch.channels_last)
 

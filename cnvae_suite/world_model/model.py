@@ -37,6 +37,13 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   needs 18 epochs (and never passed 0.72 with a coarser decoder: its C_u can shrink, which makes
   the KL cheap without tracking position).
 - Velocity v_t = (x_t - x_{t-1}) / dt from consecutive posterior samples, v_0 = 0 (walks start at rest).
+- Heading turn (4-D latents of PreGrasp4DoF, `heading_turn_rad` > 0): x, y of the latent live in the
+  gripper's heading frame, and the camera turns with the gripper about the grip site. A yaw step of
+  psi therefore turns the object's offset by -psi without any xy action, which the per-axis forms
+  above cannot express (measured: the xy-only damped 4-D latent had held-out |r| y 0.77). With it,
+  x_{t+1}[:2] = R(-psi) (x_t[:2] + dt v_{t+1}[:2]), psi = heading_turn_rad * dt v_{t+1}[3]
+  (one latent yaw unit = one full-scale yaw step), the exact kinematics of the eye-in-hand camera
+  when the latent origin is the pre-grasp pose, which the x_0 prior already pins there.
 
 The ELBO per transition t -> t+1 (u_t = actions[t], the action applied after I_t):
     E_{x~_{t+1} ~ p(x_{t+1} | x_t, u_t; v_t)}[log p(I_{t+1} | x~_{t+1}, C)]
@@ -168,8 +175,13 @@ class BroadcastDecoder(nn.Module):
 class NewtonianTransition(nn.Module):
     """p(x_{t+1} | x_t, u_t; v_t) = N(x_t + dt v_{t+1}, sigma_tr^2); see the module docstring."""
 
-    def __init__(self, form: str, latent_size: int, action_size: int, dt: float, hidden: int, std_init: float):
+    def __init__(self, form: str, latent_size: int, action_size: int, dt: float, hidden: int, std_init: float,
+                 heading_turn_rad: float = 0.0):
         super().__init__()
+        if heading_turn_rad < 0 or (heading_turn_rad > 0 and latent_size != 4):
+            raise CnvaeError(f"heading_turn_rad={heading_turn_rad} needs a 4-D latent (x, y, z, yaw), got latent_size "
+                             f"{latent_size}; allowed: 0 (off) or > 0 with latent_size 4")
+        self.heading_turn_rad = float(heading_turn_rad)
         if form not in TRANSITIONS:
             raise CnvaeError(f"transition must be one of {', '.join(TRANSITIONS)}, got {form!r}")
         if form != "learned" and action_size != latent_size:
@@ -213,7 +225,16 @@ class NewtonianTransition(nn.Module):
             force = u_t if self.action_in is None else self.action_in(u_t)
             v_next = v_t + self.dt * (a * x_t - torch.exp(log_neg_b) * v_t + torch.exp(log_c) * force)
         mean = x_t + self.dt * v_next
+        if self.heading_turn_rad:
+            mean = turn_heading(mean, -self.heading_turn_rad * self.dt * v_next[..., 3])
         return mean, self.log_std.exp().expand_as(mean)
+
+
+def turn_heading(x: torch.Tensor, angle: torch.Tensor) -> torch.Tensor:
+    """`x` (..., L >= 2) with its first two axes turned by `angle` (rad, shape x.shape[:-1])."""
+    cos, sin = torch.cos(angle), torch.sin(angle)
+    turned = torch.stack([cos * x[..., 0] - sin * x[..., 1], sin * x[..., 0] + cos * x[..., 1]], dim=-1)
+    return torch.cat([turned, x[..., 2:]], dim=-1)
 
 
 @dataclass
@@ -248,6 +269,7 @@ class NewtonianVAE(nn.Module):
         transition_std_init: float = 0.1,
         min_std: float = 1e-3,
         initial_prior_std: float = 0.3,
+        heading_turn_rad: float = 0.0,
     ):
         super().__init__()
         if latent_size < 1:
@@ -261,7 +283,8 @@ class NewtonianVAE(nn.Module):
         self.latent_size, self.condition_size, self.action_size = latent_size, condition_size, action_size
         self.encoder = Encoder(self.image_size, latent_size, condition_size, min_std)
         self.decoder = BroadcastDecoder(self.image_size, latent_size, condition_size, decoder_channels, decoder_downsample)
-        self.transition = NewtonianTransition(transition, latent_size, action_size, dt, transition_hidden, transition_std_init)
+        self.transition = NewtonianTransition(transition, latent_size, action_size, dt, transition_hidden, transition_std_init,
+                                              heading_turn_rad)
 
     # -- inputs --------------------------------------------------------------------------------
     def check_condition(self, condition: torch.Tensor, batch: int) -> torch.Tensor:

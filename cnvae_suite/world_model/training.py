@@ -110,11 +110,14 @@ def _set_rng_state(state: dict, shuffle_rng: np.random.Generator) -> None:
 
 # -- the training loop --------------------------------------------------------------------------
 def _heldout_correlation(model: "NewtonianVAE", dataset: SequenceDataset, object_names: list[str], heldout_keys: list[str], condition_size: int) -> float:
-    """Smallest per-axis |Pearson r| between encoder means and object_rel_xy on held-out episodes."""
+    """Smallest per-axis |Pearson r| between encoder means and the true state on held-out episodes:
+    object_rel_xy, or object_rel_pose (x, y, z, yaw) for a 4-D latent on a 4-DoF data set."""
     index = dataset.episode_indices(heldout_keys)
     conditions = one_hot_conditions(dataset.object_ids[index], dataset.object_names, object_names, condition_size)
     latents = encode_episodes(model, dataset.images[index], conditions)
-    _, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), dataset.object_rel_xy[index].reshape(-1, 2))
+    four_dof = model.latent_size == 4 and dataset.object_rel_pose is not None
+    truth = dataset.object_rel_pose[index] if four_dof else dataset.object_rel_xy[index]
+    _, corr = matched_correlation(latents.reshape(-1, latents.shape[-1]), truth.reshape(-1, truth.shape[-1]))
     return float(np.min(np.abs(corr)))
 
 

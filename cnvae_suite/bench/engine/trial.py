@@ -95,7 +95,7 @@ class PoseTaskHooks(TaskHooks):
 
     def result_fields(self, env) -> dict[str, Any]:
         return {"yaw_error_deg": float(np.rad2deg(env.yaw_error_rad())), "height_error_m": env.height_error_m(),
-                "positioning_success": env.pose_success(),
+                "yaw_scored": env.yaw_scored, "positioning_success": env.pose_success(),
                 "planar_success": bool(env.pregrasp_error_m() < env.success_threshold_m)}
 
 

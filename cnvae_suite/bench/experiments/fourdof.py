@@ -4,8 +4,10 @@ Beyond the paper (issue 11, part 2): the object stands at a random yaw, the grip
 random height, and a policy must reach the pre-grasp pose in x, y, z and yaw (mod 180 degrees).
 These methods run the same frozen trials:
 
-- ``cnvae.4dof``: a CNVAE with a 4-D latent trained on 4-D random walks (POSE_4DOF actions), with
-  latent P control u = Kp W (x_goal - x) on all four axes (W fitted on the achieved 4-D move);
+- ``cnvae.4dof``: a CNVAE with a 4-D latent trained on 4-D random walks (POSE_4DOF actions), whose
+  transition turns the latent's x, y by each step's yaw (``heading_turn_rad``: the camera turns with
+  the gripper), with latent P control u = Kp W (x_goal - x) on all four axes (W fitted on the
+  achieved 4-D move);
   ``nvae.4dof`` the same with the unconditioned NVAE; ``.one_goal`` of each with one goal latent for
   every object instead of the object's own;
 - ``cnvae.xy_only``: the paper's CNVAE (2-D latent, trained on planar walks), positioning in xy
@@ -25,7 +27,7 @@ from __future__ import annotations
 import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection
 
 import numpy as np
 
@@ -43,10 +45,12 @@ from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_ti
 from cnvae_suite.bench.report.summary import command_summary, fourdof_lines
 from cnvae_suite.bench.report.tables import write_table
 from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.envs.pose_4dof import action_scale
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
+from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.world_model.checkpoint import load_world_model
-from cnvae_suite.world_model.metrics import matched_correlation
+from cnvae_suite.world_model.metrics import matched_correlation, pearson
 
 METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
            "oracle.xy_only")  # run and tabled in this order
@@ -76,6 +80,7 @@ class FourDoFProfile:
     early_stop_patience: int = 0
     eval_every: int = 1  # held-out |r| every epoch
     grasp_objects: tuple[str, ...] | None = None  # the objects Table III 4-DoF grasps (None: every object)
+    xy_epochs: int | None = None  # the xy-only model's epochs (None: `epochs`, which --epochs sets)
 
     @property
     def grasped(self) -> tuple[str, ...]:
@@ -85,10 +90,12 @@ class FourDoFProfile:
 
 PROFILES = {
     # The paper's 10 known objects, 30 walks of 15 frames each as its data, 50 pose trials per object
-    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw).
+    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw). 90 epochs,
+    # not the 2-D 30: on this data set the heading-turn CNVAE's held-out |r| went on rising after 30
+    # (z 0.44 at 30 epochs, 0.83 at 60, 0.85 at 90; yaw on the non-round objects 0.58, 0.72, 0.75).
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
-                            30, 15, 30, 50, 50, grasp_objects=ELONGATED),
+                            30, 15, 90, 50, 50, grasp_objects=ELONGATED, xy_epochs=30),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
@@ -127,12 +134,15 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, architecture, options.seed,
-                                    profile.epochs, early_stop_patience=profile.early_stop_patience,
-                                    eval_every=profile.eval_every, fields={"latent_size": DATA_DOF[data_name]})
+                                    profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
+                                    early_stop_patience=profile.early_stop_patience,
+                                    eval_every=profile.eval_every, fields=latent_fields(run_dir / data_name))
             for model, (data_name, architecture) in MODEL_DATA.items()}
     checkpoints = stages.train_models(jobs, options)
     timings["train_s"] = time.perf_counter() - t0
-    latents = {model: latent_correlation(checkpoints[model], run_dir / MODEL_DATA[model][0])
+    catalog = load_object_specs(options.objects_file)
+    symmetric = [name for name in profile.objects if catalog[name].yaw_symmetric]
+    latents = {model: latent_correlation(checkpoints[model], run_dir / MODEL_DATA[model][0], symmetric)
                for model in ("cnvae_4dof", "nvae_4dof")}
     for model, latent in latents.items():
         print(f"[4dof] held-out |r| of the {model} latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
@@ -164,7 +174,10 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "grasp_objects": list(profile.grasped),
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
                 f"[-{kwargs['yaw_range_deg']:g}, {kwargs['yaw_range_deg']:g}) degrees; the CNVAE latent is "
-                "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees"),
+                "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees; "
+                "its transition turns x, y by each step's yaw (heading_turn_rad); the yaw of a yaw-symmetric object "
+                "(a can) is not scored and not correlated"),
+        "yaw_symmetric": symmetric,
         "success": {"position_m": kwargs["success_threshold_m"], "yaw_deg": kwargs["success_yaw_deg"],
                     "height_m": kwargs["success_height_m"]},
         "tight_success": dict(zip(("position_m", "yaw_deg", "height_m"), TIGHT_POSE)),
@@ -181,17 +194,40 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     return sidecar
 
 
-def latent_correlation(checkpoint: Path, data_path: Path) -> dict[str, Any]:
-    """Held-out |Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2."""
+def latent_fields(data_path: Path) -> dict[str, Any]:
+    """The TrainConfig fields of a model on a data set of `DATA_DOF` walks: its latent size, and for a
+    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config the data was collected with)."""
+    dof = DATA_DOF[data_path.name]
+    if dof != 4:
+        return {"latent_size": dof}
+    env_kwargs = load_dataset(data_path).env_meta["env_kwargs"]
+    return {"latent_size": 4, "heading_turn_rad": float(action_scale(env_kwargs.get("controller_configs"))[3])}
+
+
+def latent_correlation(checkpoint: Path, data_path: Path, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
+    """Held-out |Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2.
+
+    Yaw is measured on the objects not in `yaw_symmetric` (a can's yaw neither shows nor counts);
+    ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame.
+    """
     world_model, dataset = load_world_model(checkpoint), load_dataset(data_path)
     if dataset.object_rel_pose is None:
         raise CnvaeError(f"data set {data_path} has no object_rel_pose: not a 4-DoF collection")
     index = dataset.episode_indices(world_model.heldout_keys or world_model.train_keys)
     names = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
-    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names)
-    axes, r = matched_correlation(latents.astype(np.float64), dataset.object_rel_pose[index].reshape(-1, 4).astype(np.float64))
-    return {"abs_r": {a: round(float(abs(v)), 4) for a, v in zip(AXES, r)}, "latent_axis": dict(zip(AXES, map(int, axes))),
-            "frames": int(len(latents)), "latent_to_action_r2": round(float(world_model.fit_stats.get("latent_to_action_r2", float("nan"))), 4)}
+    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names).astype(np.float64)
+    truth = dataset.object_rel_pose[index].reshape(-1, 4).astype(np.float64)
+    axes, r = matched_correlation(latents, truth)
+    abs_r = {a: round(float(abs(v)), 4) for a, v in zip(AXES, r)}
+    scored = np.array([name not in yaw_symmetric for name in names])
+    if not scored.any():
+        raise CnvaeError(f"every object of {data_path} is yaw-symmetric: the latent's yaw cannot be measured")
+    yaw_axis = AXES.index("yaw")
+    abs_r["yaw"] = round(float(abs(pearson(latents[scored, axes[yaw_axis]], truth[scored, yaw_axis]))), 4)
+    return {"abs_r": abs_r, "abs_r_yaw_every_object": round(float(abs(r[yaw_axis])), 4),
+            "yaw_measured_on": sorted({n for n, s in zip(names, scored) if s}),
+            "latent_axis": dict(zip(AXES, map(int, axes))), "frames": int(len(latents)),
+            "latent_to_action_r2": round(float(world_model.fit_stats.get("latent_to_action_r2", float("nan"))), 4)}
 
 
 def trial_manifest(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict) -> list:

@@ -3,7 +3,8 @@
 Per object and in total, per method; the elongated objects (where an xy-only gripper may close
 along the long side) are flagged and pooled. Pose success is counted at the task's thresholds (the
 row's ``success``: 70 mm, 15 deg, 20 mm by default) and at the tight :data:`TIGHT_POSE`. Success
-rates carry their Wilson 95% CI.
+rates carry their Wilson 95% CI. A yaw-symmetric object's yaw (a can's) is not scored
+(PreGrasp4DoF.yaw_scored): neither success counts it, and the yaw error columns leave it out.
 """
 from __future__ import annotations
 
@@ -64,23 +65,37 @@ def _ci(cell: list, success=lambda row: bool(row["success"])) -> str:
     return f"{100 * low:.0f}-{100 * high:.0f} %"
 
 
+def yaw_scored(row: dict) -> bool:
+    """Whether a row's yaw counts: false for a yaw-symmetric object (PreGrasp4DoF.yaw_scored); rows
+    written before the flag existed count every yaw."""
+    return bool(row.get("yaw_scored", True))
+
+
 def tight_success(row: dict) -> bool:
-    """Whether a positioning row's final pose is within :data:`TIGHT_POSE` on every axis."""
+    """Whether a positioning row's final pose is within :data:`TIGHT_POSE` on every scored axis."""
     position_m, yaw_deg, height_m = TIGHT_POSE
-    return bool(row["final_error_m"] < position_m and abs(row["yaw_error_deg"]) < yaw_deg
+    return bool(row["final_error_m"] < position_m and (not yaw_scored(row) or abs(row["yaw_error_deg"]) < yaw_deg)
                 and abs(row["height_error_m"]) < height_m)
+
+
+def yaw_errors(cell: Sequence[dict]) -> list[float]:
+    """The yaw errors (deg) of the rows whose yaw is scored."""
+    return [r["yaw_error_deg"] for r in cell if yaw_scored(r)]
 
 
 def _mean_std(values: Sequence[float], digits: int = 1) -> str:
     values = np.abs(np.asarray(values, dtype=float))
+    if not len(values):
+        return "not scored"
     return f"{values.mean():.{digits}f} ± {values.std():.{digits}f}"
 
 
 def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str]) -> pd.DataFrame:
     """Table II (4-DoF): per object and in total, per method: pose successes at the task's thresholds
     and at the tight ones, and the mean ± std over every trial (successful or not) of the planar
-    position error (mm), |yaw error| (degrees, mod 180) and |height error| (mm) where the policy
-    stopped; then the Wilson 95% CIs of both success rates."""
+    position error (mm), |yaw error| (degrees, mod 180; scored objects only: "not scored" for a
+    yaw-symmetric one) and |height error| (mm) where the policy stopped; then the Wilson 95% CIs of
+    both success rates."""
     titles, cells = _titles(methods), _cells(rows, "positioning", methods, objects)
     table = []
     for label, names in [*((display.get(n, n), [n]) for n in objects), ("Total", list(objects))]:
@@ -90,7 +105,7 @@ def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display
             line[f"{titles[m]}: Successes"] = count_cell(cell)
             line[f"{titles[m]}: Successes {TIGHT_LABEL}"] = f"{sum(map(tight_success, cell))}/{len(cell)}"
             line[f"{titles[m]}: Position error (mm)"] = _mean_std([1000 * r["final_error_m"] for r in cell])
-            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std([r["yaw_error_deg"] for r in cell])
+            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std(yaw_errors(cell))
             line[f"{titles[m]}: Height error (mm)"] = _mean_std([1000 * r["height_error_m"] for r in cell])
         for m in methods:
             cell = [r for n in names for r in cells[m, n]]
@@ -118,7 +133,7 @@ def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: d
         for m in methods:
             cell = [r for n in names for r in cells[m, n]]
             line[f"{titles[m]}: Successes"] = count_cell(cell)
-            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std([r["yaw_error_deg"] for r in cell])
+            line[f"{titles[m]}: Yaw error (deg)"] = _mean_std(yaw_errors(cell))
         for m in methods:
             line[f"{titles[m]}: Success 95% CI"] = _ci([r for n in names for r in cells[m, n]])
         table.append(line)

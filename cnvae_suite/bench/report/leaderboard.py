@@ -57,10 +57,10 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     One row per method of `titles` (name -> its column title in the tables; default: every registered
     method) that Table II has a column for.
     """
-    table2 = _read_csv(results_dir / "table2_positioning.csv")
-    table3 = _read_csv(results_dir / "table3_grasping.csv")
-    table3_2f85 = _read_csv(results_dir / "table3_grasping_2f85.csv") if (results_dir / "table3_grasping_2f85.csv").exists() else None
-    stress = _read_csv(results_dir / "stress" / "stress_long.csv")
+    table2 = read_table_csv(results_dir / "table2_positioning.csv")
+    table3 = read_table_csv(results_dir / "table3_grasping.csv")
+    table3_2f85 = read_table_csv(results_dir / "table3_grasping_2f85.csv") if (results_dir / "table3_grasping_2f85.csv").exists() else None
+    stress = read_table_csv(results_dir / "stress" / "stress_long.csv")
     if titles is None:
         titles = {method: registered_title(method) for method in registered_methods()}
     lines = [_row(method, title, table2, table3, table3_2f85, stress) for method, title in titles.items()
@@ -68,7 +68,7 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     board = ranked(pd.DataFrame(lines))
     read = ("table2_positioning.json", "table3_grasping.json", *(("table3_grasping_2f85.json",) if table3_2f85 is not None
                                                                   else ()), "stress/stress.json")
-    sources = {name: _commit(results_dir / name) for name in read}
+    sources = {name: source_commit(results_dir / name) for name in read}
     return board, sources
 
 
@@ -139,15 +139,15 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
 
 def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None,
          stress: pd.DataFrame) -> dict[str, Any]:
-    total = _line(table2, "Total")
-    successes, n = _count(total[f"{title}: {SUCCESSES}"])
-    below = {t: _count(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
+    total = table_line(table2, "Total")
+    successes, n = count_of(total[f"{title}: {SUCCESSES}"])
+    below = {t: count_of(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
     low, high = wilson_interval(*below[10])
     mine = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
     seen = SEEN_FACTORS.get(training_augment(method), ())
     low_levels = mine[mine["level"].isin([1, 2])]
     by_factor = low_levels.groupby("factor")["rate_10mm"].mean()
-    grasp = {label: _cell(table3, f"{label} total", f"{title}: {SUCCESSES}") for label in ("Known", "Unseen")}
+    grasp = {label: table_cell(table3, f"{label} total", f"{title}: {SUCCESSES}") for label in ("Known", "Unseen")}
     return {
         "method": method, "title": title,
         "clean_below_5_mm": "{}/{}".format(*below[5]), "clean_below_10_mm": "{}/{}".format(*below[10]),
@@ -157,7 +157,7 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         # mean ± std over data seeds (each one's first training seed), where the run had several
         "clean_error_data_seeds": _data_seed_spread(total, f"{title}: Error over data seeds (x10^-3 m)"),
         "grasp_known": grasp["Known"], "grasp_unseen": grasp["Unseen"],
-        "grasp_2f85": "-" if table3_2f85 is None else _cell(table3_2f85, "Known total", f"{title}: {SUCCESSES}"),
+        "grasp_2f85": "-" if table3_2f85 is None else table_cell(table3_2f85, "Known total", f"{title}: {SUCCESSES}"),
         "stress_all_L1_2_pct": _mean_pct(low_levels),
         "stress_heldout_L1_2_pct": _mean_pct(low_levels[~low_levels["factor"].isin(seen)]),
         "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),
@@ -173,26 +173,30 @@ def _data_seed_spread(total: pd.Series, column: str) -> str:
     return "-" if value is None or pd.isna(value) else str(value).split(" (")[0]
 
 
-def _read_csv(path: Path) -> pd.DataFrame:
+def read_table_csv(path: Path) -> pd.DataFrame:
+    """A results table a board reads; CnvaeError naming it when it is missing."""
     if not path.exists():
-        raise CnvaeError(f"the leaderboard reads {path}, which does not exist; run the benchmark and the stress suite first")
+        raise CnvaeError(f"the leaderboard reads {path}, which does not exist; run the command that writes it first "
+                         "(benchmark, stress or fourdof)")
     return pd.read_csv(path)
 
 
-def _line(table: pd.DataFrame, label: str) -> pd.Series:
+def table_line(table: pd.DataFrame, label: str) -> pd.Series:
+    """The row of `table` whose Object is `label`; CnvaeError when there is none."""
     found = table[table["Object"] == label]
     if found.empty:
         raise CnvaeError(f"no {label!r} row in a table the leaderboard reads")
     return found.iloc[0]
 
 
-def _cell(table: pd.DataFrame, label: str, column: str) -> str:
+def table_cell(table: pd.DataFrame, label: str, column: str) -> str:
+    """The count in row `label`, `column` as "k/n", or "-" where the table has no such cell."""
     if column not in table or table[table["Object"] == label].empty:
         return "-"
-    return "{}/{}".format(*_count(_line(table, label)[column]))
+    return "{}/{}".format(*count_of(table_line(table, label)[column]))
 
 
-def _count(text: Any) -> tuple[int, int]:
+def count_of(text: Any) -> tuple[int, int]:
     """"451/1500 (30.1%)" -> (451, 1500)."""
     found = re.match(r"\s*(\d+)/(\d+)", str(text))
     if not found:
@@ -209,7 +213,8 @@ def percent_text(value: float) -> str:
     return "-" if value != value else f"{value:.0f}"
 
 
-def _commit(path: Path) -> dict[str, Any]:
+def source_commit(path: Path) -> dict[str, Any]:
+    """A source table's provenance (commit, dirty flag, command, seeds) from its json sidecar."""
     try:
         sidecar = json.loads(path.read_text())
     except (OSError, ValueError):

@@ -14,7 +14,7 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench.engine.methods import registered_title
-from cnvae_suite.bench.report.fourdof_tables import tight_success
+from cnvae_suite.bench.report.fourdof_tables import tight_success, yaw_errors
 from cnvae_suite.bench.report.tables import positioning_summary
 
 WIDTH = 119  # no summary line is longer
@@ -108,7 +108,8 @@ def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], lat
         if not positioning:
             continue
         error_mm = np.mean([1000.0 * r["final_error_m"] for r in positioning])
-        yaw_deg = np.mean([abs(r["yaw_error_deg"]) for r in positioning])
+        scored = yaw_errors(positioning)
+        yaw_deg = np.mean(np.abs(scored)) if scored else float("nan")
         title = (registered_title(method) or method)[:TITLE_WIDTH]
         tight = f"{sum(map(tight_success, positioning))}/{len(positioning)}"
         lines.append(f"{title:<{TITLE_WIDTH}} {_grasp_count(positioning):>9} {tight:>9} {error_mm:>8.1f} {yaw_deg:>8.1f} "
