@@ -26,6 +26,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import env_step_speed  # noqa: E402  (the stock-Lift worker lives there)
 
+from cnvae_suite.bench.report.provenance import run_metadata  # noqa: E402
 from cnvae_suite.io_utils import write_json_atomic  # noqa: E402
 
 
@@ -83,8 +84,8 @@ def main() -> None:
     print(f"{shlex.join(command)}: {record['wall_s']:.1f} s = {record['cost_stock_lift_steps']} stock-Lift steps "
           f"(stock Lift {record['stock_lift_step_ms']:.1f} ms a step; before {record['stock_lift_step_ms_before']}, "
           f"after {record['stock_lift_step_ms_after']}, drift {record['yardstick_drift_pct']:+.1f}%)")
-    if args.out:
-        write_json_atomic(args.out, record)
+    if args.out:  # with the script's own command line, commit and dirty flag beside the numbers
+        write_json_atomic(args.out, {**record, "provenance": run_metadata(["python", "benchmarks/pipeline_speed.py", *sys.argv[1:]])})
     sys.exit(record["exit_status"])
 
 
