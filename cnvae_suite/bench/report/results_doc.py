@@ -51,7 +51,8 @@ GROUPS: tuple[tuple[str, list[ResultSet]], ...] = (
     ("Grasp against pre-grasp error", [ResultSet("Grasp-vs-error curve", "grasp_curve/grasp_curve.json",
                                                  "grasp_curve/grasp_curve.md", ("grasp_curve.png",))]),
     ("Stress suite", [ResultSet("Stress suite", "stress/stress.json", "stress/summary.md", ("stress_*.png",))]),
-    ("4-DoF pre-grasp", [ResultSet("4-DoF Table II: positioning", "table2_4dof.json", "table2_4dof.md"),
+    ("4-DoF pre-grasp", [ResultSet("4-DoF leaderboard", "leaderboard_4dof.json", "leaderboard_4dof.md"),
+                         ResultSet("4-DoF Table II: positioning", "table2_4dof.json", "table2_4dof.md"),
                          ResultSet("4-DoF Table III: grasping", "table3_4dof.json", "table3_4dof.md")]),
     ("Quick profile (smoke run)", _benchmark_sets("quick", "quick: ")),
 )
