@@ -274,9 +274,11 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert set(sidecar["latent_4dof"]["abs_r"]) == {"x", "y", "z", "yaw"}
     trials = tmp_path / "runs" / "fourdof_smoke" / "trials.jsonl"
     rows = [json.loads(line) for line in trials.read_text().splitlines()]
-    # two objects' pose trials, and a grasp of the elongated one only (the profile's grasp_objects)
-    assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 3 * len(METHODS)
-    assert {row["object_name"] for row in rows if row["task"] == "grasping"} == {"cracker_box"}
+    # two objects' pose trials, and grasps of the elongated one only (the profile's grasp_objects), with each gripper
+    assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 4 * len(METHODS)
+    assert {row["object_name"] for row in rows if row["task"] in ("grasping", "grasping_2f85")} == {"cracker_box"}
+    assert sidecar["grasp_2f85_objects"] == ["cracker_box"]
+    assert "Elongated objects" in (tmp_path / "results" / "table3_4dof_2f85.md").read_text()
     assert set(sidecar["latent_4dof_nvae"]["abs_r"]) == {"x", "y", "z", "yaw"} and sidecar["grasp_objects"] == ["cracker_box"]
     # the can's yaw is neither scored nor correlated; the 4-D models turn their xy by each step's yaw
     assert sidecar["yaw_symmetric"] == ["tomato_soup_can"] and sidecar["latent_4dof"]["yaw_measured_on"] == ["cracker_box"]

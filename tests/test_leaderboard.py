@@ -109,7 +109,13 @@ def test_the_4dof_board_ranks_by_tight_pose_success_and_the_command_writes_it_be
     assert list(board["method"]) == ["oracle.4dof", "cnvae.4dof", "nvae.4dof"]  # tight 4, 2, 1 of 4
     cnvae = board.set_index("method").loc["cnvae.4dof"]
     assert (cnvae["pose"], cnvae["tight"], cnvae["grasp_elongated"]) == ("3/4", "2/4", "3/4")
-    assert cnvae["tight_ci"] == "15.0-85.0%"
+    assert cnvae["tight_ci"] == "15.0-85.0%" and cnvae["grasp_2f85"] == "-"  # the run grasped with no 2F-85
+    grasps_2f85 = [{**row, "task": "grasping_2f85", "success": method != "nvae.4dof"}
+                   for method, trials in outcomes.items() for row in pose_rows(method, trials)]
+    grasping_table_4dof(grasps_2f85, methods, display, ["cracker_box"], {"cracker_box": [66, 160]},
+                        task="grasping_2f85").to_csv(results / "table3_4dof_2f85.csv", index=False)
+    board = leaderboard_4dof_table(results)[0].set_index("method")
+    assert board.loc["cnvae.4dof", "grasp_2f85"] == "4/4" and board.loc["nvae.4dof", "grasp_2f85"] == "0/4"
     assert main(["leaderboard", "--results-dir", str(results), "--overwrite"]) == 0
     text = (results / "leaderboard_4dof.md").read_text()
     assert "Conditional NewtonianVAE 4-DoF" in text and "2/4 [15.0-85.0%]" in text

@@ -18,9 +18,10 @@ Everything but the sizes, the 4-D latent's correlation and the tables is the com
 stages (collect, train, frozen manifest, trials) and one trial function whose PreGrasp4DoF hooks
 (engine/trial.py) draw the start yaw and height from the spec's seed and add the pose errors.
 Outputs: ``table2_4dof`` (pose success within the task's 70 mm / 15 deg / 20 mm and within the
-tight 10 mm / 5 deg / 10 mm) and ``table3_4dof`` (grasps; the paper profile grasps the elongated
-objects only) (report/fourdof_tables.py), each as .csv, .md and a .json sidecar with the command,
-seed and commit. Every stage resumes.
+tight 10 mm / 5 deg / 10 mm), ``table3_4dof`` (grasps with the 2F-140; the paper profile grasps
+the elongated objects only) and ``table3_4dof_2f85`` (the same with the Robotiq 2F-85, camera kept
+where it was, on :data:`GRASPING_2F85_OBJECTS`) (report/fourdof_tables.py), each as .csv, .md and a
+.json sidecar with the command, seed and commit. Every stage resumes.
 """
 from __future__ import annotations
 
@@ -54,7 +55,12 @@ from cnvae_suite.world_model.metrics import matched_correlation, pearson
 
 METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
            "oracle.xy_only")  # run and tabled in this order
-RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof") for ext in ("csv", "md", "json"))
+RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof", "table3_4dof_2f85")
+                     for ext in ("csv", "md", "json"))
+# Grasped with the Robotiq 2F-85 too: the objects it holds whose grasp depends on yaw. robosuite's 2F-85
+# closes only to about 60 mm and opens to 85, so the cracker box (66 x 160 mm) and the pudding box fit
+# across their narrow side only; the 4-DoF oracle held neither the mustard bottle nor the power drill.
+GRASPING_2F85_OBJECTS = ("cracker_box", "pudding_box")
 DATA_DOF = {"data_4dof.hdf5": 4, "data_xy.hdf5": 2}  # data set -> its walks' degrees of freedom
 # model -> (its data set, architecture)
 MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", "cnvae"), "nvae_4dof": ("data_4dof.hdf5", "nvae"),
@@ -81,11 +87,17 @@ class FourDoFProfile:
     eval_every: int = 1  # held-out |r| every epoch
     grasp_objects: tuple[str, ...] | None = None  # the objects Table III 4-DoF grasps (None: every object)
     xy_epochs: int | None = None  # the xy-only model's epochs (None: `epochs`, which --epochs sets)
+    grasp_2f85_objects: tuple[str, ...] = ()  # also grasped with the 2F-85 (Table III 4-DoF, 2F-85)
 
     @property
     def grasped(self) -> tuple[str, ...]:
         """The objects grasped, in the profile's order."""
         return tuple(n for n in self.objects if self.grasp_objects is None or n in self.grasp_objects)
+
+    @property
+    def grasped_2f85(self) -> tuple[str, ...]:
+        """The objects grasped with the 2F-85, in the profile's order."""
+        return tuple(n for n in self.objects if n in self.grasp_2f85_objects)
 
 
 PROFILES = {
@@ -95,13 +107,14 @@ PROFILES = {
     # (z 0.44 at 30 epochs, 0.83 at 60, 0.85 at 90; yaw on the non-round objects 0.58, 0.72, 0.75).
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
-                            30, 15, 90, 50, 50, grasp_objects=ELONGATED, xy_epochs=30),
+                            30, 15, 90, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
+                            grasp_2f85_objects=GRASPING_2F85_OBJECTS),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
     # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
     "smoke": FourDoFProfile("smoke", ("cracker_box", "tomato_soup_can"), 3, 5, 1, 1, 1, max_steps=4,
-                            grasp_objects=ELONGATED),
+                            grasp_objects=ELONGATED, grasp_2f85_objects=GRASPING_2F85_OBJECTS),
 }
 
 
@@ -172,6 +185,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "latent_4dof": latent,
         "latent_4dof_nvae": latents["nvae_4dof"],
         "grasp_objects": list(profile.grasped),
+        "grasp_2f85_objects": list(profile.grasped_2f85),
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
                 f"[-{kwargs['yaw_range_deg']:g}, {kwargs['yaw_range_deg']:g}) degrees; the CNVAE latent is "
                 "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees; "
@@ -184,10 +198,12 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     })
     display = display_names(options.objects_file, profile.objects)
     table2 = positioning_table_4dof(rows, METHODS, display, profile.objects)
-    table3 = grasping_table_4dof(rows, METHODS, display, profile.grasped,
-                                 footprints_mm(options.objects_file, options.ycb_root, profile.grasped))
-    paths = [*write_table(table2, results_dir, "table2_4dof", sidecar).values(),
-             *write_table(table3, results_dir, "table3_4dof", sidecar).values()]
+    footprints = footprints_mm(options.objects_file, options.ycb_root, sorted({*profile.grasped, *profile.grasped_2f85}))
+    tables = {"table2_4dof": table2, "table3_4dof": grasping_table_4dof(rows, METHODS, display, profile.grasped, footprints)}
+    if profile.grasped_2f85:
+        tables["table3_4dof_2f85"] = grasping_table_4dof(rows, METHODS, display, profile.grasped_2f85, footprints,
+                                                         task="grasping_2f85")
+    paths = [path for stem, table in tables.items() for path in write_table(table, results_dir, stem, sidecar).values()]
     print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}, "
                           f"{timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})",
                           fourdof_lines(rows, METHODS, latent), paths))
@@ -234,7 +250,8 @@ def trial_manifest(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptio
     """The run's frozen 4-DoF manifest (stages.frozen_manifest): each object's positioning and grasping trials."""
     groups = [(task, "known", name, name, count) for name in profile.objects
               for task, count in (("positioning", profile.positioning_trials),
-                                  ("grasping", profile.grasping_trials if name in profile.grasped else 0))]
+                                  ("grasping", profile.grasping_trials if name in profile.grasped else 0),
+                                  ("grasping_2f85", profile.grasping_trials if name in profile.grasped_2f85 else 0))]
     kwargs = env_meta["env_kwargs"]
     meta = {"seed": options.seed, "profile": profile.name, "env_meta": env_meta, "max_steps": profile.max_steps,
             "objects": list(profile.objects), "yaw_range_deg": kwargs["yaw_range_deg"],

@@ -116,11 +116,12 @@ def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display
 
 
 def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str],
-                        footprint_mm: dict[str, Sequence[int]]) -> pd.DataFrame:
-    """Table III (4-DoF): grasp successes at random yaw per object, the elongated ones flagged, then
-    the elongated objects pooled and every object pooled; per method the count and its Wilson 95% CI,
-    and the mean |yaw error| at the grasp."""
-    titles, cells = _titles(methods), _cells(rows, "grasping", methods, objects)
+                        footprint_mm: dict[str, Sequence[int]], task: str = "grasping") -> pd.DataFrame:
+    """Table III (4-DoF) of `task`'s rows ("grasping", or "grasping_2f85" for the 2F-85's): grasp
+    successes at random yaw per object, the elongated ones flagged, then the elongated objects pooled
+    and every object pooled; per method the count and its Wilson 95% CI, and the mean |yaw error| at
+    the grasp."""
+    titles, cells = _titles(methods), _cells(rows, task, methods, objects)
     elongated = [n for n in objects if n in ELONGATED]
     groups = [(display.get(n, n), [n], n) for n in objects]
     groups += [("Elongated objects", elongated, None)] if elongated else []

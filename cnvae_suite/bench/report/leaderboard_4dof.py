@@ -3,7 +3,7 @@
 Built only from the run's tables in a results folder: ``table2_4dof.csv`` (its "Total" row: pose
 successes within the task's thresholds and the tight ones, the mean errors) and ``table3_4dof.csv``
 (its "Elongated objects" row: grasps at random yaw, where an xy-only pre-grasp may close along the
-long side). Ranked by tight pose success, then by pose success at the task's thresholds; Wilson 95%
+long side) and, where the run has it, ``table3_4dof_2f85.csv`` (its "Total" row: the Robotiq 2F-85's). Ranked by tight pose success, then by pose success at the task's thresholds; Wilson 95%
 CIs on the counts. A yaw-symmetric object's yaw (a can's) counts in neither (report/fourdof_tables.py).
 """
 from __future__ import annotations
@@ -22,11 +22,13 @@ from cnvae_suite.bench.report.tables import write_table
 STEM = "leaderboard_4dof"
 BOARD_4DOF_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json"))
 SOURCES = ("table2_4dof.csv", "table3_4dof.csv")
+SOURCE_2F85 = "table3_4dof_2f85.csv"  # read where it exists
 SORTED_BY = ["tight_pct", "pose_pct"]
 NOTE = ("4-DoF pre-grasp (x, y, z and yaw; `cnvae-suite fourdof`): pose successes over every object's trials with "
         f"per-object goals unless the method says one goal, within the task's 70 mm / 15 deg / 20 mm and {TIGHT_LABEL} "
         "[95% Wilson CI]; a can's yaw is not scored. Errors: mean over every trial where the policy stopped. "
-        "Grasps: the elongated objects at random yaw. Sorted by the tight success, then the task's.")
+        "Grasps: the elongated objects at random yaw with the 2F-140, and the 2F-85's objects with the 2F-85. "
+        "Sorted by the tight success, then the task's.")
 
 
 def has_fourdof_tables(results_dir: Path) -> bool:
@@ -38,11 +40,14 @@ def leaderboard_4dof_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, A
     """(the 4-DoF board, the sources it read with their commits); CnvaeError naming a missing file."""
     table2 = read_table_csv(Path(results_dir) / SOURCES[0])
     table3 = read_table_csv(Path(results_dir) / SOURCES[1])
-    lines = [_row(method, title, table2, table3) for method in registered_methods()
+    path_2f85 = Path(results_dir) / SOURCE_2F85
+    table3_2f85 = read_table_csv(path_2f85) if path_2f85.exists() else None
+    lines = [_row(method, title, table2, table3, table3_2f85) for method in registered_methods()
              if f"{(title := registered_title(method))}: Successes" in table2]
     board = pd.DataFrame(lines).sort_values(SORTED_BY, ascending=False, kind="stable").reset_index(drop=True)
     board.insert(0, "rank", range(1, len(board) + 1))
-    sources = {name: source_commit(Path(results_dir) / name.replace(".csv", ".json")) for name in SOURCES}
+    read = (*SOURCES, *((SOURCE_2F85,) if table3_2f85 is not None else ()))
+    sources = {name: source_commit(Path(results_dir) / name.replace(".csv", ".json")) for name in read}
     return board, sources
 
 
@@ -61,10 +66,11 @@ def leaderboard_4dof_view(board: pd.DataFrame) -> pd.DataFrame:
         f"Pose, {TIGHT_LABEL}": [f"{c} [{ci}]" for c, ci in zip(board["tight"], board["tight_ci"])],
         "Position error (mm)": board["position_error_mm"], "Yaw error (deg)": board["yaw_error_deg"],
         "Height error (mm)": board["height_error_mm"], "Grasps, elongated": board["grasp_elongated"],
+        "Grasps, 2F-85": board["grasp_2f85"],
     })
 
 
-def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame) -> dict[str, Any]:
+def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None) -> dict[str, Any]:
     total = table_line(table2, "Total")
     counts = {key: count_of(total[column]) for key, column in (("pose", f"{title}: Successes"),
                                                              ("tight", f"{title}: Successes {TIGHT_LABEL}"))}
@@ -76,4 +82,5 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame) ->
                         ("height_error_mm", "Height error (mm)")):
         row[key] = str(total[f"{title}: {column}"])
     row["grasp_elongated"] = table_cell(table3, "Elongated objects", f"{title}: Successes")
+    row["grasp_2f85"] = "-" if table3_2f85 is None else table_cell(table3_2f85, "Total", f"{title}: Successes")
     return row

@@ -97,11 +97,11 @@ def positioning_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
 
 def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any]) -> list[str]:
     """The 4-D latent's held-out |r|, then per method: pose successes (the task's thresholds, then the tight
-    ones), mean position and yaw errors, grasps."""
+    ones), mean position and yaw errors, grasps with the 2F-140 and the 2F-85 ("-" where none ran)."""
     abs_r = ", ".join(f"{axis} {value:.3f}" for axis, value in latent["abs_r"].items())
     lines = [f"4-D latent, held-out |r|: {abs_r}",
              f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'tight':>9} "
-             f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8}"]
+             f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8} {'2F-85':>8}"]
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
         positioning = [r for r in mine if r["task"] == "positioning"]
@@ -113,5 +113,6 @@ def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], lat
         title = (registered_title(method) or method)[:TITLE_WIDTH]
         tight = f"{sum(map(tight_success, positioning))}/{len(positioning)}"
         lines.append(f"{title:<{TITLE_WIDTH}} {_grasp_count(positioning):>9} {tight:>9} {error_mm:>8.1f} {yaw_deg:>8.1f} "
-                     f"{_grasp_count([r for r in mine if r['task'] == 'grasping']):>8}")
+                     f"{_grasp_count([r for r in mine if r['task'] == 'grasping']):>8} "
+                     f"{_grasp_count([r for r in mine if r['task'] == 'grasping_2f85']):>8}")
     return lines
