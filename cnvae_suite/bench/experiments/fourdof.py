@@ -58,8 +58,8 @@ METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal
 RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof", "table3_4dof_2f85")
                      for ext in ("csv", "md", "json"))
 # Grasped with the Robotiq 2F-85 too: the objects it holds whose grasp depends on yaw. robosuite's 2F-85
-# closes only to about 60 mm and opens to 85, so the cracker box (66 x 160 mm) and the pudding box fit
-# across their narrow side only; the 4-DoF oracle held neither the mustard bottle nor the power drill.
+# closes only to about 60 mm; at 5 start yaws the 4-DoF oracle held the cracker box at 4 and the pudding
+# box at 5, the mustard bottle and the power drill at none.
 GRASPING_2F85_OBJECTS = ("cracker_box", "pudding_box")
 DATA_DOF = {"data_4dof.hdf5": 4, "data_xy.hdf5": 2}  # data set -> its walks' degrees of freedom
 # model -> (its data set, architecture)
