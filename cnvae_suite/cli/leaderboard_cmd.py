@@ -25,7 +25,6 @@ def run(args: argparse.Namespace) -> int:
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
     from cnvae_suite.bench.report.leaderboard import BOARD_FILES, write_leaderboard
     from cnvae_suite.bench.report.leaderboard_4dof import BOARD_4DOF_FILES, has_fourdof_tables, write_leaderboard_4dof
-    from cnvae_suite.bench.report.provenance import run_metadata
     from cnvae_suite.io_utils import guard_results
 
     results_dir = Path(args.results_dir)
@@ -33,6 +32,6 @@ def run(args: argparse.Namespace) -> int:
     guard_results(results_dir, BOARD_FILES + (BOARD_4DOF_FILES if fourdof else ()), args.overwrite)
     paths = list(write_leaderboard(results_dir, args.command_line).values())
     if fourdof:
-        paths += write_leaderboard_4dof(results_dir, run_metadata(args.command_line, {})).values()
+        paths += write_leaderboard_4dof(results_dir, args.command_line).values()
     print(f"wrote {', '.join(str(p) for p in paths)}")
     return 0

@@ -45,7 +45,7 @@ from cnvae_suite.bench.report.fourdof_tables import (
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
 from cnvae_suite.bench.report.summary import command_summary, fourdof_lines
 from cnvae_suite.bench.report.tables import write_table
-from cnvae_suite.data.dataset import load_dataset
+from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.envs.pose_4dof import action_scale
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
@@ -145,24 +145,24 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
                                options, dof=dof)
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
+    dataset = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0])  # read once: the env record, the latent's |r|
+    env_meta = dataset.env_meta
     t0 = time.perf_counter()
     jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, architecture, options.seed,
                                     profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
                                     early_stop_patience=profile.early_stop_patience,
-                                    eval_every=profile.eval_every, fields=latent_fields(run_dir / data_name))
+                                    eval_every=profile.eval_every, fields=latent_fields(DATA_DOF[data_name], env_meta))
             for model, (data_name, architecture) in MODEL_DATA.items()}
     checkpoints = stages.train_models(jobs, options)
     timings["train_s"] = time.perf_counter() - t0
     catalog = load_object_specs(options.objects_file)
     symmetric = [name for name in profile.objects if catalog[name].yaw_symmetric]
-    latents = {model: latent_correlation(checkpoints[model], run_dir / MODEL_DATA[model][0], symmetric)
-               for model in ("cnvae_4dof", "nvae_4dof")}
+    latents = {model: latent_correlation(checkpoints[model], dataset, symmetric) for model in ("cnvae_4dof", "nvae_4dof")}
     for model, latent in latents.items():
         print(f"[4dof] held-out |r| of the {model} latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
               + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}")
     latent = latents["cnvae_4dof"]
     t0 = time.perf_counter()
-    env_meta = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0]).env_meta
     kwargs = env_meta["env_kwargs"]
     manifest = trial_manifest(run_dir, profile, options, env_meta)
     rows = []
@@ -210,25 +210,24 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     return sidecar
 
 
-def latent_fields(data_path: Path) -> dict[str, Any]:
-    """The TrainConfig fields of a model on a data set of `DATA_DOF` walks: its latent size, and for a
-    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config the data was collected with)."""
-    dof = DATA_DOF[data_path.name]
+def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
+    """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
+    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)."""
     if dof != 4:
         return {"latent_size": dof}
-    env_kwargs = load_dataset(data_path).env_meta["env_kwargs"]
-    return {"latent_size": 4, "heading_turn_rad": float(action_scale(env_kwargs.get("controller_configs"))[3])}
+    controller = env_meta_4dof["env_kwargs"].get("controller_configs")
+    return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3])}
 
 
-def latent_correlation(checkpoint: Path, data_path: Path, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
+def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
     """Held-out |Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2.
 
     Yaw is measured on the objects not in `yaw_symmetric` (a can's yaw neither shows nor counts);
     ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame.
     """
-    world_model, dataset = load_world_model(checkpoint), load_dataset(data_path)
+    world_model = load_world_model(checkpoint)
     if dataset.object_rel_pose is None:
-        raise CnvaeError(f"data set {data_path} has no object_rel_pose: not a 4-DoF collection")
+        raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
     index = dataset.episode_indices(world_model.heldout_keys or world_model.train_keys)
     names = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
     latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names).astype(np.float64)
@@ -237,7 +236,7 @@ def latent_correlation(checkpoint: Path, data_path: Path, yaw_symmetric: Collect
     abs_r = {a: round(float(abs(v)), 4) for a, v in zip(AXES, r)}
     scored = np.array([name not in yaw_symmetric for name in names])
     if not scored.any():
-        raise CnvaeError(f"every object of {data_path} is yaw-symmetric: the latent's yaw cannot be measured")
+        raise CnvaeError(f"every object of {dataset.path} is yaw-symmetric: the latent's yaw cannot be measured")
     yaw_axis = AXES.index("yaw")
     abs_r["yaw"] = round(float(abs(pearson(latents[scored, axes[yaw_axis]], truth[scored, yaw_axis]))), 4)
     return {"abs_r": abs_r, "abs_r_yaw_every_object": round(float(abs(r[yaw_axis])), 4),

@@ -142,7 +142,6 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
     total = table_line(table2, "Total")
     successes, n = count_of(total[f"{title}: {SUCCESSES}"])
     below = {t: count_of(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
-    low, high = wilson_interval(*below[10])
     mine = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
     seen = SEEN_FACTORS.get(training_augment(method), ())
     low_levels = mine[mine["level"].isin([1, 2])]
@@ -152,7 +151,7 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         "method": method, "title": title,
         "clean_below_5_mm": "{}/{}".format(*below[5]), "clean_below_10_mm": "{}/{}".format(*below[10]),
         "clean_below_10_mm_pct": 100.0 * below[10][0] / below[10][1],
-        "clean_below_10_mm_ci": f"{100 * low:.1f}-{100 * high:.1f}%",
+        "clean_below_10_mm_ci": wilson_range_text(*below[10]),
         "clean_below_70_mm": f"{successes}/{n}", "clean_error_mm": str(total[f"{title}: {ERROR_MM}"]).split(" ")[0],
         # mean ± std over data seeds (each one's first training seed), where the run had several
         "clean_error_data_seeds": _data_seed_spread(total, f"{title}: Error over data seeds (x10^-3 m)"),
@@ -206,6 +205,12 @@ def count_of(text: Any) -> tuple[int, int]:
 
 def _mean_pct(rows: pd.DataFrame) -> float:
     return float(100.0 * rows["rate_10mm"].mean()) if len(rows) else math.nan
+
+
+def wilson_range_text(successes: int, n: int) -> str:
+    """A count's Wilson 95% CI as the boards show it: '81.4-87.7%'."""
+    low, high = wilson_interval(successes, n)
+    return f"{100 * low:.1f}-{100 * high:.1f}%"
 
 
 def percent_text(value: float) -> str:

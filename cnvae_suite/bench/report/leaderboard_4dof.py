@@ -3,7 +3,8 @@
 Built only from the run's tables in a results folder: ``table2_4dof.csv`` (its "Total" row: pose
 successes within the task's thresholds and the tight ones, the mean errors) and ``table3_4dof.csv``
 (its "Elongated objects" row: grasps at random yaw, where an xy-only pre-grasp may close along the
-long side) and, where the run has it, ``table3_4dof_2f85.csv`` (its "Total" row: the Robotiq 2F-85's). Ranked by tight pose success, then by pose success at the task's thresholds; Wilson 95%
+long side) and, where the run has it, ``table3_4dof_2f85.csv`` (its "Total" row: the Robotiq
+2F-85's). Ranked by tight pose success, then by pose success at the task's thresholds; Wilson 95%
 CIs on the counts. A yaw-symmetric object's yaw (a can's) counts in neither (report/fourdof_tables.py).
 """
 from __future__ import annotations
@@ -15,8 +16,15 @@ import pandas as pd
 
 from cnvae_suite.bench.engine.methods import registered_methods, registered_title
 from cnvae_suite.bench.report.fourdof_tables import TIGHT_LABEL
-from cnvae_suite.bench.report.leaderboard import table_cell, source_commit, count_of, table_line, read_table_csv
-from cnvae_suite.bench.report.stats import wilson_interval
+from cnvae_suite.bench.report.leaderboard import (
+    count_of,
+    read_table_csv,
+    source_commit,
+    table_cell,
+    table_line,
+    wilson_range_text,
+)
+from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.tables import write_table
 
 STEM = "leaderboard_4dof"
@@ -51,11 +59,11 @@ def leaderboard_4dof_table(results_dir: Path) -> tuple[pd.DataFrame, dict[str, A
     return board, sources
 
 
-def write_leaderboard_4dof(results_dir: Path, sidecar: dict[str, Any]) -> dict[str, Path]:
-    """results/leaderboard_4dof.{csv,md,json}, atomically; the sidecar gains the sources' commits."""
+def write_leaderboard_4dof(results_dir: Path, command: list[str]) -> dict[str, Path]:
+    """results/leaderboard_4dof.{csv,md,json}, atomically; the sidecar names the command and each source's commit."""
     board, sources = leaderboard_4dof_table(results_dir)
     markdown = leaderboard_4dof_view(board).to_markdown(index=False) + "\n\n" + NOTE + "\n"
-    return write_table(board, Path(results_dir), STEM, {**sidecar, "sources": sources}, markdown=markdown)
+    return write_table(board, Path(results_dir), STEM, run_metadata(command, {"sources": sources}), markdown=markdown)
 
 
 def leaderboard_4dof_view(board: pd.DataFrame) -> pd.DataFrame:
@@ -70,14 +78,15 @@ def leaderboard_4dof_view(board: pd.DataFrame) -> pd.DataFrame:
     })
 
 
-def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None) -> dict[str, Any]:
+def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame,
+         table3_2f85: pd.DataFrame | None) -> dict[str, Any]:
     total = table_line(table2, "Total")
     counts = {key: count_of(total[column]) for key, column in (("pose", f"{title}: Successes"),
                                                              ("tight", f"{title}: Successes {TIGHT_LABEL}"))}
     row: dict[str, Any] = {"method": method, "title": title}
     for key, (successes, n) in counts.items():
-        low, high = wilson_interval(successes, n)
-        row.update({key: f"{successes}/{n}", f"{key}_pct": 100.0 * successes / n, f"{key}_ci": f"{100 * low:.1f}-{100 * high:.1f}%"})
+        row.update({key: f"{successes}/{n}", f"{key}_pct": 100.0 * successes / n,
+                    f"{key}_ci": wilson_range_text(successes, n)})
     for key, column in (("position_error_mm", "Position error (mm)"), ("yaw_error_deg", "Yaw error (deg)"),
                         ("height_error_mm", "Height error (mm)")):
         row[key] = str(total[f"{title}: {column}"])
