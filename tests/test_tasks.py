@@ -8,7 +8,7 @@ from conftest import needs_ycb
 
 import cnvae_suite  # noqa: F401  (registers the tasks)
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning
-from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
+from cnvae_suite.envs.pregrasp_positioning import box_filter_down, eye_in_hand_image
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.policies.oracle import OraclePolicy
@@ -132,6 +132,18 @@ def test_eye_in_hand_render_is_antialiased_and_is_the_observation(env):
     blended = np.abs(image[edge].astype(int) - table).sum(1)
     assert edge.sum() > 5 and np.median(blended) < np.median(np.abs(image[inside & ~edge].astype(int) - table).sum(1))
 
+
+
+@pytest.mark.parametrize("factor", [1, 2, 3, 4])
+def test_box_filter_down_is_the_rounded_block_mean(factor):
+    raw = np.random.default_rng(factor).integers(0, 256, (16 * factor, 8 * factor, 3), dtype=np.uint8)
+    raw[:factor, :factor] = 255  # a saturated block: the sums must not wrap
+    blocks = raw.reshape(16, factor, 8, factor, 3).astype(np.int64).sum(axis=(1, 3))
+    expected = (blocks + factor * factor // 2) // (factor * factor)
+    out = box_filter_down(raw, factor)
+    assert out.dtype == np.uint8 and out.shape == (16, 8, 3)
+    np.testing.assert_array_equal(out, expected)
+    assert out[0, 0].tolist() == [255, 255, 255]
 
 def test_action_is_a_displacement_from_where_the_gripper_is(env):
     env.reset(start_offset_xy_m=(0.08, 0.0))
