@@ -2,6 +2,7 @@
 
     python benchmarks/train_throughput.py                      # throughput at the default config
     python benchmarks/train_throughput.py --sweep              # decoder / batch / precision alternatives
+    python benchmarks/train_throughput.py --ops                # where a step's time goes (top ops by self CPU time)
     python benchmarks/train_throughput.py --convergence        # paper-scale synthetic run, time to |corr| thresholds
     python benchmarks/train_throughput.py --convergence --data data/random_walks.hdf5 --model nvae
     python benchmarks/train_throughput.py --pipeline runs/bench   # the 4 benchmark models + Table I + Fig. 3
@@ -99,8 +100,9 @@ def decoder_macs(config: TrainConfig, image_side: int = 64, condition_size: int 
     return total / 1e6
 
 
-def throughput(config: TrainConfig, steps: int = 15, seq_len: int = 15, image_side: int = 64, condition_size: int = 10, repeats: int = 8) -> dict:
-    """Transitions/s of training steps at `config` on random data (median of `repeats` timings)."""
+def training_step(config: TrainConfig, seq_len: int = 15, image_side: int = 64, condition_size: int = 10):
+    """A full training step at `config` on a fixed random batch (uint8 -> dequantised floats -> ELBO ->
+    backward -> Adam), as a function, and the model it trains."""
     torch.manual_seed(0)
     if config.num_threads:
         torch.set_num_threads(config.num_threads)
@@ -123,6 +125,34 @@ def throughput(config: TrainConfig, steps: int = 15, seq_len: int = 15, image_si
         loss.backward()
         optimiser.step()
 
+    return step, model
+
+
+def op_profile(config: TrainConfig, steps: int = 5, top: int = 12) -> dict:
+    """Where a training step's CPU time goes: the `top` ops by self time, each with its input shapes
+    (the first shape says which layer: encoder convs see B*T images, decoder ones B*(T-1))."""
+    from torch.profiler import ProfilerActivity, profile
+
+    step, _ = training_step(config)
+    for _ in range(2):
+        step()
+    with profile(activities=[ProfilerActivity.CPU], record_shapes=True) as prof:
+        for _ in range(steps):
+            step()
+    events = sorted(prof.key_averages(group_by_input_shape=True), key=lambda e: e.self_cpu_time_total, reverse=True)
+    total_us = sum(e.self_cpu_time_total for e in events)
+    return {
+        "ms_per_step": round(total_us / 1000 / steps, 1),
+        "top_ops": [{"op": e.key, "input_shapes": str(e.input_shapes)[:120], "calls_per_step": e.count // steps,
+                     "ms_per_step": round(e.self_cpu_time_total / 1000 / steps, 2),
+                     "share": round(e.self_cpu_time_total / total_us, 3)} for e in events[:top]],
+    }
+
+
+def throughput(config: TrainConfig, steps: int = 15, seq_len: int = 15, image_side: int = 64, condition_size: int = 10, repeats: int = 8) -> dict:
+    """Transitions/s of training steps at `config` on random data (median of `repeats` timings)."""
+    step, model = training_step(config, seq_len, image_side, condition_size)
+    batch, bf16 = config.batch_size, config.use_bf16()
     for _ in range(2):
         step()
     timings = []
@@ -224,6 +254,7 @@ def pipeline(config: TrainConfig, data: str | None, out: Path, two_objects: tupl
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sweep", action="store_true", help="measure decoder/batch/precision alternatives")
+    parser.add_argument("--ops", action="store_true", help="where a training step's time goes: the top ops by self CPU time")
     parser.add_argument("--convergence", action="store_true", help="train a paper-scale run and time |corr| thresholds")
     parser.add_argument("--pipeline", metavar="OUT", type=Path, help="train the four benchmark models into OUT, with Table I and Fig. 3")
     parser.add_argument("--two-objects", default=None, help="the Table I pair for --pipeline, A,B (default: the first two)")
@@ -231,6 +262,8 @@ def main() -> None:
     parser.add_argument("--data", help="data set for --convergence/--pipeline (default: synthetic, paper scale)")
     parser.add_argument("--model", default="cnvae", choices=("cnvae", "nvae"))
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="override a config field")
+    parser.add_argument("--out", type=Path, help="with --ops or the default throughput: also write the record, with its "
+                                                 "command line and commit, to this JSON file")
     args = parser.parse_args()
     config = dataclasses.replace(TrainConfig(model=args.model), **parse_overrides(args.set))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads", flush=True)
@@ -239,13 +272,23 @@ def main() -> None:
         variants += [dict(decoder_channels=32), dict(batch_size=4), dict(batch_size=16), dict(batch_size=32), dict(precision="fp32")]
         for variant in variants:
             print(json.dumps({"variant": variant, **throughput(dataclasses.replace(config, **variant), steps=4 if variant.get("decoder_downsample") == 1 else 16)}), flush=True)
+    elif args.ops:
+        record = op_profile(config)
+        print(json.dumps(record, indent=1), flush=True)
     elif args.pipeline:
         pair = tuple(args.two_objects.split(",")) if args.two_objects else None
         print(json.dumps(pipeline(config, args.data, args.pipeline, pair, args.two_object_epochs)), flush=True)
     elif args.convergence:
         print(json.dumps({"config": dataclasses.asdict(config), **convergence(config, args.data)}), flush=True)
     else:
-        print(json.dumps(throughput(config)), flush=True)
+        record = throughput(config)
+        print(json.dumps(record), flush=True)
+    if args.out and (args.ops or not (args.sweep or args.pipeline or args.convergence)):
+        from cnvae_suite.bench.report.provenance import run_metadata
+        from cnvae_suite.io_utils import write_json_atomic
+
+        write_json_atomic(args.out, {**record, "config": dataclasses.asdict(config), "torch_threads": torch.get_num_threads(),
+                                     "provenance": run_metadata(["python", "benchmarks/train_throughput.py", *sys.argv[1:]])})
 
 
 if __name__ == "__main__":
