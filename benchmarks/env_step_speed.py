@@ -1,7 +1,7 @@
 """Time env.step with the 64x64 eye-in-hand camera: PreGraspPositioning vs stock robosuite Lift (UR5e).
 
 Usage: python benchmarks/env_step_speed.py [--steps 200] [--repeats 5] [--object mustard_bottle]
-           [--whole-process] [--no-breakdown] [--no-collection]
+           [--whole-process] [--no-breakdown] [--no-collection] [--supersample 1|2|3|4]
 Prints, for both envs, what a user pays per step (wall and CPU ms), their ratio, first-step and
 reset costs, a per-part breakdown (physics, control, render, observables, task, Python), and the
 random-walk collection rate in frames/s. Takes about 3 minutes (6 with --whole-process).
@@ -71,8 +71,9 @@ def vector_frames_per_s(object_name: str, num_envs: int, steps: int, seed: int) 
 
 
 # --- one env, in its own process ------------------------------------------------------------------
-def make_env(kind: str, object_name: str, seed: int):
-    """Stock Lift (UR5e) or PreGraspPositioning, both with the 64x64 eye-in-hand camera, seeded."""
+def make_env(kind: str, object_name: str, seed: int, supersample: int | None = None):
+    """Stock Lift (UR5e) or PreGraspPositioning, both with the 64x64 eye-in-hand camera, seeded;
+    ``supersample`` replaces ours' camera_supersample (None: the env's default, 4)."""
     import robosuite
 
     import cnvae_suite  # noqa: F401  (registers the task)
@@ -81,7 +82,9 @@ def make_env(kind: str, object_name: str, seed: int):
                   camera_names="robot0_eye_in_hand", camera_heights=64, camera_widths=64)
     if kind == "stock":
         return robosuite.make("Lift", robots="UR5e", ignore_done=True, seed=seed, **camera)
-    return robosuite.make("PreGraspPositioning", robots="UR5e", object=object_name, seed=seed, ignore_done=True, **camera)
+    ours = {} if supersample is None else {"camera_supersample": supersample}
+    return robosuite.make("PreGraspPositioning", robots="UR5e", object=object_name, seed=seed, ignore_done=True,
+                          **camera, **ours)
 
 
 class PartTimers:
@@ -153,10 +156,11 @@ def run_steps(env, rng: np.random.Generator, steps: int) -> tuple[float, float]:
     return time.perf_counter() - wall, time.process_time() - cpu
 
 
-def measure(kind: str, object_name: str, seed: int, steps: int, breakdown_steps: int) -> dict[str, Any]:
+def measure(kind: str, object_name: str, seed: int, steps: int, breakdown_steps: int,
+            supersample: int | None = None) -> dict[str, Any]:
     """Everything one process of ``kind`` pays: make, first reset, first step, per step, per reset."""
     start = time.perf_counter()
-    env = make_env(kind, object_name, seed)
+    env = make_env(kind, object_name, seed, supersample)
     out: dict[str, Any] = {"kind": kind, "make_s": time.perf_counter() - start}
     rng = np.random.default_rng(seed)
     t = time.perf_counter()
@@ -202,6 +206,8 @@ def run_worker(args: argparse.Namespace, kind: str, steps: int, breakdown_steps:
     """Run ``measure`` in a fresh Python process; adds ``process_s``, the process's whole wall time."""
     command = [sys.executable, os.path.abspath(__file__), "--worker", kind, "--steps", str(steps),
                "--breakdown-steps", str(breakdown_steps), "--object", args.object, "--seed", str(args.seed)]
+    if getattr(args, "supersample", None) is not None:
+        command += ["--supersample", str(args.supersample)]
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)
     process_s = time.perf_counter() - start
@@ -228,7 +234,8 @@ def report(args: argparse.Namespace, runs: dict[str, list[dict[str, Any]]]) -> N
     """Print medians, ratios (of the medians and of each adjacent stock/ours pair) and one-off costs."""
     keys = ("step_ms", "step_cpu_ms", "first_step_ms", "reset_ms", "first_reset_ms", "make_s")
     med = {kind: {key: float(np.median([r[key] for r in runs[kind]])) for key in keys} for kind in KINDS}
-    names = {"stock": "stock Lift UR5e, 64x64 eye-in-hand", "ours": f"PreGraspPositioning ({args.object})"}
+    rendered = "" if args.supersample is None else f", camera_supersample={args.supersample}"
+    names = {"stock": "stock Lift UR5e, 64x64 eye-in-hand", "ours": f"PreGraspPositioning ({args.object}{rendered})"}
     for kind in KINDS:
         m = med[kind]
         per_run = ", ".join(f"{r['step_ms']:.1f}" for r in runs[kind])
@@ -277,9 +284,11 @@ def main() -> None:
     parser.add_argument("--worker", choices=KINDS, help=argparse.SUPPRESS)
     parser.add_argument("--vector", action="store_true", help="time gymnasium AsyncVectorEnv instead (--steps each env)")
     parser.add_argument("--num-envs", type=int, default=2, help="workers for --vector")
+    parser.add_argument("--supersample", type=int, choices=(1, 2, 3, 4), help="ours' camera_supersample (default: "
+                        "the env's, 4): a cheaper render gives other images (the trade: envs/pregrasp_positioning.py)")
     args = parser.parse_args()
     if args.worker:
-        print(json.dumps(measure(args.worker, args.object, args.seed, args.steps, args.breakdown_steps)))
+        print(json.dumps(measure(args.worker, args.object, args.seed, args.steps, args.breakdown_steps, args.supersample)))
         return
     if args.vector:
         fps = vector_frames_per_s(args.object, args.num_envs, args.steps, args.seed)

@@ -128,7 +128,7 @@ def training_step(config: TrainConfig, seq_len: int = 15, image_side: int = 64, 
     return step, model
 
 
-def op_profile(config: TrainConfig, steps: int = 5, top: int = 12) -> dict:
+def op_profile(config: TrainConfig, steps: int = 5, top: int = 24) -> dict:
     """Where a training step's CPU time goes: the `top` ops by self time, each with its input shapes
     (the first shape says which layer: encoder convs see B*T images, decoder ones B*(T-1))."""
     from torch.profiler import ProfilerActivity, profile
