@@ -206,7 +206,7 @@ def run_worker(args: argparse.Namespace, kind: str, steps: int, breakdown_steps:
     """Run ``measure`` in a fresh Python process; adds ``process_s``, the process's whole wall time."""
     command = [sys.executable, os.path.abspath(__file__), "--worker", kind, "--steps", str(steps),
                "--breakdown-steps", str(breakdown_steps), "--object", args.object, "--seed", str(args.seed)]
-    if getattr(args, "supersample", None) is not None:
+    if args.supersample is not None:
         command += ["--supersample", str(args.supersample)]
     start = time.perf_counter()
     done = subprocess.run(command, capture_output=True, text=True)

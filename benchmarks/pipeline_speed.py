@@ -32,7 +32,7 @@ from cnvae_suite.io_utils import write_json_atomic  # noqa: E402
 
 def yardstick(repeats: int, steps: int, seed: int) -> list[float]:
     """Stock Lift's wall ms a step, in `repeats` fresh processes."""
-    args = argparse.Namespace(object="mustard_bottle", seed=seed)
+    args = argparse.Namespace(object="mustard_bottle", seed=seed, supersample=None)
     return [env_step_speed.run_worker(args, "stock", steps, 0)["step_ms"] for _ in range(repeats)]
 
 

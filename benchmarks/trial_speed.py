@@ -20,15 +20,15 @@ import argparse
 import os
 import sys
 import time
-from collections import defaultdict
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from env_step_speed import PartTimers  # noqa: E402  (wall and CPU time of wrapped methods)
 from pipeline_speed import yardstick  # noqa: E402
 
 from cnvae_suite.bench.engine import trial as trial_engine  # noqa: E402
@@ -40,26 +40,6 @@ from cnvae_suite.io_utils import write_json_atomic  # noqa: E402
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME  # noqa: E402
 
 PARTS = ("reset", "policy", "step", "render", "grasp")  # render is part of step
-
-
-class Timers:
-    """Wall seconds per part, added up by wrapping the functions that do each part."""
-
-    def __init__(self) -> None:
-        self.seconds: dict[str, float] = defaultdict(float)
-
-    def wrap(self, owner: Any, attribute: str, part: str) -> None:
-        """Replace owner.attribute by a timed call of itself (an instance attribute: the class is untouched)."""
-        function: Callable = getattr(owner, attribute)
-
-        def timed(*args: Any, **kwargs: Any) -> Any:
-            start = time.perf_counter()
-            try:
-                return function(*args, **kwargs)
-            finally:
-                self.seconds[part] += time.perf_counter() - start
-
-        setattr(owner, attribute, timed)
 
 
 def method_artifact(run_dir: Path, method: str) -> str | None:
@@ -88,7 +68,8 @@ def time_method(run_dir: Path, method: str, tasks: list[str], trials: int) -> di
             sys.exit(f"trial_speed.py: the manifest has no {task!r} trials; it has {sorted({s.task for s in specs})}")
         for object_name in dict.fromkeys(spec.object_name for spec in chosen):  # build each env untimed
             trial_engine.run_trial(next(spec for spec in chosen if spec.object_name == object_name))
-        timers = Timers()
+        timers = PartTimers()
+        timers.seconds.update({part: 0.0 for part in PARTS})  # a part no env or policy has stays 0
         for env in trial_engine._CACHE["envs"].values():
             for attribute, part in (("reset", "reset"), ("step", "step"), ("render_eye_in_hand", "render"),
                                     ("grasp", "grasp")):
@@ -116,7 +97,7 @@ def time_method(run_dir: Path, method: str, tasks: list[str], trials: int) -> di
 class _TimedMethod:
     """A method whose policies' calls are timed as 'policy' (the factory too); everything else is the method's."""
 
-    def __init__(self, method: Any, timers: Timers) -> None:
+    def __init__(self, method: Any, timers: PartTimers) -> None:
         self.untimed, self._timers = method, timers
 
     def __getattr__(self, name: str) -> Any:
@@ -130,7 +111,7 @@ class _TimedMethod:
 
 
 class _TimedPolicy:
-    def __init__(self, policy: Any, timers: Timers) -> None:
+    def __init__(self, policy: Any, timers: PartTimers) -> None:
         self._policy, self._timers = policy, timers
 
     def __getattr__(self, name: str) -> Any:
