@@ -159,6 +159,53 @@ def test_4dof_collection_records_4d_actions_and_the_achieved_move(tmp_path):
     np.testing.assert_allclose(w, -np.diag(1.0 / dataset.action_scale), rtol=0.05, atol=0.5)
 
 
+class _ViewProbe:
+    """An env stand-in whose object is in view only where the walk's view margin is at most `needs_px`."""
+
+    def __init__(self, needs_px: float) -> None:
+        self.needs_px, self.margins = needs_px, []
+
+    def object_in_view(self, offset_xy_m, margin_px=1.0, height_offset_m=None) -> bool:
+        self.margins.append(margin_px)
+        return margin_px <= self.needs_px
+
+
+def test_the_4dof_walks_view_margin_decides_which_steps_are_allowed():
+    from cnvae_suite.data.collection import CollectionConfig, _next_action_4dof
+
+    scale = np.array([0.02, 0.02, 0.01, np.deg2rad(15.0)])
+    error = np.zeros(4)
+    for margin, allowed in ((1.0, False), (-16.0, True)):
+        config = CollectionConfig(objects=("cracker_box",), dof=4, walk_view_margin_px=margin)
+        probe = _ViewProbe(needs_px=-8.0)  # a view the default margin refuses and a spill of 16 px allows
+        action = _next_action_4dof(probe, np.random.default_rng(0), np.zeros(4), error, scale, config)
+        assert set(probe.margins) == {margin}
+        if allowed:
+            assert len(probe.margins) == 1 and np.any(action != 0)  # the first random step is taken
+        else:
+            assert len(probe.margins) == 30 and np.all(action == 0)  # every try refused: heading home (here)
+
+
+@pytest.mark.parametrize("margin", [-40.0, 20.0])
+def test_a_view_margin_out_of_range_fails_in_one_line(margin):
+    from cnvae_suite.data.collection import CollectionConfig
+
+    with pytest.raises(CnvaeError, match=f"walk_view_margin_px={margin}.*allowed: -32 to 16 px"):
+        CollectionConfig(objects=("cracker_box",), dof=4, walk_view_margin_px=margin).validate()
+
+
+@needs_ycb
+def test_a_4dof_data_set_of_another_view_margin_is_not_taken_for_this_collection(tmp_path):
+    from cnvae_suite.data.collection import LEGACY_VIEW_MARGIN_PX, CollectionConfig, collect, existing_collection
+
+    config = CollectionConfig(objects=("cracker_box",), episodes_per_object=1, steps_per_episode=3, seed=1, dof=4)
+    path = collect(tmp_path / "data.hdf5", config, progress=False)
+    assert load_dataset(path).attrs["env_args"]["collection"]["walk_view_margin_px"] == config.walk_view_margin_px
+    assert existing_collection(path, config)
+    with pytest.raises(CnvaeError, match=f"view margin {config.walk_view_margin_px} px"):
+        existing_collection(path, CollectionConfig(**{**config.__dict__, "walk_view_margin_px": LEGACY_VIEW_MARGIN_PX}))
+
+
 def test_a_planar_data_set_keeps_its_fields_and_fingerprint(tmp_path):
     from synthetic_data import make_synthetic_dataset
 

@@ -9,7 +9,7 @@ import robosuite
 from conftest import needs_ycb
 
 import cnvae_suite  # noqa: F401  (registers the tasks and controllers)
-from cnvae_suite.data.collection import CollectionConfig, collect
+from cnvae_suite.data.collection import LEGACY_VIEW_MARGIN_PX, CollectionConfig, collect
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.policies.latent_p import CNVAEPolicy, ControllerSettings, LatentPController
 from cnvae_suite.world_model.checkpoint import load_world_model
@@ -37,10 +37,14 @@ def load_config(checkpoint, name: str = "cnvae_4dof.json", **overrides) -> dict:
 
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
-    """A 4-D CNVAE on one object's 4-DoF walks (small: its xy axes are physical, z and yaw weakly)."""
+    """A 4-D CNVAE on one object's 4-DoF walks (small: its xy axes are physical, z and yaw weakly).
+
+    The walks keep the box fully in view (LEGACY_VIEW_MARGIN_PX): this tests the controller, and a model
+    this small learns the box's height only from those (on 20 walks with the default -12 px it ended
+    29 mm off in height)."""
     folder = tmp_path_factory.mktemp("cnvae_4dof")
-    data = collect(folder / "data.hdf5", CollectionConfig(objects=(OBJECT,), episodes_per_object=20, seed=0, dof=4),
-                   progress=False)
+    data = collect(folder / "data.hdf5", CollectionConfig(objects=(OBJECT,), episodes_per_object=20, seed=0, dof=4,
+                                                          walk_view_margin_px=LEGACY_VIEW_MARGIN_PX), progress=False)
     return train(TrainConfig(model="cnvae", latent_size=4, epochs=25, seed=0, eval_every=0, num_threads=1), data,
                  folder / "model", progress=False)
 

@@ -25,6 +25,8 @@ from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import atomic_path
 from cnvae_suite.parallel import check_executor, make_executor
 
+LEGACY_VIEW_MARGIN_PX = 1.0  # the 4-D walks' view margin before it was recorded (data sets made before 2026-12-22)
+
 
 @dataclass(frozen=True)
 class CollectionConfig:
@@ -43,6 +45,9 @@ class CollectionConfig:
     dof: int = 2  # 2: PreGraspPositioning, xy (PLANAR_XY); 4: PreGrasp4DoF, x, y, z and yaw (POSE_4DOF)
     walk_height_m: float = 0.06  # dof 4: stay within this of the working height (covers the 4-DoF starts, -0.02..0.06 m)
     walk_yaw_deg: float = 90.0  # dof 4: stay within this yaw of the grasp-aligned one (every yaw, mod 180)
+    # dof 4: how far (px) inside the image edge the object's bounding circle must stay; negative lets it spill
+    # over, so that the walks of a tall or long object (the cracker box) also cover the heights below the target
+    walk_view_margin_px: float = -12.0
 
     def validate(self) -> None:
         if self.dof not in (2, 4):
@@ -50,6 +55,9 @@ class CollectionConfig:
         if self.dof == 4 and not (0.0 < self.walk_height_m <= 0.1 and 0.0 < self.walk_yaw_deg <= 90.0):
             raise CnvaeError(f"walk_height_m={self.walk_height_m}, walk_yaw_deg={self.walk_yaw_deg} are out of range; "
                              "allowed: (0, 0.1] m and (0, 90] degrees")
+        if self.dof == 4 and not -self.image_size / 2 <= self.walk_view_margin_px <= self.image_size / 4:
+            raise CnvaeError(f"walk_view_margin_px={self.walk_view_margin_px} is out of range; allowed: "
+                             f"{-self.image_size / 2:g} to {self.image_size / 4:g} px for {self.image_size}-px images")
         if not self.objects:
             raise CnvaeError("no objects to collect; pass at least one object name")
         if self.episodes_per_object < 1:
@@ -193,7 +201,8 @@ def _next_action_4dof(env, rng, previous, error, scale, config, tries: int = 30)
         height_error_after, yaw_error_after = error[2] - step[2], error[3] - step[3]
         if (np.linalg.norm(rel_after) <= config.walk_radius_m and abs(height_error_after) <= config.walk_height_m
                 and abs(yaw_error_after) < np.deg2rad(config.walk_yaw_deg)
-                and env.object_in_view(rel_after, height_offset_m=-height_error_after)):
+                and env.object_in_view(rel_after, margin_px=config.walk_view_margin_px,
+                                       height_offset_m=-height_error_after)):
             return action
         previous = -previous  # bounce off the boundary
     return np.clip(error / scale * 0.5, -1.0, 1.0)  # heading home: always allowed
@@ -291,7 +300,8 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         "walk_radius_m": config.walk_radius_m,
         "action_persistence": config.action_persistence,
         "action_scale": config.action_scale,
-        **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg} if config.dof == 4 else {}),
+        **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg,
+            "walk_view_margin_px": config.walk_view_margin_px} if config.dof == 4 else {}),
     }
     write_dataset(out, episodes, list(config.objects), recorded, config.seed)
     remove_shards(shards)
@@ -333,8 +343,10 @@ def existing_collection(out_path: str | os.PathLike, config: CollectionConfig, o
     same = (list(dataset.object_names) == list(config.objects) and dataset.attrs.get("seed") == config.seed
             and recorded.get("episodes_per_object") == config.episodes_per_object
             and recorded.get("steps_per_episode") == config.steps_per_episode and dataset.image_size[0] == config.image_size
-            and recorded.get("dof", 2) == config.dof)
+            and recorded.get("dof", 2) == config.dof
+            and (config.dof != 4 or recorded.get("walk_view_margin_px", LEGACY_VIEW_MARGIN_PX) == config.walk_view_margin_px))
     if not same:
+        margin = f", view margin {recorded.get('walk_view_margin_px', LEGACY_VIEW_MARGIN_PX)} px" if config.dof == 4 else ""
         raise CnvaeError(f"{out} holds another collection (objects {list(dataset.object_names)}, seed {dataset.attrs.get('seed')}, "
-                         f"{recorded.get('episodes_per_object')} episodes); pass --overwrite to replace it or choose another --out")
+                         f"{recorded.get('episodes_per_object')} episodes{margin}); pass --overwrite to replace it or choose another --out")
     return True
