@@ -177,7 +177,7 @@ def test_the_4dof_walks_view_margin_decides_which_steps_are_allowed():
     error = np.zeros(4)
     for margin, allowed in ((1.0, False), (-16.0, True)):
         config = CollectionConfig(objects=("cracker_box",), dof=4, walk_view_margin_px=margin)
-        probe = _ViewProbe(needs_px=-8.0)  # a view the default margin refuses and a spill of 16 px allows
+        probe = _ViewProbe(needs_px=-8.0)  # a view the 1 px rule before refuses and a spill of 16 px allows
         action = _next_action_4dof(probe, np.random.default_rng(0), np.zeros(4), error, scale, config)
         assert set(probe.margins) == {margin}
         if allowed:
