@@ -265,6 +265,8 @@ def main() -> None:
     parser.add_argument("--out", type=Path, help="with --ops or the default throughput: also write the record, with its "
                                                  "command line and commit, to this JSON file")
     args = parser.parse_args()
+    if args.out and (args.sweep or args.pipeline or args.convergence):
+        parser.error("--out writes the record of --ops or of the default throughput, not of --sweep, --pipeline or --convergence")
     config = dataclasses.replace(TrainConfig(model=args.model), **parse_overrides(args.set))
     print(f"torch {torch.__version__}, {torch.get_num_threads()} threads", flush=True)
     if args.sweep:
@@ -283,7 +285,7 @@ def main() -> None:
     else:
         record = throughput(config)
         print(json.dumps(record), flush=True)
-    if args.out and (args.ops or not (args.sweep or args.pipeline or args.convergence)):
+    if args.out:
         from cnvae_suite.bench.report.provenance import run_metadata
         from cnvae_suite.io_utils import write_json_atomic
 

@@ -294,7 +294,15 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         if meta is not None and meta != recorded:
             raise CnvaeError(f"a collection env recorded {meta} instead of {recorded}; this is a bug, please report it")
     recorded["type"] = 1  # robomimic's env type for robosuite envs
-    recorded["collection"] = {
+    recorded["collection"] = collection_record(config)
+    write_dataset(out, episodes, list(config.objects), recorded, config.seed)
+    remove_shards(shards)
+    return out
+
+
+def collection_record(config: CollectionConfig) -> dict:
+    """The walk parameters a data set records (``env_args["collection"]``); a resume compares them."""
+    return {
         "episodes_per_object": config.episodes_per_object,
         "steps_per_episode": config.steps_per_episode,
         "walk_radius_m": config.walk_radius_m,
@@ -303,9 +311,6 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
         **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg,
             "walk_view_margin_px": config.walk_view_margin_px} if config.dof == 4 else {}),
     }
-    write_dataset(out, episodes, list(config.objects), recorded, config.seed)
-    remove_shards(shards)
-    return out
 
 
 def remove_shards(shards: Path) -> None:
@@ -339,14 +344,13 @@ def existing_collection(out_path: str | os.PathLike, config: CollectionConfig, o
     if not out.exists() or overwrite:
         return False
     dataset = load_dataset(out)
-    recorded = (dataset.attrs.get("env_args") or {}).get("collection", {})
+    recorded = dict((dataset.attrs.get("env_args") or {}).get("collection", {}))
+    if recorded.get("dof") == 4:
+        recorded.setdefault("walk_view_margin_px", LEGACY_VIEW_MARGIN_PX)  # recorded only since it could change
     same = (list(dataset.object_names) == list(config.objects) and dataset.attrs.get("seed") == config.seed
-            and recorded.get("episodes_per_object") == config.episodes_per_object
-            and recorded.get("steps_per_episode") == config.steps_per_episode and dataset.image_size[0] == config.image_size
-            and recorded.get("dof", 2) == config.dof
-            and (config.dof != 4 or recorded.get("walk_view_margin_px", LEGACY_VIEW_MARGIN_PX) == config.walk_view_margin_px))
+            and dataset.image_size[0] == config.image_size and recorded == collection_record(config))
     if not same:
-        margin = f", view margin {recorded.get('walk_view_margin_px', LEGACY_VIEW_MARGIN_PX)} px" if config.dof == 4 else ""
+        margin = f", view margin {recorded['walk_view_margin_px']} px" if "walk_view_margin_px" in recorded else ""
         raise CnvaeError(f"{out} holds another collection (objects {list(dataset.object_names)}, seed {dataset.attrs.get('seed')}, "
                          f"{recorded.get('episodes_per_object')} episodes{margin}); pass --overwrite to replace it or choose another --out")
     return True
