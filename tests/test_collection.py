@@ -32,22 +32,28 @@ def test_hdf5_round_trip_has_the_expected_shapes_and_dtypes(tmp_path):
     assert not shard_dir_for(path).exists()
 
 
-def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
-    first = load_dataset(collect(tmp_path / "a.hdf5", CollectionConfig(**SMALL), progress=False))
-    calls = {"n": 0}
+def interrupted_collection(path, config, episodes, monkeypatch) -> list:
+    """Collect `path` until the walk after `episodes` raises KeyboardInterrupt; the shards left behind."""
     original = collection.random_walk_episode
+    calls = {"n": 0}
 
-    def dies_after_two(*args, **kwargs):
+    def dies_after(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] > 2:
+        if calls["n"] > episodes:
             raise KeyboardInterrupt
         return original(*args, **kwargs)
 
-    monkeypatch.setattr(collection, "random_walk_episode", dies_after_two)
+    monkeypatch.setattr(collection, "random_walk_episode", dies_after)
     with pytest.raises(KeyboardInterrupt):
-        collect(tmp_path / "b.hdf5", CollectionConfig(**SMALL), progress=False)
-    assert not (tmp_path / "b.hdf5").exists() and len(list(shard_dir_for(tmp_path / "b.hdf5").glob("*.npz"))) == 2
+        collect(path, config, progress=False)
     monkeypatch.setattr(collection, "random_walk_episode", original)
+    assert not path.exists()
+    return list(shard_dir_for(path).glob("*.npz"))
+
+
+def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
+    first = load_dataset(collect(tmp_path / "a.hdf5", CollectionConfig(**SMALL), progress=False))
+    assert len(interrupted_collection(tmp_path / "b.hdf5", CollectionConfig(**SMALL), 2, monkeypatch)) == 2
     # A worker killed mid-write (SIGKILL skips atomic_path's cleanup) leaves its temporary file.
     torn = shard_dir_for(tmp_path / "b.hdf5") / ".tomato_soup_can__0001__7.npz.abc123.tmp"
     torn.write_bytes(b"half an episode")
@@ -55,6 +61,16 @@ def test_same_seed_same_content_and_resume_loses_nothing(tmp_path, monkeypatch):
     assert resumed.fingerprint == first.fingerprint and not shard_dir_for(tmp_path / "b.hdf5").exists()
     other = load_dataset(collect(tmp_path / "c.hdf5", CollectionConfig(**{**SMALL, "seed": 4}), progress=False))
     assert other.fingerprint != first.fingerprint
+
+
+def test_a_resume_with_other_walk_parameters_takes_none_of_the_old_episodes(tmp_path, monkeypatch):
+    one = dict(SMALL, objects=("tomato_soup_can",))
+    calmer = CollectionConfig(**one, action_scale=0.5)  # every action of a walk differs
+    fresh = load_dataset(collect(tmp_path / "fresh.hdf5", calmer, progress=False))
+    # One episode walked with the default action scale is left behind.
+    assert len(interrupted_collection(tmp_path / "b.hdf5", CollectionConfig(**one), 1, monkeypatch)) == 1
+    resumed = load_dataset(collect(tmp_path / "b.hdf5", calmer, progress=False))
+    assert resumed.fingerprint == fresh.fingerprint and not shard_dir_for(tmp_path / "b.hdf5").exists()
 
 
 def test_two_workers_write_the_same_data_set_as_one(tmp_path):

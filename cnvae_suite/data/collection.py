@@ -6,11 +6,13 @@ of the target, so the data covers the positioning task's start distribution. Eve
 determined by its own seed (derived from the run seed, the object and the episode index), so an
 interrupted run resumes without redoing, duplicating or changing any episode: finished episodes
 are kept as atomic per-episode shards beside the output, and the HDF5 file is assembled from
-them at the end.
+them at the end. A shard's name carries a digest of the walk parameters (:func:`shard_key`), so a
+run resumed with other parameters never takes in an episode walked with the old ones.
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -213,9 +215,18 @@ def shard_dir_for(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
 
-def shard_path(shards: Path, object_name: str, index: int, seed: int) -> Path:
-    """The shard file of one episode."""
-    return shards / f"{object_name}__{index:04d}__{seed}.npz"
+def shard_key(config: CollectionConfig) -> str:
+    """A short digest of everything but the episode count that decides an episode's content: the walk
+    parameters, the degrees of freedom and the image size. A run resumed with other walk parameters
+    finds none of the shards it left (and collects its own) rather than mixing them in."""
+    walk = {key: value for key, value in collection_record(config).items() if key != "episodes_per_object"}
+    text = json.dumps({**walk, "dof": config.dof, "image_size": config.image_size}, sort_keys=True)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def shard_path(shards: Path, object_name: str, index: int, seed: int, key: str) -> Path:
+    """The shard file of one episode (`key`: :func:`shard_key` of its collection)."""
+    return shards / f"{object_name}__{index:04d}__{seed}__{key}.npz"
 
 
 def collect_object_shards(object_name: str, shards: Path, config: CollectionConfig,
@@ -229,10 +240,10 @@ def collect_object_shards(object_name: str, shards: Path, config: CollectionConf
     from cnvae_suite.runtime import configure_headless_rendering
 
     configure_headless_rendering()
-    env, meta = None, None
+    env, meta, key = None, None, shard_key(config)
     for index in range(config.episodes_per_object):
         seed = episode_seed(config.seed, object_name, index)
-        shard = shard_path(shards, object_name, index, seed)
+        shard = shard_path(shards, object_name, index, seed, key)
         if not shard.exists():
             if env is None:
                 env = make_collection_env(object_name, config)
@@ -281,10 +292,11 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
                 bar.update(config.episodes_per_object)
     bar.close()
     episodes: list[Episode] = []
+    key = shard_key(config)
     for object_id, object_name in enumerate(config.objects):
         for index in range(config.episodes_per_object):
             seed = episode_seed(config.seed, object_name, index)
-            with np.load(shard_path(shards, object_name, index, seed)) as data:
+            with np.load(shard_path(shards, object_name, index, seed, key)) as data:
                 arrays = {key: data[key] for key in data.files}
             episodes.append(Episode(object_id=object_id, episode_seed=seed, **arrays))
     # The same for every object, and for any order in which workers finish: the recorded keywords
