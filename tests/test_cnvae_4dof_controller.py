@@ -72,6 +72,14 @@ def test_the_controller_reaches_the_pose_with_an_empty_action_as_the_cnvae_4dof_
     composite.reset(**START)
     start_info = composite.task_info()
     start, composite_start_success = pose_errors(start_info), start_info["pregrasp_success"]
+    core, seen = composite.controller.core, []  # every image the controller encoded, and its action
+
+    def recorded_act(image):
+        action, info = act(image)
+        seen.append((image.copy(), np.array(action)))
+        return action, info
+
+    act, core.act = core.act, recorded_act
     trajectory, reached = [], []
     for _ in range(STEPS):
         _, _, _, info = composite.step(np.zeros(0))
@@ -86,11 +94,19 @@ def test_the_controller_reaches_the_pose_with_an_empty_action_as_the_cnvae_4dof_
     assert not composite_start_success and all(reached[STEPS // 2:]), (start, final, reached)
     assert final[0] < 0.25 * start[0] and final[1] < 0.25 * start[1], (start, final)
 
-    # The benchmark's cnvae.4dof method (the same core as a plain obs -> action policy, POSE_4DOF
-    # underneath) makes the same moves: on the approach its errors follow the controller's step for step
-    # to within a millimetre and a degree (measured: 0.02 mm and 0.06 deg apart after the second step),
-    # and it holds the pose over the same second half (near the goal both then jitter apart by ~1 mm).
+    # The benchmark's cnvae.4dof method is the same core as a plain obs -> action policy (POSE_4DOF
+    # underneath): fed the images the controller rendered, it returns the controller's actions, step for step.
     world_model = load_world_model(checkpoint)
+    method_core = LatentPController(world_model, OBJECT, ControllerSettings.kp, ControllerSettings.stop_tolerance)
+    assert len(seen) == STEPS
+    for step, (image, action) in enumerate(seen):
+        np.testing.assert_allclose(method_core.act(image)[0], action, atol=1e-6, err_msg=f"step {step}")
+    # Run on its own env, it makes the controller's first move and holds the pose over the same second
+    # half. After that first move the two runs see slightly different images of the same state: robosuite
+    # renders a step's observation from the kinematics of its last physics substep's start, while the
+    # controller renders at the next step after sim.forward() (measured: ~20 grey levels apart on 475 of
+    # 4,096 pixels after one step). With this small model the runs then drift up to 1.3 mm and 0.7 deg
+    # apart on the approach (measured on an AMD EPYC CPU; 0.02 mm on another), both reaching the pose.
     policy = CNVAEPolicy(LatentPController(world_model, OBJECT, ControllerSettings.kp, ControllerSettings.stop_tolerance))
     plain = robosuite.make("PreGrasp4DoF", object=OBJECT, ignore_done=True)
     obs = plain.reset(**START)
@@ -98,9 +114,8 @@ def test_the_controller_reaches_the_pose_with_an_empty_action_as_the_cnvae_4dof_
     for step in range(STEPS):
         obs, _, _, info = plain.step(policy(obs))
         plain_reached.append(info["pregrasp_success"])
-        if step < 10:
-            apart = np.abs(pose_errors(info) - trajectory[step])
-            assert np.all(apart <= [0.001, 1.0, 0.001]), (step, apart)
+        if step == 0:
+            assert np.all(np.abs(pose_errors(info) - trajectory[0]) <= [1e-5, 1e-3, 1e-5]), (info, trajectory[0])
     assert all(plain_reached[STEPS // 2:]), plain_reached
     plain.close()
 
