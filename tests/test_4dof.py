@@ -157,6 +157,25 @@ def test_4dof_collection_records_4d_actions_and_the_achieved_move(tmp_path):
     w, r2 = fit_latent_to_action(dataset.object_rel_pose, dataset.achieved_displacement, dataset.action_scale)
     assert r2 > 0.999
     np.testing.assert_allclose(w, -np.diag(1.0 / dataset.action_scale), rtol=0.05, atol=0.5)
+    # Each step's achieved move, fed to the fixed transition with the heading turn, carries the pose
+    # error from frame to frame exactly: the latent it ties the encoder to is the physical pose.
+    assert_the_achieved_steps_carry_the_pose_error(dataset, atol=1e-4)
+
+
+def assert_the_achieved_steps_carry_the_pose_error(dataset, atol: float) -> None:
+    """x = -pose error / action scale follows x_{t+1} = turn(x_t + u_t) with u = achieved_steps (the fixed form)."""
+    import torch
+
+    from cnvae_suite.world_model.model import NewtonianTransition
+
+    transition = NewtonianTransition("fixed", 4, 4, dt=1.0, hidden=8, std_init=0.1, heading_turn_rad=float(dataset.action_scale[3]))
+    x = torch.from_numpy(-dataset.object_rel_pose / dataset.action_scale).float()
+    u = torch.from_numpy(dataset.achieved_steps())
+    with torch.no_grad():
+        predicted, _ = transition(x[:, :-1], torch.zeros_like(x[:, :-1]), u[:, :-1])
+    np.testing.assert_allclose(predicted.numpy(), x[:, 1:].numpy(), atol=atol)
+    commanded, _ = transition(x[:, :-1], torch.zeros_like(x[:, :-1]), torch.from_numpy(dataset.actions[:, :-1]))
+    assert np.abs(commanded.detach().numpy() - x[:, 1:].numpy()).max() > 10 * atol, "the commanded actions are not the moves"
 
 
 class _ViewProbe:
@@ -301,6 +320,33 @@ def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_pat
     assert np.all(np.abs(r) > 0.9), dict(zip(("x", "y", "z", "yaw"), np.round(r, 3)))
     assert np.asarray(world_model.latent_to_action).shape == (4, 4)
     assert world_model.fit_stats["latent_to_action_r2"] > 0.8
+
+
+def test_trained_on_its_achieved_moves_the_4dof_latent_is_the_pose_in_action_steps(tmp_path):
+    """The commanded actions here say half of what happened; the achieved moves drive the transition,
+    so one latent unit is one full-scale step of the gripper on every axis (commanded: half a step)."""
+    import dataclasses
+
+    from cnvae_suite.world_model.checkpoint import load_world_model
+    from cnvae_suite.world_model.config import TrainConfig
+    from cnvae_suite.world_model.training import train
+
+    episodes, names = synthetic_4dof_episodes(n_episodes=16, steps=15, seed=0)
+    halved = [dataclasses.replace(episode, actions=episode.actions * 0.5) for episode in episodes]
+    write_dataset(tmp_path / "data.hdf5", halved, names, POSE_4DOF_ENV_ARGS, 0)
+    dataset = load_dataset(tmp_path / "data.hdf5")
+    assert_the_achieved_steps_carry_the_pose_error(dataset, atol=1e-4)
+    config = TrainConfig(model="cnvae", latent_size=4, epochs=20, batch_size=4, holdout_fraction=0.2, num_threads=1, seed=0,
+                         transition="fixed", transition_input="achieved", heading_turn_rad=float(dataset.action_scale[3]))
+    world_model = load_world_model(train(config, tmp_path / "data.hdf5", tmp_path / "cnvae", progress=False))
+    index = dataset.episode_indices(world_model.heldout_keys)
+    conditions = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
+    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.image_size, 3), conditions).astype(float)
+    physical = (-dataset.object_rel_pose[index] / dataset.action_scale).reshape(-1, 4).astype(float)
+    slopes = [np.polyfit(physical[:, axis], latents[:, axis], 1)[0] for axis in range(4)]
+    r = [np.corrcoef(physical[:, axis], latents[:, axis])[0, 1] for axis in range(4)]
+    assert np.all(np.array(r) > 0.9), dict(zip(("x", "y", "z", "yaw"), np.round(r, 3)))
+    assert np.all((np.array(slopes) > 0.8) & (np.array(slopes) < 1.25)), dict(zip(("x", "y", "z", "yaw"), np.round(slopes, 3)))
 
 
 # -- the benchmark command ---------------------------------------------------------------------------------

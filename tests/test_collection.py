@@ -73,6 +73,31 @@ def test_a_resume_with_other_walk_parameters_takes_none_of_the_old_episodes(tmp_
     assert resumed.fingerprint == fresh.fingerprint and not shard_dir_for(tmp_path / "b.hdf5").exists()
 
 
+BLOCK = """
+[objects.block]
+display_name = "Block"
+kind = "primitive"
+shape = "box"
+size_m = [0.03, 0.03, 0.03]
+rgba = [{colour}]
+mass_kg = 0.1
+"""
+
+
+def test_a_resume_after_the_users_object_was_edited_takes_none_of_its_old_episodes(tmp_path, monkeypatch):
+    spec = tmp_path / "objects.toml"
+    spec.write_text(BLOCK.format(colour="0.9, 0.1, 0.1"))
+    config = CollectionConfig(objects=("block",), episodes_per_object=2, steps_per_episode=4, seed=3, objects_file=(str(spec),))
+    # One episode of the red block is left behind; then the user makes it blue.
+    assert len(interrupted_collection(tmp_path / "b.hdf5", config, 1, monkeypatch)) == 1
+    spec.write_text(BLOCK.format(colour="0.1, 0.1, 0.9"))
+    resumed = load_dataset(collect(tmp_path / "b.hdf5", config, progress=False))
+    fresh = load_dataset(collect(tmp_path / "fresh.hdf5", config, progress=False))
+    assert resumed.fingerprint == fresh.fingerprint
+    first_frame = resumed.images[:, 0].reshape(-1, 3).astype(int)
+    assert not np.any((first_frame[:, 0] > 150) & (first_frame[:, 2] < 80)), "no red block is left in the data set"
+
+
 def test_two_workers_write_the_same_data_set_as_one(tmp_path):
     serial = collect(tmp_path / "serial.hdf5", CollectionConfig(**SMALL), progress=False, workers=1)
     parallel = collect(tmp_path / "parallel.hdf5", CollectionConfig(**SMALL), progress=False, workers=2)

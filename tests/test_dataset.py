@@ -67,6 +67,14 @@ def test_synthetic_actions_are_the_displacements_that_happened(small_file):
     assert np.abs(data.actions).max() <= 1.0
 
 
+def test_planar_achieved_steps_are_each_steps_gripper_move_in_action_units(small_file):
+    data = load_dataset(load_dataset(small_file[0]).path)
+    steps = data.achieved_steps()
+    assert steps.shape == data.actions.shape and steps.dtype == np.float32
+    np.testing.assert_allclose(steps[:, :-1], np.diff(data.eef_xy, axis=1) / data.max_step_m, atol=1e-5)
+    assert np.all(steps[:, -1] == 0), "the last frame leads nowhere"
+
+
 def test_fingerprint_identifies_content(small_file, tmp_path):
     path, names = small_file
     assert load_dataset(path).fingerprint == load_dataset(path).fingerprint

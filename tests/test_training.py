@@ -262,6 +262,7 @@ def test_resume_refuses_other_data_and_changed_settings(tiny_data, tmp_path):
         (dict(holdout_fraction=1.0), r"holdout_fraction must be in \[0, 1\)"),
         (dict(batch_size=0), "batch_size must be at least 1"),
         (dict(precision="fp8"), "precision must be one of"),
+        (dict(transition_input="planned"), "transition_input must be one of commanded, achieved, got 'planned'"),
     ],
 )
 def test_bad_config_values_are_named(tiny_data, tmp_path, changes, message):

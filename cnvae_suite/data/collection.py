@@ -6,11 +6,13 @@ of the target, so the data covers the positioning task's start distribution. Eve
 determined by its own seed (derived from the run seed, the object and the episode index), so an
 interrupted run resumes without redoing, duplicating or changing any episode: finished episodes
 are kept as atomic per-episode shards beside the output, and the HDF5 file is assembled from
-them at the end. A shard's name carries a digest of the walk parameters (:func:`shard_key`), so a
-run resumed with other parameters never takes in an episode walked with the old ones.
+them at the end. A shard's name carries a digest of the walk parameters and the object's spec
+(:func:`shard_key`), so a run resumed with other parameters, or with an edited object, never takes
+in an episode walked with the old ones.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -215,12 +217,19 @@ def shard_dir_for(out_path: Path) -> Path:
     return out_path.with_name(out_path.name + ".parts")
 
 
-def shard_key(config: CollectionConfig) -> str:
-    """A short digest of everything but the episode count that decides an episode's content: the walk
-    parameters, the degrees of freedom and the image size. A run resumed with other walk parameters
-    finds none of the shards it left (and collects its own) rather than mixing them in."""
+def shard_key(config: CollectionConfig, object_name: str) -> str:
+    """A short digest of everything but the episode count that decides an episode of `object_name`:
+    the walk parameters, the degrees of freedom, the image size and the object's spec as the
+    catalog (with `config.objects_file`) defines it. A run resumed with other walk parameters, or
+    after its user edited the object's TOML entry, finds none of the shards it left (and collects its
+    own) rather than mixing them in. Where the spec was read from is left out, and so is the content
+    of a mesh or texture file it names."""
+    from cnvae_suite.objects.specs import load_object_specs
+
     walk = {key: value for key, value in collection_record(config).items() if key != "episodes_per_object"}
-    text = json.dumps({**walk, "dof": config.dof, "image_size": config.image_size}, sort_keys=True)
+    spec = dataclasses.asdict(load_object_specs(config.objects_file)[object_name])
+    spec = {key: value for key, value in spec.items() if key not in ("spec_file", "spec_dir")}
+    text = json.dumps({**walk, "dof": config.dof, "image_size": config.image_size, "object": spec}, sort_keys=True)
     return hashlib.sha256(text.encode()).hexdigest()[:12]
 
 
@@ -240,7 +249,7 @@ def collect_object_shards(object_name: str, shards: Path, config: CollectionConf
     from cnvae_suite.runtime import configure_headless_rendering
 
     configure_headless_rendering()
-    env, meta, key = None, None, shard_key(config)
+    env, meta, key = None, None, shard_key(config, object_name)
     for index in range(config.episodes_per_object):
         seed = episode_seed(config.seed, object_name, index)
         shard = shard_path(shards, object_name, index, seed, key)
@@ -292,12 +301,12 @@ def collect(out_path: str | os.PathLike, config: CollectionConfig, progress: boo
                 bar.update(config.episodes_per_object)
     bar.close()
     episodes: list[Episode] = []
-    key = shard_key(config)
     for object_id, object_name in enumerate(config.objects):
+        key = shard_key(config, object_name)
         for index in range(config.episodes_per_object):
             seed = episode_seed(config.seed, object_name, index)
             with np.load(shard_path(shards, object_name, index, seed, key)) as data:
-                arrays = {key: data[key] for key in data.files}
+                arrays = {name: data[name] for name in data.files}
             episodes.append(Episode(object_id=object_id, episode_seed=seed, **arrays))
     # The same for every object, and for any order in which workers finish: the recorded keywords
     # leave out the object, seeds and paths. Every env that collected must agree with it.

@@ -135,6 +135,28 @@ class SequenceDataset:
             raise CnvaeError(f"data set {self.path} has {self.actions.shape[-1]}-D actions but its controller config has {len(scale)} axes")
         return scale
 
+    def achieved_steps(self) -> np.ndarray:
+        """(N, T, A) float32: each step's achieved gripper move in action units (the last step's is zero).
+
+        Step t is the move from frame t to t+1 in the frame the action of step t was given in: the
+        world frame for planar data (`eef_xy`), the heading frame at t for 4-DoF data (x, y of
+        `achieved_displacement` turned back from frame t+1's heading, then z and yaw), divided per
+        axis by `action_scale`. It is what the commanded `actions` did, lag included.
+        """
+        scale = self.action_scale.astype(np.float64)
+        steps = np.zeros(self.actions.shape, dtype=np.float64)
+        if self.achieved_displacement is None:
+            steps[:, :-1] = np.diff(self.eef_xy.astype(np.float64), axis=1)
+        else:
+            moved = self.achieved_displacement.astype(np.float64)
+            turn = np.diff(moved[..., 3], axis=1)  # yaw from frame t to t+1
+            cos, sin = np.cos(turn), np.sin(turn)
+            x_next, y_next = moved[:, 1:, 0], moved[:, 1:, 1]
+            steps[:, :-1, 0] = cos * x_next - sin * y_next - moved[:, :-1, 0]
+            steps[:, :-1, 1] = sin * x_next + cos * y_next - moved[:, :-1, 1]
+            steps[:, :-1, 2:] = np.diff(moved[..., 2:], axis=1)
+        return (steps / scale).astype(np.float32)
+
     @property
     def env_meta(self) -> dict[str, Any] | None:
         """{"env_name", "env_kwargs"} of the env the episodes were collected in (envs.factory.make_env)."""

@@ -29,6 +29,7 @@ if TYPE_CHECKING:
 MODELS = ("cnvae", "nvae")
 PRECISIONS = ("auto", "fp32", "bf16")
 TRANSITIONS = ("fixed", "damped", "learned", "acceleration")  # the forms cnvae_suite.world_model.model implements
+TRANSITION_INPUTS = ("commanded", "achieved")  # what the transition reads as u_t (training.py)
 
 # Named presets: the fields each fixes (docs/paper_variant.md explains "paper" line by line against
 # the paper's Eq. 1-6). "default" fixes nothing: every field keeps its default above.
@@ -42,6 +43,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "kl_weight_start": 1.0,
         "kl_anneal_epochs": 0,  # ... and no annealing
         "augment": 0,  # the paper trains on its images as they are
+        "transition_input": "commanded",  # Eq. (3): u_t is the action sent
     },
 }
 
@@ -64,6 +66,9 @@ class TrainConfig:
     dt: float = _help("time step of the transition; the fixed form moves the latent dt*u per step", default=1.0)
     transition_std_init: float = _help("initial transition std sigma_tr (latent units; learned)", default=0.1)
     transition_hidden: int = _help("hidden units of the learned transition's MLP f(x, v, u)", default=32)
+    transition_input: str = _help("what drives the transition: commanded (the actions, as in the paper) or achieved "
+                                  "(each step's measured gripper move in action units, SequenceDataset.achieved_steps; "
+                                  "use with transition fixed)", default="commanded")
     heading_turn_rad: float = _help("4-D latents: gripper yaw (rad) per latent yaw unit; > 0 turns the latent's x, y by "
                                     "each step's yaw (xy in the turning camera's heading frame; 0 = off)", default=0.0)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
@@ -105,6 +110,8 @@ class TrainConfig:
             raise CnvaeError(f"model must be one of {', '.join(MODELS)}, got {self.model!r}")
         if self.transition not in TRANSITIONS:
             raise CnvaeError(f"transition must be one of {', '.join(TRANSITIONS)}, got {self.transition!r}")
+        if self.transition_input not in TRANSITION_INPUTS:
+            raise CnvaeError(f"transition_input must be one of {', '.join(TRANSITION_INPUTS)}, got {self.transition_input!r}")
         if self.precision not in PRECISIONS:
             raise CnvaeError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
         for name in ("epochs", "batch_size", "latent_size", "transition_hidden", "decoder_channels", "decoder_downsample"):

@@ -36,6 +36,15 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   (persistence 0 by construction): damped and fixed both reach 0.99 in 5 epochs and 0.996; learned
   needs 18 epochs (and never passed 0.72 with a coarser decoder: its C_u can shrink, which makes
   the KL cheap without tracking position).
+- What u_t is (`TrainConfig.transition_input`): "commanded", the action sent (the paper's Eq. 3),
+  or "achieved", the move the gripper made in that step in action units
+  (`SequenceDataset.achieved_steps`, read from the arm's own pose, not from the object). With
+  "achieved" and the fixed form the transition is the exact kinematics of the pose error: on the
+  paper profile's 4-D walks, x = -pose error / action scale follows it to 2e-7 action units, while
+  the commanded actions explain each step's move only in part (per-step |r| 0.85, 0.58, 0.95,
+  1.00 on x, y, z, yaw). A latent that follows the transition
+  then moves one unit per full-scale step of every object; with the commanded actions the slack
+  let each object's latent take its own scale (docs/fourdof.md).
 - Velocity v_t = (x_t - x_{t-1}) / dt from consecutive posterior samples, v_0 = 0 (walks start at rest).
 - Heading turn (4-D latents of PreGrasp4DoF, `heading_turn_rad` > 0): x, y of the latent live in the
   gripper's heading frame, and the camera turns with the gripper about the grip site. A yaw step of

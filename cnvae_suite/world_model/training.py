@@ -287,7 +287,8 @@ def _train(
 
     train_index = dataset.episode_indices(train_keys)
     images = torch.from_numpy(dataset.images[train_index])  # uint8; scaled per batch to save memory
-    actions = torch.from_numpy(dataset.actions[train_index])
+    moves = dataset.achieved_steps() if config.transition_input == "achieved" else dataset.actions
+    actions = torch.from_numpy(moves[train_index])
     conditions = one_hot_conditions(dataset.object_ids[train_index], dataset.object_names, object_names, condition_size)
     use_bf16 = config.use_bf16()
     tensorboard = _open_tensorboard(out_dir) if start_epoch < config.epochs else None
