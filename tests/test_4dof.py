@@ -173,9 +173,9 @@ def assert_the_achieved_steps_carry_the_pose_error(dataset, atol: float) -> None
     u = torch.from_numpy(dataset.achieved_steps())
     with torch.no_grad():
         predicted, _ = transition(x[:, :-1], torch.zeros_like(x[:, :-1]), u[:, :-1])
+        commanded, _ = transition(x[:, :-1], torch.zeros_like(x[:, :-1]), torch.from_numpy(dataset.actions[:, :-1]))
     np.testing.assert_allclose(predicted.numpy(), x[:, 1:].numpy(), atol=atol)
-    commanded, _ = transition(x[:, :-1], torch.zeros_like(x[:, :-1]), torch.from_numpy(dataset.actions[:, :-1]))
-    assert np.abs(commanded.detach().numpy() - x[:, 1:].numpy()).max() > 10 * atol, "the commanded actions are not the moves"
+    assert np.abs(commanded.numpy() - x[:, 1:].numpy()).max() > 10 * atol, "the commanded actions are not the moves"
 
 
 class _ViewProbe:
@@ -302,6 +302,14 @@ def synthetic_4dof_episodes(n_episodes: int, steps: int, seed: int) -> tuple[lis
     return episodes, [name for name, _, _ in objects]
 
 
+def heldout_latents_and_pose(world_model, dataset) -> tuple[np.ndarray, np.ndarray]:
+    """Encoder means of every held-out frame under its object's condition, and the pose errors there (N, 4) each."""
+    index = dataset.episode_indices(world_model.heldout_keys)
+    conditions = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
+    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.image_size, 3), conditions)
+    return latents.astype(float), dataset.object_rel_pose[index].reshape(-1, 4).astype(float)
+
+
 def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_path):
     from cnvae_suite.world_model.checkpoint import load_world_model
     from cnvae_suite.world_model.config import TrainConfig
@@ -313,10 +321,8 @@ def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_pat
     config = TrainConfig(model="cnvae", latent_size=4, epochs=20, batch_size=4, holdout_fraction=0.2, num_threads=1, seed=0)
     world_model = load_world_model(train(config, tmp_path / "data.hdf5", tmp_path / "cnvae", progress=False))
     dataset = load_dataset(tmp_path / "data.hdf5")
-    index = dataset.episode_indices(world_model.heldout_keys)
-    conditions = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
-    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.image_size, 3), conditions)
-    _, r = matched_correlation(latents.astype(float), dataset.object_rel_pose[index].reshape(-1, 4).astype(float))
+    latents, truth = heldout_latents_and_pose(world_model, dataset)
+    _, r = matched_correlation(latents, truth)
     assert np.all(np.abs(r) > 0.9), dict(zip(("x", "y", "z", "yaw"), np.round(r, 3)))
     assert np.asarray(world_model.latent_to_action).shape == (4, 4)
     assert world_model.fit_stats["latent_to_action_r2"] > 0.8
@@ -339,10 +345,8 @@ def test_trained_on_its_achieved_moves_the_4dof_latent_is_the_pose_in_action_ste
     config = TrainConfig(model="cnvae", latent_size=4, epochs=20, batch_size=4, holdout_fraction=0.2, num_threads=1, seed=0,
                          transition="fixed", transition_input="achieved", heading_turn_rad=float(dataset.action_scale[3]))
     world_model = load_world_model(train(config, tmp_path / "data.hdf5", tmp_path / "cnvae", progress=False))
-    index = dataset.episode_indices(world_model.heldout_keys)
-    conditions = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
-    latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.image_size, 3), conditions).astype(float)
-    physical = (-dataset.object_rel_pose[index] / dataset.action_scale).reshape(-1, 4).astype(float)
+    latents, truth = heldout_latents_and_pose(world_model, dataset)
+    physical = -truth / dataset.action_scale
     slopes = [np.polyfit(physical[:, axis], latents[:, axis], 1)[0] for axis in range(4)]
     r = [np.corrcoef(physical[:, axis], latents[:, axis])[0, 1] for axis in range(4)]
     assert np.all(np.array(r) > 0.9), dict(zip(("x", "y", "z", "yaw"), np.round(r, 3)))
