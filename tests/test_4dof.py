@@ -381,8 +381,13 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert sidecar["yaw_symmetric"] == ["tomato_soup_can"] and sidecar["latent_4dof"]["yaw_measured_on"] == ["cracker_box"]
     assert {row["yaw_scored"] for row in rows if row["object_name"] == "tomato_soup_can"} == {False}
     models = tmp_path / "runs" / "fourdof_smoke" / "models"
-    turns = {m: json.loads((models / m / "config.json").read_text())["heading_turn_rad"] for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy")}
+    configs = {m: json.loads((models / m / "config.json").read_text()) for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy")}
+    turns = {m: config["heading_turn_rad"] for m, config in configs.items()}
     assert turns == {"cnvae_4dof": pytest.approx(np.deg2rad(15.0)), "nvae_4dof": pytest.approx(np.deg2rad(15.0)), "cnvae_xy": 0.0}
+    # the 4-D models' fixed transition reads each step's achieved move; the xy-only model keeps the paper's
+    inputs = {m: (config["transition"], config["transition_input"]) for m, config in configs.items()}
+    assert inputs == {"cnvae_4dof": ("fixed", "achieved"), "nvae_4dof": ("fixed", "achieved"),
+                      "cnvae_xy": ("damped", "commanded")}
     table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()

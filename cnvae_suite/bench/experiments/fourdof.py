@@ -189,8 +189,8 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
                 f"[-{kwargs['yaw_range_deg']:g}, {kwargs['yaw_range_deg']:g}) degrees; the CNVAE latent is "
                 "4-D, one axis per controlled coordinate (x, y, z, yaw), yaw as a plain angle: no wrap within +-90 degrees; "
-                "its transition turns x, y by each step's yaw (heading_turn_rad); the yaw of a yaw-symmetric object "
-                "(a can) is not scored and not correlated"),
+                "its fixed transition is driven by each step's achieved gripper move and turns x, y by each "
+                "step's yaw (heading_turn_rad); the yaw of a yaw-symmetric object (a can) is not scored and not correlated"),
         "yaw_symmetric": symmetric,
         "success": {"position_m": kwargs["success_threshold_m"], "yaw_deg": kwargs["success_yaw_deg"],
                     "height_m": kwargs["success_height_m"]},
@@ -212,11 +212,15 @@ def run_fourdof(options: FourDoFOptions) -> dict:
 
 def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
     """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
-    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)."""
+    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)
+    and the fixed transition driven by each step's achieved move. With the commanded actions the slack
+    between command and move let each object's latent take its own scale (docs/fourdof.md: y |r| 0.94
+    commanded, 0.99 achieved; grasps 131/150 and 150/150)."""
     if dof != 4:
         return {"latent_size": dof}
     controller = env_meta_4dof["env_kwargs"].get("controller_configs")
-    return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3])}
+    return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3]),
+            "transition": "fixed", "transition_input": "achieved"}
 
 
 def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
