@@ -9,7 +9,7 @@ from cnvae_suite.cli.options import add_command, add_run_options, require_at_lea
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "fourdof", run)
-    parser.add_argument("--profile", default="small", help="paper (the published one: the paper's 10 objects, 50 trials each; 1,979 s measured on 2 cores), small (default, 4-7 minutes) or smoke (under a minute, numbers mean nothing)")
+    parser.add_argument("--profile", default="small", help="paper (the published one: the paper's 10 objects, 50 trials each; 1,979 s measured on 2 cores of an AVX-512 CPU, 7,100 s on 2 AMD AVX2 cores), small (default, 4-7 minutes) or smoke (under a minute, numbers mean nothing)")
     parser.add_argument("--epochs", type=int, default=None, help="override the profile's training epochs (of the 4-D models; the paper profile's xy-only model keeps its 30)")
     add_run_options(parser, results_dir="where the tables go (default results/ for paper, runs/fourdof_<profile>/results "
                     "otherwise)")
