@@ -213,9 +213,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
 def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
     """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
     4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)
-    and the fixed transition driven by each step's achieved move. With the commanded actions the slack
-    between command and move let each object's latent take its own scale (docs/fourdof.md: y |r| 0.94
-    commanded, 0.99 achieved; grasps 131/150 and 150/150)."""
+    and the fixed transition driven by each step's achieved move (why, and what it changed: docs/fourdof.md)."""
     if dof != 4:
         return {"latent_size": dof}
     controller = env_meta_4dof["env_kwargs"].get("controller_configs")
