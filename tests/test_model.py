@@ -133,6 +133,56 @@ def test_initial_state_prior_pins_the_latent_origin_that_eq4_leaves_free():
     assert model.elbo_terms(images, actions, torch.zeros(1, 0)).initial_kl.eq(0).all()
 
 
+def _read_path(model, path, actions, seed=1):
+    """ELBO terms of a model whose encoder reads `path` (1, T, 2) back from the images."""
+    images = torch.zeros(1, path.shape[1], 3, 64, 64)
+    images[:, :, :2, 0, 0] = path
+    torch.manual_seed(seed)
+    return model.elbo_terms(images, actions, torch.zeros(1, 0))
+
+
+def test_overshooting_holds_a_noisy_reading_to_the_physical_scale_that_one_step_terms_shrink():
+    """Why the 4-D latent's z came out at half scale, and the lever: with per-frame reading noise
+    e, Eq. (4)'s one-step KL is lower for a latent shrunk to s = 0.5 of the path (it pays
+    (s-1)^2 |step|^2 + 2 s^2 var(e)) than for the true path; the k-step terms pay (s-1)^2 |k steps|^2
+    and prefer the true scale."""
+    model = NewtonianVAE(transition="fixed", transition_std_init=0.1, initial_prior_std=0.0, overshooting=14)
+    model.encoder = _PositionEncoder()
+    steps = 15
+    generator = torch.Generator().manual_seed(0)
+    actions = 0.3 + 0.05 * torch.randn(1, steps, 2, generator=generator)  # a persistent walk, 0.3 a step
+    path = torch.cat([torch.zeros(1, 1, 2), actions[:, :-1].cumsum(1)], dim=1)
+    noise = 0.3 * torch.randn(1, steps, 2, generator=generator)
+    true, shrunk = (_read_path(model, scale * (path + noise), actions) for scale in (1.0, 0.5))
+    assert shrunk.kl.mean() < true.kl.mean()  # the one-step terms prefer the shrunk latent
+    assert true.overshoot_kl.item() < 0.5 * shrunk.overshoot_kl.item()  # the k-step terms do not
+    kl_terms = {name: terms.kl.mean() + terms.overshoot_kl.mean() for name, terms in (("true", true), ("shrunk", shrunk))}
+    assert kl_terms["true"] < kl_terms["shrunk"]  # together: the true scale (the decoder is untrained here)
+
+
+def test_overshooting_rolls_the_transition_open_loop_and_is_off_by_default():
+    """A latent that follows the fixed transition exactly pays, at distance k, only the std
+    mismatch KL(N(m, s^2) || N(m, k sigma^2)); K = 2 averages that single distance."""
+    steps = 6
+    actions = torch.rand(1, steps, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    path = torch.cat([torch.zeros(1, 1, 2), actions[:, :-1].cumsum(1)], dim=1)
+    model = NewtonianVAE(transition="fixed", transition_std_init=0.05, initial_prior_std=0.0)
+    model.encoder = _PositionEncoder()
+    off = _read_path(model, path, actions)
+    assert off.overshoot_kl is None
+    model.overshooting = 2
+    on = _read_path(model, path, actions)
+    torch.testing.assert_close(on.kl, off.kl)  # the one-step terms are unchanged
+    ratio = 1e-2 / (0.05 * math.sqrt(2))
+    # each frame's posterior mean sits 1e-2 (its std) from the sample the rollout started at: the
+    # mahalanobis part is about two stds squared over 2 sigma^2, small next to the std mismatch
+    std_mismatch = 2 * 0.5 * (ratio ** 2 - 1 - 2 * math.log(ratio))
+    assert on.overshoot_kl.item() == pytest.approx(std_mismatch, rel=0.05)
+    assert on.loss() > off.loss()
+    with pytest.raises(CnvaeError, match="overshooting must be >= 0"):
+        NewtonianVAE(overshooting=-1)
+
+
 def test_preprocessing_scales_to_half_unit_range_with_dequantisation_noise():
     images = torch.tensor([0, 255], dtype=torch.uint8).reshape(1, 1, 2, 1).expand(1, 1, 2, 3)
     clean = preprocess_images(images, dequantise=False)

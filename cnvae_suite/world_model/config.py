@@ -44,6 +44,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "kl_anneal_epochs": 0,  # ... and no annealing
         "augment": 0,  # the paper trains on its images as they are
         "transition_input": "commanded",  # Eq. (3): u_t is the action sent
+        "overshooting": 0,  # Eq. (4): one-step KL terms only
     },
 }
 
@@ -71,6 +72,9 @@ class TrainConfig:
                                   "use with transition fixed)", default="commanded")
     heading_turn_rad: float = _help("4-D latents: gripper yaw (rad) per latent yaw unit; > 0 turns the latent's x, y by "
                                     "each step's yaw (xy in the turning camera's heading frame; 0 = off)", default=0.0)
+    overshooting: int = _help("latent overshooting (PlaNet): each frame's posterior is also held, with the KL weight, to the "
+                              "transition rolled open loop from every frame 2..K steps before (mean over distances); "
+                              "K = this (0 or 1 = off, the paper's Eq. 4)", default=0)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
     decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
     min_std: float = _help("floor on the encoder's std", default=1e-3)
@@ -122,7 +126,7 @@ class TrainConfig:
                 raise CnvaeError(f"{name} must be positive, got {getattr(self, name)}")
         for name in ("kl_weight", "kl_weight_start", "grad_clip", "num_threads", "kl_anneal_epochs", "eval_every", "initial_prior_std",
                      "early_stop_patience", "early_stop_min_epochs", "train_episodes_per_object", "early_stop_corr_delta", "early_stop_loss_delta",
-                     "heading_turn_rad"):
+                     "heading_turn_rad", "overshooting"):
             if getattr(self, name) < 0:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
         if self.heading_turn_rad > 0 and self.latent_size != 4:
@@ -201,6 +205,7 @@ def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size
         min_std=config.min_std,
         initial_prior_std=config.initial_prior_std,
         heading_turn_rad=config.heading_turn_rad,
+        overshooting=config.overshooting,
     )
     return model.to(memory_format=torch.channels_last)
 

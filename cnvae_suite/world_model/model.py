@@ -254,11 +254,15 @@ class ElboTerms:
     kl: torch.Tensor  # KL(q(x_{t+1} | I_{t+1}, C) || p(x_{t+1} | x_t, u_t; v_t)), >= 0
     initial_kl: torch.Tensor  # (B,) KL(q(x_0 | I_0, C) || N(0, initial_prior_std^2)); zeros when off
     posterior_mean: torch.Tensor  # (B, T, latent) encoder means, for logging
+    overshoot_kl: torch.Tensor | None = None  # (B,) mean over distances 2..K of the k-step KL per frame; None when off
 
     def loss(self, kl_weight: float = 1.0) -> torch.Tensor:
-        """Mean negative (KL-weighted) sequence ELBO per transition."""
+        """Mean negative (KL-weighted) sequence ELBO per transition (plus the overshooting term when on)."""
         transitions = self.kl.shape[1]
-        return (self.recon_nll + kl_weight * self.kl).mean() + kl_weight * self.initial_kl.mean() / transitions
+        loss = (self.recon_nll + kl_weight * self.kl).mean() + kl_weight * self.initial_kl.mean() / transitions
+        if self.overshoot_kl is not None:
+            loss = loss + kl_weight * self.overshoot_kl.mean()
+        return loss
 
 
 class NewtonianVAE(nn.Module):
@@ -279,8 +283,12 @@ class NewtonianVAE(nn.Module):
         min_std: float = 1e-3,
         initial_prior_std: float = 0.3,
         heading_turn_rad: float = 0.0,
+        overshooting: int = 0,
     ):
         super().__init__()
+        if overshooting < 0:
+            raise CnvaeError(f"overshooting must be >= 0 (0 or 1 = off), got {overshooting}")
+        self.overshooting = int(overshooting)
         if latent_size < 1:
             raise CnvaeError(f"latent_size must be at least 1, got {latent_size}")
         if condition_size < 0:
@@ -358,4 +366,34 @@ class NewtonianVAE(nn.Module):
             initial_kl = gaussian_kl(mean_q[:, 0], std_q[:, 0], prior_mean, torch.full_like(prior_mean, self.initial_prior_std))
         else:
             initial_kl = torch.zeros(batch)
-        return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q)
+        overshoot_kl = self._overshoot_kl(x, v, actions.float(), mean_q, std_q, std_p) if self.overshooting > 1 else None
+        return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q,
+                         overshoot_kl=overshoot_kl)
+
+    def _overshoot_kl(self, x: torch.Tensor, v: torch.Tensor, actions: torch.Tensor, mean_q: torch.Tensor,
+                      std_q: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:
+        """(B,) latent overshooting: the mean over k = 2..K of KL(q(x_t | I_t, C) || p_k(x_t | x_{t-k}, u_{t-k..t-1})).
+
+        p_k rolls the transition's mean k steps open loop from the posterior sample x_{t-k} (velocity
+        from consecutive predictions, as the one-step term takes it from consecutive samples) and
+        takes the std sqrt(k) sigma_tr (independent steps; exact for the fixed form, whose step is
+        a translation, up to the heading turn's mixing of x and y). Every start advances one step per
+        iteration, so K - 1 batched transition calls serve all distances.
+        """
+        steps = x.shape[1]
+        horizon = min(self.overshooting, steps - 1)
+        dt = self.transition.dt
+        state, velocity = x[:, :-1], v[:, :-1]
+        terms = []
+        for k in range(1, horizon + 1):
+            starts = steps - k  # starts 0..steps-k-1 still have a frame k steps on
+            state, velocity = state[:, :starts], velocity[:, :starts]
+            mean_k, _ = self.transition(state, velocity, actions[:, k - 1:k - 1 + starts])
+            velocity = (mean_k - state) / dt
+            state = mean_k
+            if k >= 2:
+                std_k = std_p[:, :starts] * math.sqrt(k)
+                terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], mean_k, std_k).mean(dim=1))
+        if not terms:
+            return torch.zeros(x.shape[0])
+        return torch.stack(terms, dim=1).mean(dim=1)
