@@ -162,7 +162,7 @@ def test_overshooting_holds_a_noisy_reading_to_the_physical_scale_that_one_step_
 
 def test_overshooting_rolls_the_transition_open_loop_and_is_off_by_default():
     """A latent that follows the fixed transition exactly pays, at distance k, only the std
-    mismatch KL(N(m, s^2) || N(m, k sigma^2)); K = 2 averages that single distance."""
+    mismatch KL(N(m, s^2) || N(m, sigma^2)), as one step does; K = 2 averages that single distance."""
     steps = 6
     actions = torch.rand(1, steps, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
     path = torch.cat([torch.zeros(1, 1, 2), actions[:, :-1].cumsum(1)], dim=1)
@@ -173,7 +173,7 @@ def test_overshooting_rolls_the_transition_open_loop_and_is_off_by_default():
     model.overshooting = 2
     on = _read_path(model, path, actions)
     torch.testing.assert_close(on.kl, off.kl)  # the one-step terms are unchanged
-    ratio = 1e-2 / (0.05 * math.sqrt(2))
+    ratio = 1e-2 / 0.05
     # each frame's posterior mean sits 1e-2 (its std) from the sample the rollout started at: the
     # mahalanobis part is about two stds squared over 2 sigma^2, small next to the std mismatch
     std_mismatch = 2 * 0.5 * (ratio ** 2 - 1 - 2 * math.log(ratio))

@@ -68,6 +68,22 @@ The per-object correlations were already 0.94-0.998 and centring each object on 
 gave 0.98: the gap was the origins.
 The transition only reads posterior samples, never its own predictions, so all time steps are
 computed in one batched pass: no Python loop over t.
+
+Latent overshooting (`overshooting` = K > 1, after PlaNet's multi-step prior): the loss also holds
+each frame's posterior to the transition rolled open loop from the posterior sample k = 2..K frames
+before, KL(q(x_t | I_t, C) || N(roll_k(x_{t-k}, u_{t-k..t-1}), sigma_tr^2)), averaged over k and
+weighted like the one-step KL; the posterior side is not detached, so the encoder is what it
+shapes. Why: the one-step terms compare consecutive frames, and an encoder that reads a coordinate
+with per-frame noise e pays (s - 1)^2 |u|^2 + 2 s^2 var(e) at latent scale s, least at
+s = |u|^2 / (|u|^2 + 2 var(e)) < 1. A coordinate that moves little per step next to its reading
+noise (the 4-D walks' height) is shrunk, each object by its own factor; the k-step terms pay
+(s - 1)^2 |k steps|^2 and prefer s = 1 (tests/test_model.py; measured in docs/fourdof.md). The
+k-step std is sigma_tr at every distance, not sqrt(k) sigma_tr as for a random walk: with the
+achieved moves and the fixed form the rollout is the exact kinematics, and what sigma_tr covers is
+the reading noise of two frames, which does not add up over steps (with sqrt(k) the long distances
+pull on s about as weakly as one step does). With commanded actions, whose slack does add up, the
+long distances weigh more than a random-walk model of it would give them. Each
+start advances one step per iteration, so K - 1 small transition calls serve every distance.
 """
 from __future__ import annotations
 
@@ -375,10 +391,9 @@ class NewtonianVAE(nn.Module):
         """(B,) latent overshooting: the mean over k = 2..K of KL(q(x_t | I_t, C) || p_k(x_t | x_{t-k}, u_{t-k..t-1})).
 
         p_k rolls the transition's mean k steps open loop from the posterior sample x_{t-k} (velocity
-        from consecutive predictions, as the one-step term takes it from consecutive samples) and
-        takes the std sqrt(k) sigma_tr (independent steps; exact for the fixed form, whose step is
-        a translation, up to the heading turn's mixing of x and y). Every start advances one step per
-        iteration, so K - 1 batched transition calls serve all distances.
+        from consecutive predictions, as the one-step term takes it from consecutive samples) with
+        the one-step std sigma_tr at every distance (why: the module docstring). Every start
+        advances one step per iteration, so K - 1 batched transition calls serve all distances.
         """
         steps = x.shape[1]
         horizon = min(self.overshooting, steps - 1)
@@ -392,8 +407,7 @@ class NewtonianVAE(nn.Module):
             velocity = (mean_k - state) / dt
             state = mean_k
             if k >= 2:
-                std_k = std_p[:, :starts] * math.sqrt(k)
-                terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], mean_k, std_k).mean(dim=1))
+                terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], mean_k, std_p[:, :starts]).mean(dim=1))
         if not terms:
             return torch.zeros(x.shape[0])
         return torch.stack(terms, dim=1).mean(dim=1)
