@@ -388,8 +388,6 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     inputs = {m: (config["transition"], config["transition_input"]) for m, config in configs.items()}
     assert inputs == {"cnvae_4dof": ("fixed", "achieved"), "nvae_4dof": ("fixed", "achieved"),
                       "cnvae_xy": ("damped", "commanded")}
-    # ... and holds every frame to the transition rolled from every earlier frame of its walk
-    assert {m: config["overshooting"] for m, config in configs.items()} == {"cnvae_4dof": 14, "nvae_4dof": 14, "cnvae_xy": 0}
     table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()

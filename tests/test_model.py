@@ -183,6 +183,28 @@ def test_overshooting_rolls_the_transition_open_loop_and_is_off_by_default():
         NewtonianVAE(overshooting=-1)
 
 
+def test_anchor_to_start_holds_every_frame_to_the_shared_origin_that_frame_to_frame_terms_leave_free():
+    """A whole walk shifted by a constant pays the same one-step and overshooting terms; the x_0
+    prior tells it apart on one frame, the anchor on every frame (here the other 5)."""
+    steps = 6
+    actions = torch.rand(1, steps, 2, generator=torch.Generator().manual_seed(0)) * 2 - 1
+    path = torch.cat([torch.zeros(1, 1, 2), actions[:, :-1].cumsum(1)], dim=1)
+    model = NewtonianVAE(transition="fixed", transition_std_init=0.05, initial_prior_std=0.3, overshooting=5,
+                         anchor_to_start=True)
+    model.encoder = _PositionEncoder()
+    on_path, shifted = (_read_path(model, path + shift, actions) for shift in (0.0, 1.0))
+    torch.testing.assert_close(on_path.kl, shifted.kl)
+    torch.testing.assert_close(on_path.overshoot_kl, shifted.overshoot_kl)
+    # per frame the shift costs 1 / (2 (0.3^2 + 0.05^2)) per axis: about 10.8 nats for the two axes
+    extra = shifted.anchor_kl - on_path.anchor_kl
+    assert extra.item() == pytest.approx(2 * 0.5 / (0.3 ** 2 + 0.05 ** 2), rel=0.02)
+    assert extra.item() > 4 * (shifted.initial_kl - on_path.initial_kl).item() / (steps - 1)
+    model.anchor_to_start = False
+    assert _read_path(model, path, actions).anchor_kl is None
+    with pytest.raises(CnvaeError, match="anchor_to_start rolls the transition from the x_0 prior: initial_prior_std must be > 0"):
+        NewtonianVAE(initial_prior_std=0.0, anchor_to_start=True)
+
+
 def test_preprocessing_scales_to_half_unit_range_with_dequantisation_noise():
     images = torch.tensor([0, 255], dtype=torch.uint8).reshape(1, 1, 2, 1).expand(1, 1, 2, 3)
     clean = preprocess_images(images, dequantise=False)

@@ -263,6 +263,8 @@ def test_resume_refuses_other_data_and_changed_settings(tiny_data, tmp_path):
         (dict(batch_size=0), "batch_size must be at least 1"),
         (dict(precision="fp8"), "precision must be one of"),
         (dict(transition_input="planned"), "transition_input must be one of commanded, achieved, got 'planned'"),
+        (dict(overshooting=-2), "overshooting must be >= 0, got -2"),
+        (dict(anchor_to_start=True, initial_prior_std=0.0), "anchor_to_start rolls the transition from the x_0 prior"),
     ],
 )
 def test_bad_config_values_are_named(tiny_data, tmp_path, changes, message):

@@ -14,7 +14,15 @@ from cnvae_suite.world_model.config import (  # torch-free: --help stays fast
     TrainConfig,
 )
 
-_TYPES = {"int": int, "float": float, "str": str}
+def _boolean(value: str) -> bool:
+    """A yes/no option's value: true or false (also 1 / 0, yes / no)."""
+    words = {"true": True, "1": True, "yes": True, "false": False, "0": False, "no": False}
+    if value.strip().lower() not in words:
+        raise argparse.ArgumentTypeError(f"expected true or false, got {value!r}")
+    return words[value.strip().lower()]
+
+
+_TYPES = {"int": int, "float": float, "str": str, "bool": _boolean}
 
 
 def _object_list(value: str) -> list[str]:

@@ -45,6 +45,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "augment": 0,  # the paper trains on its images as they are
         "transition_input": "commanded",  # Eq. (3): u_t is the action sent
         "overshooting": 0,  # Eq. (4): one-step KL terms only
+        "anchor_to_start": False,
     },
 }
 
@@ -75,6 +76,9 @@ class TrainConfig:
     overshooting: int = _help("latent overshooting (PlaNet): each frame's posterior is also held, with the KL weight, to the "
                               "transition rolled open loop from every frame 2..K steps before (mean over distances); "
                               "K = this (0 or 1 = off, the paper's Eq. 4)", default=0)
+    anchor_to_start: bool = _help("hold every frame, with the KL weight, to the transition rolled through its walk from the x_0 "
+                                  "prior's mean (all walks start in the target view): pins each object's latent origin on "
+                                  "every frame, not on the first alone; needs initial_prior_std > 0", default=False)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
     decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
     min_std: float = _help("floor on the encoder's std", default=1e-3)
@@ -129,6 +133,9 @@ class TrainConfig:
                      "heading_turn_rad", "overshooting"):
             if getattr(self, name) < 0:
                 raise CnvaeError(f"{name} must be >= 0, got {getattr(self, name)}")
+        if self.anchor_to_start and self.initial_prior_std <= 0:
+            raise CnvaeError(f"anchor_to_start rolls the transition from the x_0 prior: initial_prior_std must be > 0, "
+                             f"got {self.initial_prior_std}")
         if self.heading_turn_rad > 0 and self.latent_size != 4:
             raise CnvaeError(f"heading_turn_rad={self.heading_turn_rad} needs latent_size 4 (x, y, z, yaw), got "
                              f"{self.latent_size}; allowed: 0 (off) with any latent")
@@ -206,6 +213,7 @@ def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size
         initial_prior_std=config.initial_prior_std,
         heading_turn_rad=config.heading_turn_rad,
         overshooting=config.overshooting,
+        anchor_to_start=config.anchor_to_start,
     )
     return model.to(memory_format=torch.channels_last)
 

@@ -271,13 +271,15 @@ class ElboTerms:
     initial_kl: torch.Tensor  # (B,) KL(q(x_0 | I_0, C) || N(0, initial_prior_std^2)); zeros when off
     posterior_mean: torch.Tensor  # (B, T, latent) encoder means, for logging
     overshoot_kl: torch.Tensor | None = None  # (B,) mean over distances 2..K of the k-step KL per frame; None when off
+    anchor_kl: torch.Tensor | None = None  # (B,) mean over frames 1..T-1 of the KL to the rollout from the x_0 prior; None when off
 
     def loss(self, kl_weight: float = 1.0) -> torch.Tensor:
         """Mean negative (KL-weighted) sequence ELBO per transition (plus the overshooting term when on)."""
         transitions = self.kl.shape[1]
         loss = (self.recon_nll + kl_weight * self.kl).mean() + kl_weight * self.initial_kl.mean() / transitions
-        if self.overshoot_kl is not None:
-            loss = loss + kl_weight * self.overshoot_kl.mean()
+        for extra in (self.overshoot_kl, self.anchor_kl):
+            if extra is not None:
+                loss = loss + kl_weight * extra.mean()
         return loss
 
 
@@ -300,8 +302,13 @@ class NewtonianVAE(nn.Module):
         initial_prior_std: float = 0.3,
         heading_turn_rad: float = 0.0,
         overshooting: int = 0,
+        anchor_to_start: bool = False,
     ):
         super().__init__()
+        if anchor_to_start and initial_prior_std <= 0:
+            raise CnvaeError("anchor_to_start rolls the transition from the x_0 prior: initial_prior_std must be > 0, "
+                             f"got {initial_prior_std}")
+        self.anchor_to_start = bool(anchor_to_start)
         if overshooting < 0:
             raise CnvaeError(f"overshooting must be >= 0 (0 or 1 = off), got {overshooting}")
         self.overshooting = int(overshooting)
@@ -383,8 +390,29 @@ class NewtonianVAE(nn.Module):
         else:
             initial_kl = torch.zeros(batch)
         overshoot_kl = self._overshoot_kl(x, v, actions.float(), mean_q, std_q, std_p) if self.overshooting > 1 else None
+        anchor_kl = self._anchor_kl(actions.float(), mean_q, std_q, std_p) if self.anchor_to_start else None
         return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q,
-                         overshoot_kl=overshoot_kl)
+                         overshoot_kl=overshoot_kl, anchor_kl=anchor_kl)
+
+    def _anchor_kl(self, actions: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:
+        """(B,) the mean over t = 1..T-1 of KL(q(x_t | I_t, C) || N(roll_t(0, u_0..t-1), s_0^2 + sigma_tr^2)).
+
+        Every walk starts in the target view, where the x_0 prior N(0, s_0^2) puts the latent; rolled
+        through the walk's moves it says where each later frame's latent is. The one-step and
+        overshooting terms compare frames with each other and leave a per-object offset to the one
+        x_0 term a sequence has; this holds every frame to the shared origin.
+        """
+        steps = mean_q.shape[1]
+        dt = self.transition.dt
+        state = torch.zeros_like(mean_q[:, :1])
+        velocity = torch.zeros_like(state)
+        rolled = []
+        for t in range(1, steps):
+            mean_t, _ = self.transition(state, velocity, actions[:, t - 1:t])
+            velocity, state = (mean_t - state) / dt, mean_t
+            rolled.append(mean_t)
+        std = torch.sqrt(std_p ** 2 + self.initial_prior_std ** 2)
+        return gaussian_kl(mean_q[:, 1:], std_q[:, 1:], torch.cat(rolled, dim=1), std).mean(dim=1)
 
     def _overshoot_kl(self, x: torch.Tensor, v: torch.Tensor, actions: torch.Tensor, mean_q: torch.Tensor,
                       std_q: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:

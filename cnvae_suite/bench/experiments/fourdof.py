@@ -210,19 +210,16 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     return sidecar
 
 
-OVERSHOOTING_4DOF = 14  # k-step KL terms at every distance of a 15-frame walk (the model caps K at T - 1)
-
-
 def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
     """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
     4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)
-    the fixed transition driven by each step's achieved move, and latent overshooting over the whole walk
-    (why, and what each changed: docs/fourdof.md)."""
+    and the fixed transition driven by each step's achieved move (why, and what it changed: docs/fourdof.md;
+    the overshooting and anchor options measured there are not on by default)."""
     if dof != 4:
         return {"latent_size": dof}
     controller = env_meta_4dof["env_kwargs"].get("controller_configs")
     return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3]),
-            "transition": "fixed", "transition_input": "achieved", "overshooting": OVERSHOOTING_4DOF}
+            "transition": "fixed", "transition_input": "achieved"}
 
 
 def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
