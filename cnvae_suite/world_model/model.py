@@ -274,7 +274,7 @@ class ElboTerms:
     anchor_kl: torch.Tensor | None = None  # (B,) mean over frames 1..T-1 of the KL to the rollout from the x_0 prior; None when off
 
     def loss(self, kl_weight: float = 1.0) -> torch.Tensor:
-        """Mean negative (KL-weighted) sequence ELBO per transition (plus the overshooting term when on)."""
+        """Mean negative (KL-weighted) sequence ELBO per transition (plus the overshooting and anchor terms when on)."""
         transitions = self.kl.shape[1]
         loss = (self.recon_nll + kl_weight * self.kl).mean() + kl_weight * self.initial_kl.mean() / transitions
         for extra in (self.overshoot_kl, self.anchor_kl):
@@ -394,6 +394,12 @@ class NewtonianVAE(nn.Module):
         return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q,
                          overshoot_kl=overshoot_kl, anchor_kl=anchor_kl)
 
+    def _open_loop_step(self, state: torch.Tensor, velocity: torch.Tensor, u: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """One step of the transition's mean from a predicted state: (next state, its velocity), the
+        velocity taken from consecutive states as `elbo_terms` takes it from consecutive samples."""
+        mean, _ = self.transition(state, velocity, u)
+        return mean, (mean - state) / self.transition.dt
+
     def _anchor_kl(self, actions: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:
         """(B,) the mean over t = 1..T-1 of KL(q(x_t | I_t, C) || N(roll_t(0, u_0..t-1), s_0^2 + sigma_tr^2)).
 
@@ -403,14 +409,12 @@ class NewtonianVAE(nn.Module):
         x_0 term a sequence has; this holds every frame to the shared origin.
         """
         steps = mean_q.shape[1]
-        dt = self.transition.dt
         state = torch.zeros_like(mean_q[:, :1])
         velocity = torch.zeros_like(state)
         rolled = []
         for t in range(1, steps):
-            mean_t, _ = self.transition(state, velocity, actions[:, t - 1:t])
-            velocity, state = (mean_t - state) / dt, mean_t
-            rolled.append(mean_t)
+            state, velocity = self._open_loop_step(state, velocity, actions[:, t - 1:t])
+            rolled.append(state)
         std = torch.sqrt(std_p ** 2 + self.initial_prior_std ** 2)
         return gaussian_kl(mean_q[:, 1:], std_q[:, 1:], torch.cat(rolled, dim=1), std).mean(dim=1)
 
@@ -425,17 +429,13 @@ class NewtonianVAE(nn.Module):
         """
         steps = x.shape[1]
         horizon = min(self.overshooting, steps - 1)
-        dt = self.transition.dt
         state, velocity = x[:, :-1], v[:, :-1]
         terms = []
         for k in range(1, horizon + 1):
             starts = steps - k  # starts 0..steps-k-1 still have a frame k steps on
-            state, velocity = state[:, :starts], velocity[:, :starts]
-            mean_k, _ = self.transition(state, velocity, actions[:, k - 1:k - 1 + starts])
-            velocity = (mean_k - state) / dt
-            state = mean_k
+            state, velocity = self._open_loop_step(state[:, :starts], velocity[:, :starts], actions[:, k - 1:k - 1 + starts])
             if k >= 2:
-                terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], mean_k, std_p[:, :starts]).mean(dim=1))
+                terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], state, std_p[:, :starts]).mean(dim=1))
         if not terms:
             return torch.zeros(x.shape[0])
         return torch.stack(terms, dim=1).mean(dim=1)
