@@ -388,6 +388,9 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     inputs = {m: (config["transition"], config["transition_input"]) for m, config in configs.items()}
     assert inputs == {"cnvae_4dof": ("fixed", "achieved"), "nvae_4dof": ("fixed", "achieved"),
                       "cnvae_xy": ("damped", "commanded")}
+    # the 4-D models are trained with overshooting and the start anchor; the xy-only model keeps the paper's loss
+    losses = {m: (config["overshooting"], config["anchor_to_start"]) for m, config in configs.items()}
+    assert losses == {"cnvae_4dof": (14, True), "nvae_4dof": (14, True), "cnvae_xy": (0, False)}
     table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()

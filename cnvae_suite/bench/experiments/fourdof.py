@@ -100,6 +100,11 @@ class FourDoFProfile:
         return tuple(n for n in self.objects if n in self.grasp_2f85_objects)
 
 
+# The 4-D models' latent overshooting distance: every frame of a 15-frame walk is held to the rollouts
+# from each frame before it (the one-step KL alone shrinks a noisily read axis: docs/fourdof.md).
+OVERSHOOTING_FRAMES = 14
+
+
 PROFILES = {
     # The paper's 10 known objects, 30 walks of 15 frames each as its data, 50 pose trials per object
     # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw). 90 epochs,
@@ -213,13 +218,14 @@ def run_fourdof(options: FourDoFOptions) -> dict:
 def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
     """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
     4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)
-    and the fixed transition driven by each step's achieved move (why, and what it changed: docs/fourdof.md;
-    the overshooting and anchor options measured there are not on by default)."""
+    and the fixed transition driven by each step's achieved move, with latent overshooting over 14 frames
+    and every frame anchored to the rollout from the x_0 prior (why, and what each changed: docs/fourdof.md)."""
     if dof != 4:
         return {"latent_size": dof}
     controller = env_meta_4dof["env_kwargs"].get("controller_configs")
     return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3]),
-            "transition": "fixed", "transition_input": "achieved"}
+            "transition": "fixed", "transition_input": "achieved",
+            "overshooting": OVERSHOOTING_FRAMES, "anchor_to_start": True}
 
 
 def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
