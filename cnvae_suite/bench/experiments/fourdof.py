@@ -107,12 +107,12 @@ OVERSHOOTING_FRAMES = 14
 
 PROFILES = {
     # The paper's 10 known objects, 30 walks of 15 frames each as its data, 50 pose trials per object
-    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw). 90 epochs,
-    # not the 2-D 30: on this data set the heading-turn CNVAE's held-out |r| went on rising after 30
-    # (z 0.44 at 30 epochs, 0.83 at 60, 0.85 at 90; yaw on the non-round objects 0.58, 0.72, 0.75).
+    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw). 45 epochs,
+    # not the 2-D 30: with the one-step loss alone the held-out |r| went on rising to 90 epochs (z 0.73),
+    # and with overshooting and the anchor 45 epochs read z 0.80 and yaw 0.90 (docs/fourdof.md).
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
-                            30, 15, 90, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
+                            30, 15, 45, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
                             grasp_2f85_objects=GRASPING_2F85_OBJECTS),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
