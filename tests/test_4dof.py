@@ -377,6 +377,13 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert sidecar["grasp_2f85_objects"] == ["cracker_box"]
     assert "Elongated objects" in (tmp_path / "results" / "table3_4dof_2f85.md").read_text()
     assert set(sidecar["latent_4dof_nvae"]["abs_r"]) == {"x", "y", "z", "yaw"} and sidecar["grasp_objects"] == ["cracker_box"]
+    # the test |r| reads every walk of a collection of its own seed, none of which the models trained on
+    run = tmp_path / "runs" / "fourdof_smoke"
+    train_set, test_set = load_dataset(run / "data_4dof.hdf5"), load_dataset(run / "data_4dof_test.hdf5")
+    assert sidecar["test_data"]["seed"] == test_set.attrs["seed"] == 10_000 and test_set.num_episodes == 2
+    assert not set(test_set.episode_seeds) & set(train_set.episode_seeds)
+    for key in ("latent_4dof_test", "latent_4dof_nvae_test"):
+        assert sidecar[key]["frames"] == 2 * test_set.steps and set(sidecar[key]["abs_r"]) == {"x", "y", "z", "yaw"}
     # the can's yaw is neither scored nor correlated; the 4-D models turn their xy by each step's yaw
     assert sidecar["yaw_symmetric"] == ["tomato_soup_can"] and sidecar["latent_4dof"]["yaw_measured_on"] == ["cracker_box"]
     assert {row["yaw_scored"] for row in rows if row["object_name"] == "tomato_soup_can"} == {False}

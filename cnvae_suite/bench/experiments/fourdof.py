@@ -14,6 +14,8 @@ These methods run the same frozen trials:
   while height and yaw stay where they started;
 - ``oracle.4dof`` and ``oracle.xy_only``: the true pose error on four or two axes.
 
+The 4-D latents' |r| with the pose error is read on the models' held-out walks and, on the paper
+profile, on a test collection of its own seed (``data_4dof_test.hdf5``, ten walks per object).
 Everything but the sizes, the 4-D latent's correlation and the tables is the common engine: the
 stages (collect, train, frozen manifest, trials) and one trial function whose PreGrasp4DoF hooks
 (engine/trial.py) draw the start yaw and height from the spec's seed and add the pose errors.
@@ -26,7 +28,7 @@ where it was, on :data:`GRASPING_2F85_OBJECTS`) (report/fourdof_tables.py), each
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Collection
 
@@ -68,6 +70,10 @@ MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", "cnvae"), "nvae_4dof": ("data_4do
 METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.4dof.one_goal": "cnvae_4dof", "nvae.4dof": "nvae_4dof",
                 "nvae.4dof.one_goal": "nvae_4dof", "cnvae.xy_only": "cnvae_xy"}
 AXES = ("x", "y", "z", "yaw")
+TEST_DATA = "data_4dof_test.hdf5"  # walks no model trains on: the latents' test |r|
+# The test walks' seed is the run's plus this: every walk's seed is hashed from (seed, object, index),
+# so they share no walk with the training data of this run or of any run seeded below it.
+TEST_SEED_OFFSET = 10_000
 PUBLISHED_PROFILE = "paper"  # its tables go to results/
 
 
@@ -88,6 +94,7 @@ class FourDoFProfile:
     grasp_objects: tuple[str, ...] | None = None  # the objects Table III 4-DoF grasps (None: every object)
     xy_epochs: int | None = None  # the xy-only model's epochs (None: `epochs`, which --epochs sets)
     grasp_2f85_objects: tuple[str, ...] = ()  # also grasped with the 2F-85 (Table III 4-DoF, 2F-85)
+    test_episodes_per_object: int = 0  # walks per object of the test collection (0: held-out |r| only)
 
     @property
     def grasped(self) -> tuple[str, ...]:
@@ -113,13 +120,14 @@ PROFILES = {
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
                             30, 15, 45, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
-                            grasp_2f85_objects=GRASPING_2F85_OBJECTS),
+                            grasp_2f85_objects=GRASPING_2F85_OBJECTS, test_episodes_per_object=10),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
     # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
     "smoke": FourDoFProfile("smoke", ("cracker_box", "tomato_soup_can"), 3, 5, 1, 1, 1, max_steps=4,
-                            grasp_objects=ELONGATED, grasp_2f85_objects=GRASPING_2F85_OBJECTS),
+                            grasp_objects=ELONGATED, grasp_2f85_objects=GRASPING_2F85_OBJECTS,
+                            test_episodes_per_object=1),
 }
 
 
@@ -150,6 +158,11 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
                                options, dof=dof)
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
+    if profile.test_episodes_per_object:
+        t0 = time.perf_counter()
+        stages.collect_dataset(run_dir / TEST_DATA, profile.objects, profile.test_episodes_per_object,
+                               profile.steps_per_episode, replace(options, seed=options.seed + TEST_SEED_OFFSET), dof=4)
+        timings["collect_4dof_test_s"] = time.perf_counter() - t0
     dataset = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0])  # read once: the env record, the latent's |r|
     env_meta = dataset.env_meta
     t0 = time.perf_counter()
@@ -163,9 +176,14 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     catalog = load_object_specs(options.objects_file)
     symmetric = [name for name in profile.objects if catalog[name].yaw_symmetric]
     latents = {model: latent_correlation(checkpoints[model], dataset, symmetric) for model in ("cnvae_4dof", "nvae_4dof")}
+    tests = {}
+    if profile.test_episodes_per_object:
+        test_set = load_dataset(run_dir / TEST_DATA)
+        tests = {model: latent_correlation(checkpoints[model], test_set, symmetric, every_walk=True) for model in latents}
     for model, latent in latents.items():
         print(f"[4dof] held-out |r| of the {model} latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
-              + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}")
+              + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}"
+              + ("; test |r|: " + ", ".join(f"{a} {tests[model]['abs_r'][a]:.3f}" for a in AXES) if tests else ""))
     latent = latents["cnvae_4dof"]
     t0 = time.perf_counter()
     kwargs = env_meta["env_kwargs"]
@@ -189,6 +207,9 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "elongated": [n for n in profile.objects if n in ELONGATED],
         "latent_4dof": latent,
         "latent_4dof_nvae": latents["nvae_4dof"],
+        **({"latent_4dof_test": tests["cnvae_4dof"], "latent_4dof_nvae_test": tests["nvae_4dof"],
+            "test_data": {"path": str(run_dir / TEST_DATA), "seed": options.seed + TEST_SEED_OFFSET,
+                          "episodes_per_object": profile.test_episodes_per_object}} if tests else {}),
         "grasp_objects": list(profile.grasped),
         "grasp_2f85_objects": list(profile.grasped_2f85),
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
@@ -211,7 +232,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     paths = [path for stem, table in tables.items() for path in write_table(table, results_dir, stem, sidecar).values()]
     print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}, "
                           f"{timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})",
-                          fourdof_lines(rows, METHODS, latent), paths))
+                          fourdof_lines(rows, METHODS, latent, tests.get("cnvae_4dof")), paths))
     return sidecar
 
 
@@ -228,8 +249,10 @@ def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
             "overshooting": OVERSHOOTING_FRAMES, "anchor_to_start": True}
 
 
-def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = ()) -> dict[str, Any]:
-    """Held-out |Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2.
+def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = (),
+                       every_walk: bool = False) -> dict[str, Any]:
+    """|Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2,
+    on the model's held-out walks of `dataset` (`every_walk`: on all of them, for a test collection).
 
     Yaw is measured on the objects not in `yaw_symmetric` (a can's yaw neither shows nor counts);
     ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame.
@@ -237,7 +260,8 @@ def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric
     world_model = load_world_model(checkpoint)
     if dataset.object_rel_pose is None:
         raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
-    index = dataset.episode_indices(world_model.heldout_keys or world_model.train_keys)
+    index = (np.arange(dataset.num_episodes) if every_walk
+             else dataset.episode_indices(world_model.heldout_keys or world_model.train_keys))
     names = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
     latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names).astype(np.float64)
     truth = dataset.object_rel_pose[index].reshape(-1, 4).astype(np.float64)

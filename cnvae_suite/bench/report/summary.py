@@ -95,13 +95,15 @@ def positioning_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
     return lines
 
 
-def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any]) -> list[str]:
-    """The 4-D latent's held-out |r|, then per method: pose successes (the task's thresholds, then the tight
-    ones), mean position and yaw errors, grasps with the 2F-140 and the 2F-85 ("-" where none ran)."""
-    abs_r = ", ".join(f"{axis} {value:.3f}" for axis, value in latent["abs_r"].items())
-    lines = [f"4-D latent, held-out |r|: {abs_r}",
-             f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'tight':>9} "
-             f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8} {'2F-85':>8}"]
+def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any],
+                  test_latent: Mapping[str, Any] | None = None) -> list[str]:
+    """The 4-D latent's held-out |r| (and on the test walks, when measured), then per method: pose successes
+    (the task's thresholds, then the tight ones), mean position and yaw errors, grasps with the 2F-140 and
+    the 2F-85 ("-" where none ran)."""
+    lines = [f"4-D latent, {label} |r|: " + ", ".join(f"{axis} {value:.3f}" for axis, value in measured["abs_r"].items())
+             for label, measured in (("held-out", latent), ("test", test_latent)) if measured is not None]
+    lines.append(f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'tight':>9} "
+                 f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8} {'2F-85':>8}")
     for method in methods:
         mine = [r for r in rows if r["method"] == method]
         positioning = [r for r in mine if r["task"] == "positioning"]
