@@ -23,7 +23,7 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 
 import numpy as np
 
-from cnvae_suite.bench.experiments.fourdof import TEST_DATA
+from cnvae_suite.bench.experiments.fourdof import TEST_DATA, object_poses
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
@@ -42,14 +42,13 @@ def apparent_size(images: np.ndarray, table_rgb: np.ndarray, threshold: float) -
 
 def height_in_pixels(dataset: SequenceDataset, threshold: float) -> dict[str, dict]:
     """Per object: frames used, |r| of apparent size with the height error, slope and residual in mm."""
-    if dataset.object_rel_pose is None:
-        raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
+    poses = object_poses(dataset)
     table_rgb = np.median(dataset.images[:, 0, :4, :4].reshape(-1, 3), axis=0).astype(np.float32)
     record = {}
     for object_id, name in enumerate(dataset.object_names):
         walks = dataset.object_ids == object_id
         images = dataset.images[walks].reshape(-1, *dataset.images.shape[2:])
-        height = dataset.object_rel_pose[walks][..., HEIGHT].reshape(-1).astype(np.float64)
+        height = poses[walks][..., HEIGHT].reshape(-1).astype(np.float64)
         size, clear = apparent_size(images, table_rgb, threshold)
         if not size.any():
             raise CnvaeError(f"{name}: no pixel is further than --threshold {threshold:g} from the table's colour")

@@ -27,7 +27,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from cnvae_suite.bench.experiments.fourdof import AXES, TEST_DATA
+from cnvae_suite.bench.experiments.fourdof import AXES, TEST_DATA, object_poses
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
@@ -61,12 +61,11 @@ class ConditionedProbe(nn.Module):
 
 def frames(dataset: SequenceDataset, names: list[str], symmetric: set[str]) -> tuple[torch.Tensor, ...]:
     """Every frame of `dataset`: images, object ids (in `names`' order), labels in action units, label mask."""
-    if dataset.object_rel_pose is None:
-        raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
+    poses = object_poses(dataset)
     images = preprocess_images(torch.as_tensor(dataset.images.reshape(-1, *dataset.images.shape[2:])), False)
     ids = torch.as_tensor([names.index(dataset.object_names[i]) for i in np.repeat(dataset.object_ids, dataset.steps)])
     scale = torch.as_tensor(dataset.action_scale, dtype=torch.float32)
-    labels = torch.as_tensor(dataset.object_rel_pose.reshape(-1, 4), dtype=torch.float32) / scale
+    labels = torch.as_tensor(poses.reshape(-1, 4), dtype=torch.float32) / scale
     mask = torch.ones_like(labels)
     mask[:, AXES.index("yaw")] = torch.as_tensor([names[i] not in symmetric for i in ids.tolist()], dtype=torch.float32)
     return images, ids, labels, mask

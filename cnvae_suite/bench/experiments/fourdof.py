@@ -158,10 +158,11 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
                                options, dof=dof)
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
+    test_seed = options.seed + TEST_SEED_OFFSET
     if profile.test_episodes_per_object:
         t0 = time.perf_counter()
         stages.collect_dataset(run_dir / TEST_DATA, profile.objects, profile.test_episodes_per_object,
-                               profile.steps_per_episode, replace(options, seed=options.seed + TEST_SEED_OFFSET), dof=4)
+                               profile.steps_per_episode, replace(options, seed=test_seed), dof=4)
         timings["collect_4dof_test_s"] = time.perf_counter() - t0
     dataset = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0])  # read once: the env record, the latent's |r|
     env_meta = dataset.env_meta
@@ -208,7 +209,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         "latent_4dof": latent,
         "latent_4dof_nvae": latents["nvae_4dof"],
         **({"latent_4dof_test": tests["cnvae_4dof"], "latent_4dof_nvae_test": tests["nvae_4dof"],
-            "test_data": {"path": str(run_dir / TEST_DATA), "seed": options.seed + TEST_SEED_OFFSET,
+            "test_data": {"path": str(run_dir / TEST_DATA), "seed": test_seed,
                           "episodes_per_object": profile.test_episodes_per_object}} if tests else {}),
         "grasp_objects": list(profile.grasped),
         "grasp_2f85_objects": list(profile.grasped_2f85),
@@ -249,6 +250,13 @@ def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
             "overshooting": OVERSHOOTING_FRAMES, "anchor_to_start": True}
 
 
+def object_poses(dataset: SequenceDataset) -> np.ndarray:
+    """(N, T, 4) the data set's pose errors (x, y, z, yaw), or a one-line error for a data set without them."""
+    if dataset.object_rel_pose is None:
+        raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
+    return dataset.object_rel_pose
+
+
 def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric: Collection[str] = (),
                        every_walk: bool = False) -> dict[str, Any]:
     """|Pearson r| of the 4-D latent with x, y, z and yaw of the pose error (matched axes), and the fit's R^2,
@@ -258,13 +266,12 @@ def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric
     ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame.
     """
     world_model = load_world_model(checkpoint)
-    if dataset.object_rel_pose is None:
-        raise CnvaeError(f"data set {dataset.path} has no object_rel_pose: not a 4-DoF collection")
+    poses = object_poses(dataset)
     index = (np.arange(dataset.num_episodes) if every_walk
              else dataset.episode_indices(world_model.heldout_keys or world_model.train_keys))
     names = [dataset.object_names[i] for i in dataset.object_ids[index] for _ in range(dataset.steps)]
     latents = world_model.encode_mean(dataset.images[index].reshape(-1, *dataset.images.shape[2:]), names).astype(np.float64)
-    truth = dataset.object_rel_pose[index].reshape(-1, 4).astype(np.float64)
+    truth = poses[index].reshape(-1, 4).astype(np.float64)
     axes, r = matched_correlation(latents, truth)
     abs_r = {a: round(float(abs(v)), 4) for a, v in zip(AXES, r)}
     scored = np.array([name not in yaw_symmetric for name in names])
