@@ -1,11 +1,13 @@
 """What a supervised CNN reads of x, y, z and yaw from the 4-DoF frames: a yardstick for the latent's |r|.
 
 Usage: python benchmarks/fourdof_pixel_probe.py [--run-dir runs/fourdof_paper] [--epochs 40] [--seed 0]
-           [--out FILE.json]
+           [--condition head|planes] [--out FILE.json]
 e.g.   python benchmarks/fourdof_pixel_probe.py --out /tmp/probe.json   (after `cnvae-suite fourdof --profile paper`)
 
 The probe is the world model's encoder (the same four strided convolutions) with the object's one-hot
-beside its features (the condition the CNVAE gets) and a two-layer head, trained by mean squared error
+beside its features (the condition the CNVAE gets) and a two-layer head (``--condition planes``: the
+one-hot also as constant input planes of the first convolution, the CNVAE's ``condition_planes``),
+trained by mean squared error
 on the true pose error (in action units) of every frame of the run's 4-D training walks
 (``data_4dof.hdf5``; a can's yaw is left out of the loss), then scored on the run's test walks
 (``data_4dof_test.hdf5``, a collection of its own seed) with the |Pearson r| the command reports for
@@ -43,10 +45,11 @@ HIDDEN = 256
 class ConditionedProbe(nn.Module):
     """(B, 3, H, W) images and (B,) object ids -> (B, 4) pose error in action units."""
 
-    def __init__(self, image_size: int, objects: int):
+    def __init__(self, image_size: int, objects: int, condition_planes: bool = False):
         super().__init__()
         layers: list[nn.Module] = []
-        channels_in, size = 3, image_size
+        self.condition_planes = condition_planes
+        channels_in, size = 3 + (objects if condition_planes else 0), image_size
         for channels in ENCODER_CHANNELS:
             layers += [nn.Conv2d(channels_in, channels, kernel_size=4, stride=2), nn.ReLU()]
             channels_in, size = channels, (size - 4) // 2 + 1
@@ -56,6 +59,8 @@ class ConditionedProbe(nn.Module):
 
     def forward(self, images: torch.Tensor, object_ids: torch.Tensor) -> torch.Tensor:
         condition = nn.functional.one_hot(object_ids, self.objects).to(images.dtype)
+        if self.condition_planes:
+            images = torch.cat([images, condition[:, :, None, None].expand(-1, -1, *images.shape[-2:])], dim=1)
         return self.head(torch.cat([self.features(images), condition], dim=1))
 
 
@@ -84,7 +89,7 @@ def test_abs_r(probe: ConditionedProbe, test: tuple[torch.Tensor, ...], names: l
     return {"abs_r": pooled, "abs_r_z_per_object": per_object}
 
 
-def probe_run(run_dir: Path, epochs: int, seed: int) -> dict:
+def probe_run(run_dir: Path, epochs: int, seed: int, condition: str = "head") -> dict:
     """Train the probe on the run's 4-D walks and score it on its test walks every 10 epochs and at the end."""
     train_set, test_set = load_dataset(run_dir / "data_4dof.hdf5"), load_dataset(run_dir / TEST_DATA)
     names = list(train_set.object_names)
@@ -96,7 +101,7 @@ def probe_run(run_dir: Path, epochs: int, seed: int) -> dict:
     train, test = frames(train_set, names, symmetric), frames(test_set, names, symmetric)
     torch.manual_seed(seed)
     torch.set_num_threads(1)
-    probe = ConditionedProbe(train[0].shape[-1], len(names))
+    probe = ConditionedProbe(train[0].shape[-1], len(names), condition_planes=condition == "planes")
     optimiser = torch.optim.Adam(probe.parameters(), lr=1e-3)
     images, ids, labels, mask = train
     curve, started = {}, time.perf_counter()
@@ -110,7 +115,7 @@ def probe_run(run_dir: Path, epochs: int, seed: int) -> dict:
             curve[epoch] = test_abs_r(probe, test, names)
             print(f"epoch {epoch} ({time.perf_counter() - started:.0f} s): test |r| "
                   + ", ".join(f"{a} {v:.3f}" for a, v in curve[epoch]["abs_r"].items()), flush=True)
-    return {"run_dir": str(run_dir), "epochs": epochs, "seed": seed, "train_frames": int(len(images)),
+    return {"run_dir": str(run_dir), "epochs": epochs, "seed": seed, "condition": condition, "train_frames": int(len(images)),
             "test_frames": int(len(test[0])), "test_seed": test_set.attrs.get("seed"), "final": curve[epochs],
             "every_10_epochs": curve, "seconds": round(time.perf_counter() - started, 1)}
 
@@ -121,6 +126,8 @@ def main() -> int:
                         help="a `cnvae-suite fourdof` run folder holding data_4dof.hdf5 and data_4dof_test.hdf5")
     parser.add_argument("--epochs", type=int, default=40)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--condition", choices=("head", "planes"), default="head",
+                        help="where the object's one-hot enters: beside the conv features (head), or also as input planes")
     parser.add_argument("--out", type=Path, help="also write the record here as JSON (refused if the file exists)")
     args = parser.parse_args()
     if args.epochs < 1:
@@ -132,7 +139,7 @@ def main() -> int:
     if args.out is not None and args.out.exists():
         sys.exit(f"fourdof_pixel_probe.py: --out {args.out} exists; name a new file")
     try:
-        record = run_metadata(["python", *sys.argv], probe_run(args.run_dir, args.epochs, args.seed))
+        record = run_metadata(["python", *sys.argv], probe_run(args.run_dir, args.epochs, args.seed, args.condition))
     except CnvaeError as error:
         sys.exit(f"fourdof_pixel_probe.py: {error}")
     final = record["final"]

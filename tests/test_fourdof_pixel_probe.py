@@ -39,3 +39,20 @@ def test_test_walks_of_an_object_the_probe_never_saw_are_refused(tmp_path):
     run_dir = write_run(tmp_path / "run", test_names=["red_bar", "green_bar"])
     with pytest.raises(CnvaeError, match="green_bar"):
         probe.probe_run(run_dir, epochs=1, seed=0)
+
+
+def test_condition_planes_give_the_convs_the_object_and_are_recorded(tmp_path):
+    import torch
+
+    images, ids = torch.rand(1, 3, 64, 64).expand(2, -1, -1, -1), torch.tensor([0, 1])
+    differences = {}
+    for planes in (False, True):
+        torch.manual_seed(0)
+        model = probe.ConditionedProbe(64, 2, condition_planes=planes)
+        with torch.no_grad():
+            model.head[0].weight[:, -2:] = 0  # the head no longer reads the one-hot
+            out = model(images, ids)
+        differences[planes] = (out[0] - out[1]).abs().max().item()
+    assert differences[False] < 1e-6 < 1e-4 < differences[True]
+    record = probe.probe_run(write_run(tmp_path / "run"), epochs=1, seed=0, condition="planes")
+    assert record["condition"] == "planes" and set(record["every_10_epochs"]) == {1}

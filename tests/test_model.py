@@ -298,3 +298,36 @@ def test_heading_turn_needs_a_4d_latent():
         training.TrainConfig(heading_turn_rad=0.2).validate()
     with pytest.raises(CnvaeError, match="heading_turn_rad must be >= 0"):
         training.TrainConfig(latent_size=4, heading_turn_rad=-0.1).validate()
+
+
+def _zero_condition_at_the_heads(model: NewtonianVAE, features: int) -> None:
+    """Zero the heads' weights on the condition entries (after the conv features)."""
+    with torch.no_grad():
+        for head in (model.encoder.mean, model.encoder.raw_std):
+            head.weight[:, features:] = 0
+
+
+def test_condition_planes_let_the_convs_read_the_object_that_the_heads_alone_see_after_them():
+    images, _, condition = _batch(batch=2, steps=1, condition_size=2)
+    images = images[:1, 0].expand(2, -1, -1, -1).contiguous()  # one image under two conditions
+    readings = {}
+    for planes in (False, True):
+        torch.manual_seed(0)
+        model = NewtonianVAE(latent_size=4, action_size=4, condition_size=2, condition_planes=planes)
+        assert model.encoder.features[0].in_channels == (5 if planes else 3)
+        _zero_condition_at_the_heads(model, model.encoder.mean.in_features - 2)
+        mean, std = model.encode(images, condition)
+        readings[planes] = (mean[0] - mean[1]).abs().max().item(), (std[0] - std[1]).abs().max().item()
+    assert max(readings[False]) < 1e-6  # the convs cannot tell the objects apart
+    assert min(readings[True]) > 1e-4  # with the planes they do, before the heads add the condition
+    model = training.build_model(training.TrainConfig(model="cnvae", condition_planes=True), (64, 64), 3)
+    channels_last = torch.rand(2, 3, 64, 64).contiguous(memory_format=torch.channels_last)
+    assert model.encode(channels_last, torch.eye(3)[:2])[0].shape == (2, 2)
+
+
+def test_condition_planes_need_a_condition():
+    with pytest.raises(CnvaeError, match="condition_planes feeds the condition to the convs: it needs condition_size > 0"):
+        NewtonianVAE(condition_size=0, condition_planes=True)
+    with pytest.raises(CnvaeError, match="condition_planes feeds the object condition to the encoder: it needs model cnvae, got 'nvae'"):
+        training.TrainConfig(model="nvae", condition_planes=True).validate()
+    assert training.TrainConfig.from_dict({"model": "cnvae"}).condition_planes is False  # a checkpoint from before the field

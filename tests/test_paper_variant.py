@@ -75,6 +75,9 @@ def test_the_paper_preset_fixes_its_fields_and_the_default_stays_the_default():
     assert (paper.transition, paper.initial_prior_std, paper.decoder_downsample, paper.epochs) == ("acceleration", 0.0, 1, 3)
     assert (paper.kl_weight, paper.kl_anneal_epochs) == (1.0, 0)
     assert (paper.overshooting, paper.anchor_to_start) == (0, False)  # Eq. (4): one-step terms only
+    assert paper.condition_planes is False  # Fig. 2: the condition joins the encoder after its convs
+    with pytest.raises(CnvaeError, match="variant 'paper' fixes condition_planes = False, got True"):
+        TrainConfig.for_variant("paper", condition_planes=True).validate()
     with pytest.raises(CnvaeError, match="variant 'paper' fixes overshooting = 0, got 14"):
         TrainConfig.for_variant("paper", overshooting=14).validate()
     with pytest.raises(CnvaeError, match="variant 'paper' fixes decoder_downsample = 1, got 4"):

@@ -46,6 +46,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
         "transition_input": "commanded",  # Eq. (3): u_t is the action sent
         "overshooting": 0,  # Eq. (4): one-step KL terms only
         "anchor_to_start": False,
+        "condition_planes": False,  # Fig. 2: C joins the encoder after its convs
     },
 }
 
@@ -79,6 +80,8 @@ class TrainConfig:
     anchor_to_start: bool = _help("hold every frame, with the KL weight, to the transition rolled through its walk from the x_0 "
                                   "prior's mean (all walks start in the target view): pins each object's latent origin on "
                                   "every frame, not on the first alone; needs initial_prior_std > 0", default=False)
+    condition_planes: bool = _help("CNVAE: the encoder's first conv also reads the condition as constant input planes (every "
+                                   "conv knows the object; the paper: the condition at the linear heads only)", default=False)
     decoder_channels: int = _help("channels of the broadcast decoder's 3x3 convs", default=64)
     decoder_downsample: int = _help("broadcast grid = image side / this, then transposed-conv upsampling (1 = reference)", default=4)
     min_std: float = _help("floor on the encoder's std", default=1e-3)
@@ -136,6 +139,8 @@ class TrainConfig:
         if self.anchor_to_start and self.initial_prior_std <= 0:
             raise CnvaeError(f"anchor_to_start rolls the transition from the x_0 prior: initial_prior_std must be > 0, "
                              f"got {self.initial_prior_std}")
+        if self.condition_planes and self.model != "cnvae":
+            raise CnvaeError(f"condition_planes feeds the object condition to the encoder: it needs model cnvae, got {self.model!r}")
         if self.heading_turn_rad > 0 and self.latent_size != 4:
             raise CnvaeError(f"heading_turn_rad={self.heading_turn_rad} needs latent_size 4 (x, y, z, yaw), got "
                              f"{self.latent_size}; allowed: 0 (off) with any latent")
@@ -214,6 +219,7 @@ def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size
         heading_turn_rad=config.heading_turn_rad,
         overshooting=config.overshooting,
         anchor_to_start=config.anchor_to_start,
+        condition_planes=config.condition_planes,
     )
     return model.to(memory_format=torch.channels_last)
 

@@ -128,12 +128,21 @@ def gaussian_kl(mean_q: torch.Tensor, std_q: torch.Tensor, mean_p: torch.Tensor,
 
 
 class Encoder(nn.Module):
-    """q(x_t | I_t, C): conv features, concatenated with C, to a diagonal Gaussian."""
+    """q(x_t | I_t, C): conv features, concatenated with C, to a diagonal Gaussian.
 
-    def __init__(self, image_size: tuple[int, int], latent_size: int, condition_size: int, min_std: float):
+    `condition_planes` also gives the first conv C as constant input planes (with no padding, a
+    per-object shift of its channels), so every conv reads the image knowing the object: with C at
+    the heads alone, one set of conv features must serve every object's z, and the power drill's
+    height went unread (docs/fourdof.md)."""
+
+    def __init__(self, image_size: tuple[int, int], latent_size: int, condition_size: int, min_std: float,
+                 condition_planes: bool = False):
         super().__init__()
+        if condition_planes and condition_size == 0:
+            raise CnvaeError("condition_planes feeds the condition to the convs: it needs condition_size > 0 (a CNVAE)")
+        self.condition_planes = bool(condition_planes)
         layers: list[nn.Module] = []
-        in_channels = 3
+        in_channels = 3 + (condition_size if condition_planes else 0)
         for channels in ENCODER_CHANNELS:
             layers += [nn.Conv2d(in_channels, channels, kernel_size=4, stride=2), nn.ReLU()]
             in_channels = channels
@@ -149,7 +158,12 @@ class Encoder(nn.Module):
         self.min_std = min_std
 
     def forward(self, images: torch.Tensor, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        h = torch.cat([self.features(images), condition.to(images.dtype)], dim=-1)
+        condition = condition.to(images.dtype)
+        pixels = images
+        if self.condition_planes:  # one constant plane per condition entry beside the RGB planes
+            planes = condition[:, :, None, None].expand(-1, -1, *images.shape[-2:])
+            pixels = torch.cat([images, planes], dim=1).contiguous(memory_format=torch.channels_last)
+        h = torch.cat([self.features(pixels), condition], dim=-1)
         return self.mean(h), F.softplus(self.raw_std(h)) + self.min_std
 
 
@@ -303,6 +317,7 @@ class NewtonianVAE(nn.Module):
         heading_turn_rad: float = 0.0,
         overshooting: int = 0,
         anchor_to_start: bool = False,
+        condition_planes: bool = False,
     ):
         super().__init__()
         if anchor_to_start and initial_prior_std <= 0:
@@ -321,7 +336,7 @@ class NewtonianVAE(nn.Module):
         self.initial_prior_std = float(initial_prior_std)
         self.image_size = (int(image_size[0]), int(image_size[1]))
         self.latent_size, self.condition_size, self.action_size = latent_size, condition_size, action_size
-        self.encoder = Encoder(self.image_size, latent_size, condition_size, min_std)
+        self.encoder = Encoder(self.image_size, latent_size, condition_size, min_std, condition_planes)
         self.decoder = BroadcastDecoder(self.image_size, latent_size, condition_size, decoder_channels, decoder_downsample)
         self.transition = NewtonianTransition(transition, latent_size, action_size, dt, transition_hidden, transition_std_init,
                                               heading_turn_rad)
