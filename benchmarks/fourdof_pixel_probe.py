@@ -36,7 +36,7 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic
 from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.world_model.metrics import pearson
-from cnvae_suite.world_model.model import ENCODER_CHANNELS, preprocess_images
+from cnvae_suite.world_model.model import ENCODER_CHANNELS, preprocess_images, with_condition_planes
 
 BATCH = 64
 HIDDEN = 256
@@ -60,7 +60,7 @@ class ConditionedProbe(nn.Module):
     def forward(self, images: torch.Tensor, object_ids: torch.Tensor) -> torch.Tensor:
         condition = nn.functional.one_hot(object_ids, self.objects).to(images.dtype)
         if self.condition_planes:
-            images = torch.cat([images, condition[:, :, None, None].expand(-1, -1, *images.shape[-2:])], dim=1)
+            images = with_condition_planes(images, condition)
         return self.head(torch.cat([self.features(images), condition], dim=1))
 
 

@@ -127,6 +127,12 @@ def gaussian_kl(mean_q: torch.Tensor, std_q: torch.Tensor, mean_p: torch.Tensor,
     return 0.5 * (var_ratio + mahalanobis - 1.0 - torch.log(var_ratio)).sum(-1)
 
 
+def with_condition_planes(images: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
+    """(B, 3, H, W) images and (B, K) conditions -> (B, 3 + K, H, W): one constant plane per condition entry."""
+    planes = condition.to(images.dtype)[:, :, None, None].expand(-1, -1, *images.shape[-2:])
+    return torch.cat([images, planes], dim=1)
+
+
 class Encoder(nn.Module):
     """q(x_t | I_t, C): conv features, concatenated with C, to a diagonal Gaussian.
 
@@ -159,10 +165,8 @@ class Encoder(nn.Module):
 
     def forward(self, images: torch.Tensor, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         condition = condition.to(images.dtype)
-        pixels = images
-        if self.condition_planes:  # one constant plane per condition entry beside the RGB planes
-            planes = condition[:, :, None, None].expand(-1, -1, *images.shape[-2:])
-            pixels = torch.cat([images, planes], dim=1).contiguous(memory_format=torch.channels_last)
+        pixels = (with_condition_planes(images, condition).contiguous(memory_format=torch.channels_last)
+                  if self.condition_planes else images)
         h = torch.cat([self.features(pixels), condition], dim=-1)
         return self.mean(h), F.softplus(self.raw_std(h)) + self.min_std
 
