@@ -40,13 +40,12 @@ from cnvae_suite.data.dataset import SequenceDataset, load_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic
 from cnvae_suite.objects.specs import load_object_specs
-from cnvae_suite.world_model.metrics import pearson
+from cnvae_suite.world_model.metrics import CENTRAL_YAW_DEG, pearson, yaw_misses
 from cnvae_suite.world_model.model import ENCODER_CHANNELS, preprocess_images, with_condition_planes
 
 BATCH = 64
 HIDDEN = 256
 YAW_READINGS = ("angle", "doubled")
-CENTRAL_YAW_DEG = 45.0  # the frames whose yaw |r| is also kept: no wrap and no near-square box's quarter turn
 
 
 class ConditionedProbe(nn.Module):
@@ -90,16 +89,6 @@ def pose_reading(outputs: torch.Tensor, yaw: str, yaw_scale: float) -> torch.Ten
     return torch.cat([outputs[:, :3], torch.atan2(outputs[:, 4:], outputs[:, 3:4]) / 2.0 / yaw_scale], dim=1)
 
 
-def yaw_misses(predicted_deg: np.ndarray, truth_deg: np.ndarray, ids: np.ndarray, names: list[str]) -> dict:
-    """How a yaw reading misses (degrees, scored frames only): |r| within CENTRAL_YAW_DEG, rms error mod 180."""
-    error = (predicted_deg - truth_deg + 90.0) % 180.0 - 90.0
-    central = np.abs(truth_deg) < CENTRAL_YAW_DEG
-    return {"abs_r_within_45_deg": round(abs(pearson(predicted_deg[central], truth_deg[central])), 4),
-            "rms_error_deg_mod_180": round(float(np.sqrt(np.mean(error ** 2))), 2),
-            "rms_error_deg_mod_180_per_object": {name: round(float(np.sqrt(np.mean(error[ids == k] ** 2))), 2)
-                                                 for k, name in enumerate(names) if (ids == k).any()}}
-
-
 def frames(dataset: SequenceDataset, names: list[str], symmetric: set[str]) -> tuple[torch.Tensor, ...]:
     """Every frame of `dataset`: images, object ids (in `names`' order), labels in action units, label mask."""
     poses = object_poses(dataset)
@@ -125,7 +114,7 @@ def test_abs_r(probe: ConditionedProbe, test: tuple[torch.Tensor, ...], names: l
                   for k, name in enumerate(names) if (ids.numpy() == k).any()}
     yaw, degrees = AXES.index("yaw"), np.degrees(yaw_scale)
     misses = yaw_misses(predicted[scored[:, yaw], yaw] * degrees, truth[scored[:, yaw], yaw] * degrees,
-                        ids.numpy()[scored[:, yaw]], names)
+                        [names[k] for k in ids.numpy()[scored[:, yaw]]])
     return {"abs_r": pooled, "abs_r_z_per_object": per_object, "yaw_misses": misses}
 
 

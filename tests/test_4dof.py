@@ -310,6 +310,20 @@ def heldout_latents_and_pose(world_model, dataset) -> tuple[np.ndarray, np.ndarr
     return latents.astype(float), dataset.object_rel_pose[index].reshape(-1, 4).astype(float)
 
 
+def test_a_yaw_reading_misses_mod_180_degrees_and_within_45_degrees_of_the_target():
+    from cnvae_suite.world_model.metrics import yaw_misses
+
+    # a reading of 89 degrees for -89 misses by 2 (the half-turn-symmetric gripper), one of 30 for 0 by 30
+    predicted, truth = np.array([89.0, 30.0, 10.0, 20.0, 60.0]), np.array([-89.0, 0.0, 10.0, 20.0, 50.0])
+    misses = yaw_misses(predicted, truth, ["a", "b", "b", "b", "b"])
+    assert misses["rms_error_deg_mod_180"] == round(float(np.sqrt((4 + 900 + 100) / 5)), 2)
+    assert misses["rms_error_deg_mod_180_per_object"] == {"a": 2.0, "b": round(float(np.sqrt(1000 / 4)), 2)}
+    # only the frames within 45 degrees (0, 10, 20) are correlated: predicted 30, 10, 20
+    assert misses["abs_r_within_45_deg"] == round(abs(float(np.corrcoef([30.0, 10.0, 20.0], [0.0, 10.0, 20.0])[0, 1])), 4)
+    with pytest.raises(CnvaeError, match="got 2, 2, 1"):
+        yaw_misses(predicted[:2], truth[:2], ["a"])
+
+
 def test_the_4dof_latent_correlates_with_x_y_z_and_yaw_on_synthetic_data(tmp_path):
     from cnvae_suite.world_model.checkpoint import load_world_model
     from cnvae_suite.world_model.config import TrainConfig
@@ -386,6 +400,8 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
         assert sidecar[key]["frames"] == 2 * test_set.steps and set(sidecar[key]["abs_r"]) == {"x", "y", "z", "yaw"}
     # the can's yaw is neither scored nor correlated; the 4-D models turn their xy by each step's yaw
     assert sidecar["yaw_symmetric"] == ["tomato_soup_can"] and sidecar["latent_4dof"]["yaw_measured_on"] == ["cracker_box"]
+    misses = sidecar["latent_4dof_test"]["yaw_misses"]
+    assert set(misses["rms_error_deg_mod_180_per_object"]) == {"cracker_box"} and 0 <= misses["rms_error_deg_mod_180"] <= 90
     assert {row["yaw_scored"] for row in rows if row["object_name"] == "tomato_soup_can"} == {False}
     models = tmp_path / "runs" / "fourdof_smoke" / "models"
     configs = {m: json.loads((models / m / "config.json").read_text()) for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy")}

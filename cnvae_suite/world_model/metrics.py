@@ -2,6 +2,8 @@
 from __future__ import annotations
 
 import itertools
+from collections.abc import Sequence
+from typing import Any
 
 import numpy as np
 
@@ -13,6 +15,25 @@ def pearson(a: np.ndarray, b: np.ndarray) -> float:
     a, b = a - a.mean(), b - b.mean()
     denominator = np.sqrt((a * a).sum() * (b * b).sum())
     return float((a * b).sum() / denominator) if denominator > 0 else 0.0
+
+
+CENTRAL_YAW_DEG = 45.0  # yaw_misses' central frames: no wrap at +-90 degrees, no near-square box's quarter turn
+
+
+def yaw_misses(predicted_deg: np.ndarray, truth_deg: np.ndarray, groups: Sequence[str]) -> dict[str, Any]:
+    """How a yaw reading of a half-turn-symmetric target misses (degrees, one entry of `groups` per frame):
+    |r| on the frames within CENTRAL_YAW_DEG of the target, and the rms error mod 180 degrees (an error
+    of 178 degrees is one of 2), pooled and per group."""
+    groups = np.asarray(groups)
+    if not (len(predicted_deg) == len(truth_deg) == len(groups)) or not len(groups):
+        raise CnvaeError(f"yaw_misses needs as many predictions, truths and groups, at least one: "
+                         f"got {len(predicted_deg)}, {len(truth_deg)}, {len(groups)}")
+    error = (np.asarray(predicted_deg, np.float64) - truth_deg + 90.0) % 180.0 - 90.0
+    central = np.abs(truth_deg) < CENTRAL_YAW_DEG
+    return {"abs_r_within_45_deg": round(abs(pearson(predicted_deg[central], truth_deg[central])), 4) if central.any() else None,
+            "rms_error_deg_mod_180": round(float(np.sqrt(np.mean(error ** 2))), 2),
+            "rms_error_deg_mod_180_per_object": {str(name): round(float(np.sqrt(np.mean(error[groups == name] ** 2))), 2)
+                                                 for name in sorted(set(groups.tolist()))}}
 
 
 def matched_correlation(latents: np.ndarray, truth: np.ndarray) -> tuple[tuple[int, ...], np.ndarray]:

@@ -53,7 +53,7 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.world_model.checkpoint import load_world_model
-from cnvae_suite.world_model.metrics import matched_correlation, pearson
+from cnvae_suite.world_model.metrics import matched_correlation, pearson, yaw_misses
 
 METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
            "oracle.xy_only")  # run and tabled in this order
@@ -263,7 +263,8 @@ def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric
     on the model's held-out walks of `dataset` (`every_walk`: on all of them, for a test collection).
 
     Yaw is measured on the objects not in `yaw_symmetric` (a can's yaw neither shows nor counts);
-    ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame.
+    ``abs_r_yaw_every_object`` keeps the yaw |r| over every frame; ``yaw_misses`` how the yaw axis, read
+    in degrees by its least-squares line, misses (metrics.yaw_misses: within 45 degrees, mod 180).
     """
     world_model = load_world_model(checkpoint)
     poses = object_poses(dataset)
@@ -279,7 +280,10 @@ def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric
         raise CnvaeError(f"every object of {dataset.path} is yaw-symmetric: the latent's yaw cannot be measured")
     yaw_axis = AXES.index("yaw")
     abs_r["yaw"] = round(float(abs(pearson(latents[scored, axes[yaw_axis]], truth[scored, yaw_axis]))), 4)
-    return {"abs_r": abs_r, "abs_r_yaw_every_object": round(float(abs(r[yaw_axis])), 4),
+    yaw_latent, yaw_deg = latents[scored, axes[yaw_axis]], np.degrees(truth[scored, yaw_axis])
+    slope, offset = np.polyfit(yaw_latent, yaw_deg, 1)
+    misses = yaw_misses(slope * yaw_latent + offset, yaw_deg, [n for n, s in zip(names, scored) if s])
+    return {"abs_r": abs_r, "abs_r_yaw_every_object": round(float(abs(r[yaw_axis])), 4), "yaw_misses": misses,
             "yaw_measured_on": sorted({n for n, s in zip(names, scored) if s}),
             "latent_axis": dict(zip(AXES, map(int, axes))), "frames": int(len(latents)),
             "latent_to_action_r2": round(float(world_model.fit_stats.get("latent_to_action_r2", float("nan"))), 4)}

@@ -95,13 +95,21 @@ def positioning_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str],
     return lines
 
 
+def _yaw_miss_note(measured: Mapping[str, Any]) -> str:
+    """"(yaw within 45 deg 0.958, rms mod 180 13.7 deg)" for a latent record that has yaw_misses, else ""."""
+    misses = measured.get("yaw_misses")
+    if not misses or misses.get("abs_r_within_45_deg") is None:
+        return ""
+    return f" (yaw within 45 deg {misses['abs_r_within_45_deg']:.3f}, rms mod 180 {misses['rms_error_deg_mod_180']:.1f} deg)"
+
+
 def fourdof_lines(rows: Sequence[Mapping[str, Any]], methods: Sequence[str], latent: Mapping[str, Any],
                   test_latent: Mapping[str, Any] | None = None) -> list[str]:
     """The 4-D latent's held-out |r| (and on the test walks, when measured), then per method: pose successes
     (the task's thresholds, then the tight ones), mean position and yaw errors, grasps with the 2F-140 and
     the 2F-85 ("-" where none ran)."""
     lines = [f"4-D latent, {label} |r|: " + ", ".join(f"{axis} {value:.3f}" for axis, value in measured["abs_r"].items())
-             for label, measured in (("held-out", latent), ("test", test_latent)) if measured is not None]
+             + _yaw_miss_note(measured) for label, measured in (("held-out", latent), ("test", test_latent)) if measured is not None]
     lines.append(f"{'4-DoF pose (Table II 4-DoF), grasps (Table III 4-DoF)':<{TITLE_WIDTH}} {'pose':>9} {'tight':>9} "
                  f"{'pos. mm':>8} {'yaw deg':>8} {'grasps':>8} {'2F-85':>8}")
     for method in methods:
