@@ -282,9 +282,10 @@ def latent_correlation(checkpoint: Path, dataset: SequenceDataset, yaw_symmetric
     abs_r["yaw"] = round(float(abs(pearson(latents[scored, axes[yaw_axis]], truth[scored, yaw_axis]))), 4)
     yaw_latent, yaw_deg = latents[scored, axes[yaw_axis]], np.degrees(truth[scored, yaw_axis])
     slope, offset = np.polyfit(yaw_latent, yaw_deg, 1)
-    misses = yaw_misses(slope * yaw_latent + offset, yaw_deg, [n for n, s in zip(names, scored) if s])
+    scored_names = [name for name, kept in zip(names, scored) if kept]
+    misses = yaw_misses(slope * yaw_latent + offset, yaw_deg, scored_names)
     return {"abs_r": abs_r, "abs_r_yaw_every_object": round(float(abs(r[yaw_axis])), 4), "yaw_misses": misses,
-            "yaw_measured_on": sorted({n for n, s in zip(names, scored) if s}),
+            "yaw_measured_on": sorted(set(scored_names)),
             "latent_axis": dict(zip(AXES, map(int, axes))), "frames": int(len(latents)),
             "latent_to_action_r2": round(float(world_model.fit_stats.get("latent_to_action_r2", float("nan"))), 4)}
 
