@@ -414,6 +414,9 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     # the 4-D models are trained with overshooting and the start anchor; the xy-only model keeps the paper's loss
     losses = {m: (config["overshooting"], config["anchor_to_start"]) for m, config in configs.items()}
     assert losses == {"cnvae_4dof": (14, True), "nvae_4dof": (14, True), "cnvae_xy": (0, False)}
+    # only the 4-D CNVAE's encoder reads the condition in its first conv (the NVAE has none)
+    assert {m: config["condition_planes"] for m, config in configs.items()} == {
+        "cnvae_4dof": True, "nvae_4dof": False, "cnvae_xy": False}
     table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
     table3 = (tmp_path / "results" / "table3_4dof.md").read_text()

@@ -113,13 +113,13 @@ OVERSHOOTING_FRAMES = 14
 
 
 PROFILES = {
-    # The paper's 10 known objects, 30 walks of 15 frames each as its data, 50 pose trials per object
-    # and method; grasps of the elongated objects (the only ones whose grasp depends on yaw). 45 epochs,
-    # not the 2-D 30: with the one-step loss alone the held-out |r| went on rising to 90 epochs (z 0.73),
-    # and with overshooting and the anchor 45 epochs read z 0.80 and yaw 0.90 (docs/fourdof.md).
+    # The paper's 10 known objects, 60 walks of 15 frames each (twice the paper's 30: the walks start at
+    # the target view, so yaws beyond 45 degrees are thin in 30, and the yaw and z reading rose with 60),
+    # 50 pose trials per object and method; grasps of the elongated objects (the only ones whose grasp
+    # depends on yaw). 30 epochs: 1.3 times the updates of the 45 that 30 walks needed (docs/fourdof.md).
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
-                            30, 15, 45, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
+                            60, 15, 30, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
                             grasp_2f85_objects=GRASPING_2F85_OBJECTS, test_episodes_per_object=10),
     # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
@@ -170,7 +170,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, architecture, options.seed,
                                     profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
                                     early_stop_patience=profile.early_stop_patience,
-                                    eval_every=profile.eval_every, fields=latent_fields(DATA_DOF[data_name], env_meta))
+                                    eval_every=profile.eval_every, fields=latent_fields(DATA_DOF[data_name], env_meta, architecture))
             for model, (data_name, architecture) in MODEL_DATA.items()}
     checkpoints = stages.train_models(jobs, options)
     timings["train_s"] = time.perf_counter() - t0
@@ -237,17 +237,20 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     return sidecar
 
 
-def latent_fields(dof: int, env_meta_4dof: dict) -> dict[str, Any]:
-    """The TrainConfig fields of a model on walks of `dof` degrees of freedom: its latent size, and for a
-    4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D data's record)
-    and the fixed transition driven by each step's achieved move, with latent overshooting over 14 frames
-    and every frame anchored to the rollout from the x_0 prior (why, and what each changed: docs/fourdof.md)."""
+def latent_fields(dof: int, env_meta_4dof: dict, architecture: str) -> dict[str, Any]:
+    """The TrainConfig fields of an `architecture` model on walks of `dof` degrees of freedom: its latent
+    size, and for a 4-D latent the heading turn of one full-scale yaw step (the POSE_4DOF config of the 4-D
+    data's record) and the fixed transition driven by each step's achieved move, with latent overshooting
+    over 14 frames and every frame anchored to the rollout from the x_0 prior; a 4-D CNVAE's encoder also
+    reads the object condition in its first conv (`condition_planes`). Why, and what each changed:
+    docs/fourdof.md."""
     if dof != 4:
         return {"latent_size": dof}
     controller = env_meta_4dof["env_kwargs"].get("controller_configs")
     return {"latent_size": 4, "heading_turn_rad": float(action_scale(controller)[3]),
             "transition": "fixed", "transition_input": "achieved",
-            "overshooting": OVERSHOOTING_FRAMES, "anchor_to_start": True}
+            "overshooting": OVERSHOOTING_FRAMES, "anchor_to_start": True,
+            "condition_planes": architecture == "cnvae"}
 
 
 def object_poses(dataset: SequenceDataset) -> np.ndarray:
