@@ -4,6 +4,7 @@ from __future__ import annotations
 import json
 
 import numpy as np
+import pandas as pd
 import pytest
 from conftest import needs_ycb
 
@@ -423,6 +424,27 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert "Elongated objects" in table3 and "66 x 160" in table3 and "Tomato soup can" not in table3
     assert main(args) == 0  # resumes: nothing is collected, trained or run again
     assert trials.read_text().count("\n") == len(rows)
+
+    # a second training seed resumes the single-seed run: seed 0 keeps its models and rows, seed 1 adds its own
+    first_checkpoint = models / "cnvae_4dof" / "checkpoint.pt"
+    trained_at = first_checkpoint.stat().st_mtime_ns
+    assert main([*args, "--train-seeds", "0,1"]) == 0
+    assert first_checkpoint.stat().st_mtime_ns == trained_at and trials.read_text().count("\n") == len(rows)
+    learned = [m for m in METHODS if not m.startswith("oracle")]
+    seed1 = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
+    assert {row["method"] for row in seed1} == set(learned) and len(seed1) == 4 * len(learned)
+    assert all((models / "seed1" / m / "checkpoint.pt").is_file() for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy"))
+    seeded = json.loads((tmp_path / "results" / "table2_4dof.json").read_text())
+    assert seeded["train_seeds"] == [0, 1] and set(seeded["latents_by_train_seed"]) == {"0", "1"}
+    assert seeded["latents_by_train_seed"]["0"]["cnvae_4dof"]["held-out"] == seeded["latent_4dof"] == sidecar["latent_4dof"]
+    assert seeded["checkpoints"]["seed1/cnvae_4dof"] == str(models / "seed1" / "cnvae_4dof" / "checkpoint.pt")
+    # the counts pool both seeds' trials; the learned methods, not the oracles, get the spread over seeds
+    table = pd.read_csv(tmp_path / "results" / "table2_4dof.csv").set_index("Object")
+    title = "Conditional NewtonianVAE 4-DoF"
+    assert table.loc["Total", f"{title}: Successes"] == (
+        f"{sum(r['success'] for r in rows + seed1 if r['method'] == 'cnvae.4dof' and r['task'] == 'positioning')}/4")
+    assert table.loc["Total", f"{title}: Success over seeds"].endswith("(2 seeds)")
+    assert not [c for c in table.columns if "racle" in c and "over seeds" in c]
 
 
 def test_tight_pose_success_needs_every_axis_within_its_threshold_and_the_table_counts_both():

@@ -42,11 +42,14 @@ from cnvae_suite.bench.experiments.stages import (
     first_seed_rows,
     fit_blob_model,
     frozen_manifest,
+    model_folder,
     regressor_jobs,
     run_method_trials,
     train_job,
     train_models,
+    training_seeds,
     trial_pool,
+    trials_file,
 )
 from cnvae_suite.bench.report.auto_condition_report import write_benchmark_auto_condition
 from cnvae_suite.bench.report.fig3 import traversal_figures
@@ -62,7 +65,6 @@ from cnvae_suite.bench.report.tables import (
     write_table,
 )
 from cnvae_suite.data.dataset import load_dataset
-from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
 from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.objects.specs import ObjectCatalog, load_object_specs, object_set_file
@@ -218,11 +220,11 @@ def _data_seed_run(options: BenchmarkOptions, run_dir: Path, profile: Profile, c
     add("collect_s", _timed(lambda: collect_dataset(data_path, known, profile.episodes_per_object,
                                                     profile.steps_per_episode, options)))
     blob_path = fit_blob_model(data_path, baseline_artifact(run_dir / "models", "blob"))
-    seeds = training_seeds(options)
+    seeds = training_seeds(options.train_seeds, options.seed)
     t0 = time.perf_counter()
     jobs = {}
     for seed in seeds:
-        folder = model_folder(run_dir, seed, options)
+        folder = model_folder(run_dir, seed, options.seed)
         for name, (architecture, augment) in WORLD_MODELS.items():
             jobs[(seed, name)] = profile_train_job(artifact_dir(folder, name), data_path, architecture, (), profile, seed,
                                                    fields={"augment": augment} if augment else None)
@@ -245,24 +247,6 @@ def _data_seed_run(options: BenchmarkOptions, run_dir: Path, profile: Profile, c
     rows = _trials(run_dir, models_by_seed, fixed, known, unseen, catalog, profile, options, env_meta)
     add("trials_s", time.perf_counter() - t0)
     return DataSeedRun(options.seed, run_dir, data_path, env_meta, models_by_seed, fixed, rows, table1_df)
-
-
-def training_seeds(options: BenchmarkOptions) -> tuple[int, ...]:
-    """The run's training seeds: `train_seeds`, or the `seed` alone; CnvaeError on a repeated one."""
-    seeds = tuple(int(seed) for seed in options.train_seeds) or (options.seed,)
-    if len(set(seeds)) != len(seeds):
-        raise CnvaeError(f"--train-seeds lists a seed twice: {','.join(map(str, seeds))}")
-    return seeds
-
-
-def model_folder(run_dir: Path, seed: int, options: BenchmarkOptions) -> Path:
-    """Folder of the models of training seed `seed` (the single-seed path for seed == options.seed)."""
-    return run_dir / "models" if seed == options.seed else run_dir / "models" / f"seed{seed}"
-
-
-def trials_file(run_dir: Path, seed: int | None, options: BenchmarkOptions) -> Path:
-    """Trial rows of training seed `seed` (None: methods that learn nothing, i.e. the oracle)."""
-    return run_dir / "trials.jsonl" if seed in (None, options.seed) else run_dir / f"trials_seed{seed}.jsonl"
 
 
 def _timed(fn) -> float:
@@ -342,7 +326,7 @@ def _trials(run_dir: Path, models_by_seed: dict[int, dict[str, Path]], fixed: di
             # cnvae.auto takes cnvae's row (same checkpoint) wherever it picks the hand-picked condition
             same_as = resolve_method(method).same_rollout_as
             reuse = {row["trial_id"]: row_result(row) for row in stored.get((same_as, seed), [])} or None
-            stored[method, seed] = run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options), options,
+            stored[method, seed] = run_method_trials(method, checkpoint, specs, trials_file(run_dir, seed, options.seed), options,
                                                      env_meta, profile.max_steps, label, pool=pool, reuse_results=reuse)
             rows += [row if seed is None else {**row, "train_seed": seed} for row in stored[method, seed]]
     return rows

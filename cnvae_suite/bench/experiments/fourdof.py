@@ -24,16 +24,23 @@ tight 10 mm / 5 deg / 10 mm), ``table3_4dof`` (grasps with the 2F-140; the paper
 the elongated objects only) and ``table3_4dof_2f85`` (the same with the Robotiq 2F-85, camera kept
 where it was, on :data:`GRASPING_2F85_OBJECTS`) (report/fourdof_tables.py), each as .csv, .md and a
 .json sidecar with the command, seed and commit. Every stage resumes.
+
+Several training seeds (``train_seeds``): the same data sets, test walks and frozen manifest; the
+three models are trained and the learned methods run once per seed (the run's own seed keeps the
+single-seed paths, seed k lives in models/seed<k>/ and trials_seed<k>.jsonl), the oracles once. The
+tables pool every seed's trials (counts, Wilson CIs) and add the mean and spread over seeds; the
+sidecars hold every seed's latent |r| (``latents_by_train_seed``).
 """
 from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-from typing import Any, Collection
+from typing import Any, Collection, Sequence
 
 import numpy as np
 
+from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments import stages
 from cnvae_suite.bench.report.fourdof_tables import (
@@ -137,6 +144,7 @@ class FourDoFOptions(RunOptions):
 
     profile: str = "small"
     epochs: int | None = None
+    train_seeds: tuple[int, ...] = ()  # training seeds of the three models (empty: `seed` alone, the single-seed run)
 
 
 def get_profile(name: str, epochs: int | None = None) -> FourDoFProfile:
@@ -166,42 +174,42 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         timings["collect_4dof_test_s"] = time.perf_counter() - t0
     dataset = load_dataset(run_dir / MODEL_DATA["cnvae_4dof"][0])  # read once: the env record, the latent's |r|
     env_meta = dataset.env_meta
+    seeds = stages.training_seeds(options.train_seeds, options.seed)
     t0 = time.perf_counter()
-    jobs = {model: stages.train_job(run_dir / "models" / model, run_dir / data_name, architecture, options.seed,
-                                    profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
-                                    early_stop_patience=profile.early_stop_patience,
-                                    eval_every=profile.eval_every, fields=latent_fields(DATA_DOF[data_name], env_meta, architecture))
-            for model, (data_name, architecture) in MODEL_DATA.items()}
-    checkpoints = stages.train_models(jobs, options)
+    checkpoints_by_seed = train_seed_models(run_dir, profile, options, env_meta, seeds)
     timings["train_s"] = time.perf_counter() - t0
     catalog = load_object_specs(options.objects_file)
     symmetric = [name for name in profile.objects if catalog[name].yaw_symmetric]
-    latents = {model: latent_correlation(checkpoints[model], dataset, symmetric) for model in ("cnvae_4dof", "nvae_4dof")}
-    tests = {}
-    if profile.test_episodes_per_object:
-        test_set = load_dataset(run_dir / TEST_DATA)
-        tests = {model: latent_correlation(checkpoints[model], test_set, symmetric, every_walk=True) for model in latents}
-    for model, latent in latents.items():
-        print(f"[4dof] held-out |r| of the {model} latent: " + ", ".join(f"{a} {latent['abs_r'][a]:.3f}" for a in AXES)
-              + f"; latent-to-action R^2 {latent['latent_to_action_r2']:.3f}"
-              + ("; test |r|: " + ", ".join(f"{a} {tests[model]['abs_r'][a]:.3f}" for a in AXES) if tests else ""))
+    test_set = load_dataset(run_dir / TEST_DATA) if profile.test_episodes_per_object else None
+    measured = {}  # training seed -> model -> ("held-out" | "test") -> the latent's |r| (latent_correlation)
+    for seed, models in checkpoints_by_seed.items():
+        measured[seed] = {model: {"held-out": latent_correlation(models[model], dataset, symmetric),
+                                  **({"test": latent_correlation(models[model], test_set, symmetric, every_walk=True)}
+                                     if test_set is not None else {})}
+                          for model in ("cnvae_4dof", "nvae_4dof")}
+        for model, found in measured[seed].items():
+            shown = "" if len(seeds) == 1 else f" (training seed {seed})"
+            print(f"[4dof] held-out |r| of the {model} latent{shown}: "
+                  + ", ".join(f"{a} {found['held-out']['abs_r'][a]:.3f}" for a in AXES)
+                  + f"; latent-to-action R^2 {found['held-out']['latent_to_action_r2']:.3f}"
+                  + ("; test |r|: " + ", ".join(f"{a} {found['test']['abs_r'][a]:.3f}" for a in AXES)
+                     if "test" in found else ""))
+    latents = {model: found["held-out"] for model, found in measured[seeds[0]].items()}
+    tests = {model: found["test"] for model, found in measured[seeds[0]].items() if "test" in found}
     latent = latents["cnvae_4dof"]
     t0 = time.perf_counter()
     kwargs = env_meta["env_kwargs"]
     manifest = trial_manifest(run_dir, profile, options, env_meta)
-    rows = []
-    with stages.trial_pool(options) as pool:  # one set of workers (and envs) for every method
-        for method in METHODS:
-            model = METHOD_MODEL.get(method)
-            rows += stages.run_method_trials(method, None if model is None else checkpoints[model], manifest,
-                                      run_dir / "trials.jsonl", options, env_meta, profile.max_steps, pool=pool)
+    rows = seed_trials(run_dir, checkpoints_by_seed, manifest, options, env_meta, profile.max_steps)
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
     sidecar = run_metadata(list(options.command), {
         "profile": asdict(profile),
         "seed": options.seed,
         "workers": options.workers,
-        "checkpoints": {k: str(v) for k, v in checkpoints.items()},
+        "train_seeds": list(seeds),
+        "checkpoints": {(model if seed == seeds[0] else f"seed{seed}/{model}"): str(path)
+                        for seed, models in checkpoints_by_seed.items() for model, path in models.items()},
         "manifest": str(run_dir / "manifest.json"),
         **wall_time_record(timings, fresh),
         "objects": list(profile.objects),
@@ -211,6 +219,8 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         **({"latent_4dof_test": tests["cnvae_4dof"], "latent_4dof_nvae_test": tests["nvae_4dof"],
             "test_data": {"path": str(run_dir / TEST_DATA), "seed": test_seed,
                           "episodes_per_object": profile.test_episodes_per_object}} if tests else {}),
+        # with several training seeds, every seed's latents (the fields above are the first seed's)
+        **({"latents_by_train_seed": {str(seed): found for seed, found in measured.items()}} if len(seeds) > 1 else {}),
         "grasp_objects": list(profile.grasped),
         "grasp_2f85_objects": list(profile.grasped_2f85),
         "yaw": ("target defined mod 180 degrees (the 2F-140 is symmetric under a half turn); start yaw offset uniform in "
@@ -231,10 +241,44 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         tables["table3_4dof_2f85"] = grasping_table_4dof(rows, METHODS, display, profile.grasped_2f85, footprints,
                                                          task="grasping_2f85")
     paths = [path for stem, table in tables.items() for path in write_table(table, results_dir, stem, sidecar).values()]
-    print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}, "
+    shown_seeds = "" if len(seeds) == 1 else f", training seeds {','.join(map(str, seeds))}"
+    print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}{shown_seeds}, "
                           f"{timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})",
                           fourdof_lines(rows, METHODS, latent, tests.get("cnvae_4dof")), paths))
     return sidecar
+
+
+def train_seed_models(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict,
+                      seeds: Sequence[int]) -> dict[int, dict[str, Path]]:
+    """Train the three models (MODEL_DATA) once per training seed, in one pool; {seed: {model: checkpoint}}.
+    The run's own seed keeps the single-seed folder (runs/fourdof_<profile>/models/<model>), so a
+    single-seed run resumes into a multi-seed one; seed k trains in models/seed<k>/<model>."""
+    jobs = {(seed, model): stages.train_job(stages.model_folder(run_dir, seed, options.seed) / model, run_dir / data_name,
+                                            architecture, seed,
+                                            profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
+                                            early_stop_patience=profile.early_stop_patience, eval_every=profile.eval_every,
+                                            fields=latent_fields(DATA_DOF[data_name], env_meta, architecture))
+            for seed in seeds for model, (data_name, architecture) in MODEL_DATA.items()}
+    trained = stages.train_models(jobs, options)
+    return {seed: {model: trained[seed, model] for model in MODEL_DATA} for seed in seeds}
+
+
+def seed_trials(run_dir: Path, checkpoints_by_seed: dict[int, dict[str, Path]], manifest: Sequence[TrialSpec],
+                options: FourDoFOptions, env_meta: dict, max_steps: int) -> list[dict]:
+    """Every method's trials of the frozen manifest: the learned ones once per training seed (their rows
+    carry its `train_seed`; seed k's in trials_seed<k>.jsonl), the oracles once."""
+    rows: list[dict] = []
+    several = len(checkpoints_by_seed) > 1
+    with stages.trial_pool(options) as pool:  # one set of workers (and envs) for every method
+        for method in METHODS:
+            model = METHOD_MODEL.get(method)
+            for seed in [None] if model is None else checkpoints_by_seed:
+                found = stages.run_method_trials(method, None if seed is None else checkpoints_by_seed[seed][model],
+                                                 manifest, stages.trials_file(run_dir, seed, options.seed), options,
+                                                 env_meta, max_steps, f" (training seed {seed})" if several and seed is not None
+                                                 else "", pool=pool)
+                rows += found if seed is None else [{**row, "train_seed": seed} for row in found]
+    return rows
 
 
 def latent_fields(dof: int, env_meta_4dof: dict, architecture: str) -> dict[str, Any]:

@@ -225,3 +225,20 @@ def first_seed_rows(rows: Sequence[dict], first_seed: int) -> list[dict]:
     """The rows of the first training seed and of the methods that learn nothing (no train_seed)."""
     return [row for row in rows if row.get("train_seed") in (None, first_seed)]
 
+
+def training_seeds(train_seeds: Sequence[int], seed: int) -> tuple[int, ...]:
+    """A run's training seeds: `train_seeds`, or its `seed` alone; CnvaeError on a repeated one."""
+    seeds = tuple(int(s) for s in train_seeds) or (seed,)
+    if len(set(seeds)) != len(seeds):
+        raise CnvaeError(f"--train-seeds lists a seed twice: {','.join(map(str, seeds))}")
+    return seeds
+
+
+def model_folder(run_dir: Path, seed: int, run_seed: int) -> Path:
+    """Folder of the models of training seed `seed` (the single-seed path for the run's own seed)."""
+    return run_dir / "models" if seed == run_seed else run_dir / "models" / f"seed{seed}"
+
+
+def trials_file(run_dir: Path, seed: int | None, run_seed: int) -> Path:
+    """Trial rows of training seed `seed` (None: methods that learn nothing, e.g. the oracle)."""
+    return run_dir / "trials.jsonl" if seed in (None, run_seed) else run_dir / f"trials_seed{seed}.jsonl"

@@ -5,6 +5,8 @@ along the long side) are flagged and pooled. Pose success is counted at the task
 row's ``success``: 70 mm, 15 deg, 20 mm by default) and at the tight :data:`TIGHT_POSE`. Success
 rates carry their Wilson 95% CI. A yaw-symmetric object's yaw (a can's) is not scored
 (PreGrasp4DoF.yaw_scored): neither success counts it, and the yaw error columns leave it out.
+Rows of a method trained with several seeds (their `train_seed`) are pooled in the counts and CIs,
+and a last column per such method gives the mean and spread of its success rate over the seeds.
 """
 from __future__ import annotations
 
@@ -14,6 +16,7 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench.engine.methods import registered_title
+from cnvae_suite.bench.report.seed_groups import by_seed, seed_spread
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import count_cell
 from cnvae_suite.errors import CnvaeError
@@ -90,13 +93,24 @@ def _mean_std(values: Sequence[float], digits: int = 1) -> str:
     return f"{values.mean():.{digits}f} ± {values.std():.{digits}f}"
 
 
+def _seeds_cell(cell: Sequence[dict], success=lambda row: bool(row["success"])) -> str:
+    """The mean ± spread of `success` over the cell's training seeds (seed_groups.seed_spread)."""
+    return seed_spread([[{"success": success(r)} for r in group] for group in by_seed(list(cell)).values()])
+
+
+def several_seeds(rows: Sequence[dict], methods: Sequence[str]) -> list[str]:
+    """The methods whose rows come from more than one training seed."""
+    return [m for m in methods if len({r.get("train_seed") for r in rows if r["method"] == m}) > 1]
+
+
 def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: dict[str, str], objects: Sequence[str]) -> pd.DataFrame:
     """Table II (4-DoF): per object and in total, per method: pose successes at the task's thresholds
     and at the tight ones, and the mean ± std over every trial (successful or not) of the planar
     position error (mm), |yaw error| (degrees, mod 180; scored objects only: "not scored" for a
     yaw-symmetric one) and |height error| (mm) where the policy stopped; then the Wilson 95% CIs of
-    both success rates."""
+    both success rates, and for a method with several training seeds both rates' mean ± spread over them."""
     titles, cells = _titles(methods), _cells(rows, "positioning", methods, objects)
+    seeded = several_seeds([r for r in rows if r["task"] == "positioning"], methods)
     table = []
     for label, names in [*((display.get(n, n), [n]) for n in objects), ("Total", list(objects))]:
         line = {"Object": label}
@@ -111,6 +125,10 @@ def positioning_table_4dof(rows: Sequence[dict], methods: Sequence[str], display
             cell = [r for n in names for r in cells[m, n]]
             line[f"{titles[m]}: Success 95% CI"] = _ci(cell)
             line[f"{titles[m]}: Success {TIGHT_LABEL} 95% CI"] = _ci(cell, tight_success)
+        for m in seeded:
+            cell = [r for n in names for r in cells[m, n]]
+            line[f"{titles[m]}: Success over seeds"] = _seeds_cell(cell)
+            line[f"{titles[m]}: Success {TIGHT_LABEL} over seeds"] = _seeds_cell(cell, tight_success)
         table.append(line)
     return pd.DataFrame(table)
 
@@ -120,8 +138,9 @@ def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: d
     """Table III (4-DoF) of `task`'s rows ("grasping", or "grasping_2f85" for the 2F-85's): grasp
     successes at random yaw per object, the elongated ones flagged, then the elongated objects pooled
     and every object pooled; per method the count and its Wilson 95% CI, and the mean |yaw error| at
-    the grasp."""
+    the grasp; for a method with several training seeds the rate's mean ± spread over them."""
     titles, cells = _titles(methods), _cells(rows, task, methods, objects)
+    seeded = several_seeds([r for r in rows if r["task"] == task], methods)
     elongated = [n for n in objects if n in ELONGATED]
     groups = [(display.get(n, n), [n], n) for n in objects]
     groups += [("Elongated objects", elongated, None)] if elongated else []
@@ -137,5 +156,7 @@ def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: d
             line[f"{titles[m]}: Yaw error (deg)"] = _mean_std(yaw_errors(cell))
         for m in methods:
             line[f"{titles[m]}: Success 95% CI"] = _ci([r for n in names for r in cells[m, n]])
+        for m in seeded:
+            line[f"{titles[m]}: Success over seeds"] = _seeds_cell([r for n in names for r in cells[m, n]])
         table.append(line)
     return pd.DataFrame(table)
