@@ -374,15 +374,17 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     from cnvae_suite.bench.experiments.fourdof import METHODS, RESULT_FILES
     from cnvae_suite.cli import main
 
-    args = ["fourdof", "--profile", "smoke", "--runs-dir", str(tmp_path / "runs"), "--results-dir", str(tmp_path / "results"),
-            "--no-progress"]
+    # the tables go to the run folder's results/ (the default for a profile other than paper)
+    args = ["fourdof", "--profile", "smoke", "--runs-dir", str(tmp_path / "runs"), "--no-progress"]
+    results = tmp_path / "runs" / "fourdof_smoke" / "results"
     assert main(args) == 0
     for name in RESULT_FILES:
-        assert (tmp_path / "results" / name).is_file(), name
-    sidecar = json.loads((tmp_path / "results" / "table2_4dof.json").read_text())
+        assert (results / name).is_file(), name
+    sidecar = json.loads((results / "table2_4dof.json").read_text())
     # The command is this process's argv (pytest's here), as in every cnvae-suite sidecar.
     assert sidecar["seed"] == 0 and sidecar["command"][0] == "cnvae-suite" and "git_commit" in sidecar
     assert sidecar["profile"]["name"] == "smoke" and sidecar["success"]["yaw_deg"] == 15.0
+    assert sidecar["fresh_run"] is True  # the results folder inside the run folder does not count as earlier work
     assert set(sidecar["latent_4dof"]["abs_r"]) == {"x", "y", "z", "yaw"}
     trials = tmp_path / "runs" / "fourdof_smoke" / "trials.jsonl"
     rows = [json.loads(line) for line in trials.read_text().splitlines()]
@@ -390,7 +392,7 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     assert {row["method"] for row in rows} == set(METHODS) and len(rows) == 4 * len(METHODS)
     assert {row["object_name"] for row in rows if row["task"] in ("grasping", "grasping_2f85")} == {"cracker_box"}
     assert sidecar["grasp_2f85_objects"] == ["cracker_box"]
-    assert "Elongated objects" in (tmp_path / "results" / "table3_4dof_2f85.md").read_text()
+    assert "Elongated objects" in (results / "table3_4dof_2f85.md").read_text()
     assert set(sidecar["latent_4dof_nvae"]["abs_r"]) == {"x", "y", "z", "yaw"} and sidecar["grasp_objects"] == ["cracker_box"]
     # the test |r| reads every walk of a collection of its own seed, none of which the models trained on
     run = tmp_path / "runs" / "fourdof_smoke"
@@ -418,9 +420,9 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     # only the 4-D CNVAE's encoder reads the condition in its first conv (the NVAE has none)
     assert {m: config["condition_planes"] for m, config in configs.items()} == {
         "cnvae_4dof": True, "nvae_4dof": False, "cnvae_xy": False}
-    table2 = (tmp_path / "results" / "table2_4dof.md").read_text()
+    table2 = (results / "table2_4dof.md").read_text()
     assert "NewtonianVAE 4-DoF, one goal: Successes within 10 mm, 5 deg, 10 mm" in table2
-    table3 = (tmp_path / "results" / "table3_4dof.md").read_text()
+    table3 = (results / "table3_4dof.md").read_text()
     assert "Elongated objects" in table3 and "66 x 160" in table3 and "Tomato soup can" not in table3
     assert main(args) == 0  # resumes: nothing is collected, trained or run again
     assert trials.read_text().count("\n") == len(rows)
@@ -434,12 +436,12 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
     seed1 = [json.loads(line) for line in (run / "trials_seed1.jsonl").read_text().splitlines()]
     assert {row["method"] for row in seed1} == set(learned) and len(seed1) == 4 * len(learned)
     assert all((models / "seed1" / m / "checkpoint.pt").is_file() for m in ("cnvae_4dof", "nvae_4dof", "cnvae_xy"))
-    seeded = json.loads((tmp_path / "results" / "table2_4dof.json").read_text())
+    seeded = json.loads((results / "table2_4dof.json").read_text())
     assert seeded["train_seeds"] == [0, 1] and set(seeded["latents_by_train_seed"]) == {"0", "1"}
     assert seeded["latents_by_train_seed"]["0"]["cnvae_4dof"]["held-out"] == seeded["latent_4dof"] == sidecar["latent_4dof"]
     assert seeded["checkpoints"]["seed1/cnvae_4dof"] == str(models / "seed1" / "cnvae_4dof" / "checkpoint.pt")
     # the counts pool both seeds' trials; the learned methods, not the oracles, get the spread over seeds
-    table = pd.read_csv(tmp_path / "results" / "table2_4dof.csv").set_index("Object")
+    table = pd.read_csv(results / "table2_4dof.csv").set_index("Object")
     title = "Conditional NewtonianVAE 4-DoF"
     assert table.loc["Total", f"{title}: Successes"] == (
         f"{sum(r['success'] for r in rows + seed1 if r['method'] == 'cnvae.4dof' and r['task'] == 'positioning')}/4")

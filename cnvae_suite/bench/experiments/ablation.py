@@ -98,8 +98,8 @@ def run_ablation(options: AblationOptions) -> dict:
     known = tuple(profile.known or catalog.known)
     run_dir = Path(options.runs_dir) / profile.name
     results_dir = results_folder(options, run_dir, profile.name == PUBLISHED_PROFILE)
+    fresh = fresh_run(run_dir)  # before guard_results claims files in a results folder inside it
     guard_results(results_dir, ABLATION_FILES, options.overwrite)
-    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     data_path = run_dir / "data.hdf5"

@@ -157,8 +157,8 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     profile = get_profile(options.profile, options.epochs)
     run_dir = Path(options.runs_dir) / f"fourdof_{profile.name}"
     results_dir = results_folder(options, run_dir, profile.name == PUBLISHED_PROFILE)
+    fresh = fresh_run(run_dir)  # before guard_results claims files in a results folder inside it
     guard_results(results_dir, RESULT_FILES, options.overwrite)
-    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
     for data_name, dof in DATA_DOF.items():

@@ -114,8 +114,8 @@ def run_grasp_curve(options: GraspCurveOptions) -> dict:
         catalog.get(name)
     run_dir = Path(options.runs_dir) / "grasp_curve" / size.name
     results_dir = results_folder(options, run_dir, size.name == PUBLISHED_SIZE, "grasp_curve")
+    fresh = fresh_run(run_dir)  # before guard_results claims files in a results folder inside it
     guard_results(results_dir, RESULT_FILES, options.overwrite)
-    fresh = fresh_run(run_dir)
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     specs = curve_specs(size, objects_140, options.seed)

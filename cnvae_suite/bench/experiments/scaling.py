@@ -215,8 +215,8 @@ def run_scaling(options: ScalingOptions) -> dict:
     points = scaling_points(size)
     run_dir = run_dir_for(options)
     results_dir = results_folder(options, run_dir, options.size == PUBLISHED_SIZE)
+    fresh = fresh_run(run_dir)  # before guard_results claims files in a results folder inside it
     guard_results(results_dir, SCALING_FILES, options.overwrite)
-    fresh = fresh_run(run_dir)
     timings: dict[str, float] = {}
     started = time.perf_counter()
 
