@@ -128,7 +128,7 @@ PROFILES = {
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
                             60, 15, 30, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
                             grasp_2f85_objects=GRASPING_2F85_OBJECTS, test_episodes_per_object=10),
-    # 4-7 minutes on 2 CPU cores with one worker (239 s measured): three elongated objects and two others.
+    # About 38 minutes with one worker (2,271 s at 7c4f97f, on one core beside another run): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
     # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
