@@ -181,19 +181,8 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     catalog = load_object_specs(options.objects_file)
     symmetric = [name for name in profile.objects if catalog[name].yaw_symmetric]
     test_set = load_dataset(run_dir / TEST_DATA) if profile.test_episodes_per_object else None
-    measured = {}  # training seed -> model -> ("held-out" | "test") -> the latent's |r| (latent_correlation)
-    for seed, models in checkpoints_by_seed.items():
-        measured[seed] = {model: {"held-out": latent_correlation(models[model], dataset, symmetric),
-                                  **({"test": latent_correlation(models[model], test_set, symmetric, every_walk=True)}
-                                     if test_set is not None else {})}
-                          for model in ("cnvae_4dof", "nvae_4dof")}
-        for model, found in measured[seed].items():
-            shown = "" if len(seeds) == 1 else f" (training seed {seed})"
-            print(f"[4dof] held-out |r| of the {model} latent{shown}: "
-                  + ", ".join(f"{a} {found['held-out']['abs_r'][a]:.3f}" for a in AXES)
-                  + f"; latent-to-action R^2 {found['held-out']['latent_to_action_r2']:.3f}"
-                  + ("; test |r|: " + ", ".join(f"{a} {found['test']['abs_r'][a]:.3f}" for a in AXES)
-                     if "test" in found else ""))
+    measured = {seed: seed_latents(models, dataset, test_set, symmetric, "" if len(seeds) == 1 else f" (training seed {seed})")
+                for seed, models in checkpoints_by_seed.items()}
     latents = {model: found["held-out"] for model, found in measured[seeds[0]].items()}
     tests = {model: found["test"] for model, found in measured[seeds[0]].items() if "test" in found}
     latent = latents["cnvae_4dof"]
@@ -261,6 +250,23 @@ def train_seed_models(run_dir: Path, profile: FourDoFProfile, options: FourDoFOp
             for seed in seeds for model, (data_name, architecture) in MODEL_DATA.items()}
     trained = stages.train_models(jobs, options)
     return {seed: {model: trained[seed, model] for model in MODEL_DATA} for seed in seeds}
+
+
+def seed_latents(models: dict[str, Path], dataset: SequenceDataset, test_set: SequenceDataset | None,
+                 symmetric: Collection[str], shown: str = "") -> dict[str, dict[str, Any]]:
+    """One training seed's 4-D latents' |r| (latent_correlation): {model: {"held-out": ..., "test": ...}}
+    ("test" only with a test collection); each printed on one line, `shown` after the model's name."""
+    measured = {}
+    for model in ("cnvae_4dof", "nvae_4dof"):
+        found = {"held-out": latent_correlation(models[model], dataset, symmetric)}
+        if test_set is not None:
+            found["test"] = latent_correlation(models[model], test_set, symmetric, every_walk=True)
+        print(f"[4dof] held-out |r| of the {model} latent{shown}: "
+              + ", ".join(f"{a} {found['held-out']['abs_r'][a]:.3f}" for a in AXES)
+              + f"; latent-to-action R^2 {found['held-out']['latent_to_action_r2']:.3f}"
+              + ("; test |r|: " + ", ".join(f"{a} {found['test']['abs_r'][a]:.3f}" for a in AXES) if "test" in found else ""))
+        measured[model] = found
+    return measured
 
 
 def seed_trials(run_dir: Path, checkpoints_by_seed: dict[int, dict[str, Path]], manifest: Sequence[TrialSpec],
