@@ -163,6 +163,39 @@ def test_4dof_collection_records_4d_actions_and_the_achieved_move(tmp_path):
     assert_the_achieved_steps_carry_the_pose_error(dataset, atol=1e-4)
 
 
+@needs_ycb
+def test_4dof_walks_with_a_start_spread_start_where_the_arm_measured_and_keep_the_kinematics(tmp_path):
+    from cnvae_suite.data.collection import CollectionConfig, collect, collection_record, shard_key
+
+    config = CollectionConfig(objects=("cracker_box",), episodes_per_object=3, steps_per_episode=5, seed=3, dof=4,
+                              walk_start_yaw_deg=60.0, walk_start_height_m=0.03)
+    dataset = load_dataset(collect(tmp_path / "data.hdf5", config, progress=False))
+    start = dataset.achieved_displacement[:, 0]
+    # each walk starts turned and raised from the target view, within the spread (the arm's own measured move)
+    assert np.all(np.abs(start[:, 3]) < np.deg2rad(60.0) + 0.02) and np.abs(start[:, 3]).max() > np.deg2rad(5.0)
+    assert np.all(np.abs(start[:, 2]) < 0.03 + 0.003) and np.abs(start[:, 2]).max() > 0.002
+    # the displacement is still from the target view: it is the pose error with its sign turned, frame 0 included
+    np.testing.assert_allclose(dataset.achieved_displacement, -dataset.object_rel_pose, atol=2e-3)
+    np.testing.assert_allclose(dataset.start_states(), start / dataset.action_scale, rtol=1e-5)
+    assert_the_achieved_steps_carry_the_pose_error(dataset, atol=1e-4)
+    # a walk from the target view keeps the record and shard key it had before the spread existed
+    plain = CollectionConfig(objects=("cracker_box",), dof=4)
+    assert "walk_start_yaw_deg" not in collection_record(plain)
+    assert collection_record(config)["walk_start_yaw_deg"] == 60.0
+    assert shard_key(config, "cracker_box") != shard_key(plain, "cracker_box")
+
+
+@pytest.mark.parametrize("fields, bad", [({"walk_start_yaw_deg": 90.0}, "walk_start_yaw_deg=90.0"),
+                                         ({"walk_start_height_m": -0.01}, "walk_start_height_m=-0.01"),
+                                         ({"walk_start_yaw_deg": 30.0, "dof": 2}, "needs dof=4")])
+def test_a_start_spread_out_of_range_fails_in_one_line(fields, bad):
+    from cnvae_suite.data.collection import CollectionConfig
+
+    with pytest.raises(CnvaeError, match=bad) as error:
+        CollectionConfig(objects=("cracker_box",), **{"dof": 4, **fields}).validate()
+    assert "\n" not in str(error.value)
+
+
 def assert_the_achieved_steps_carry_the_pose_error(dataset, atol: float) -> None:
     """x = -pose error / action scale follows x_{t+1} = turn(x_t + u_t) with u = achieved_steps (the fixed form)."""
     import torch

@@ -133,12 +133,12 @@ def test_initial_state_prior_pins_the_latent_origin_that_eq4_leaves_free():
     assert model.elbo_terms(images, actions, torch.zeros(1, 0)).initial_kl.eq(0).all()
 
 
-def _read_path(model, path, actions, seed=1):
+def _read_path(model, path, actions, seed=1, starts=None):
     """ELBO terms of a model whose encoder reads `path` (1, T, 2) back from the images."""
     images = torch.zeros(1, path.shape[1], 3, 64, 64)
     images[:, :, :2, 0, 0] = path
     torch.manual_seed(seed)
-    return model.elbo_terms(images, actions, torch.zeros(1, 0))
+    return model.elbo_terms(images, actions, torch.zeros(1, 0), starts=starts)
 
 
 def test_overshooting_holds_a_noisy_reading_to_the_physical_scale_that_one_step_terms_shrink():
@@ -199,6 +199,14 @@ def test_anchor_to_start_holds_every_frame_to_the_shared_origin_that_frame_to_fr
     extra = shifted.anchor_kl - on_path.anchor_kl
     assert extra.item() == pytest.approx(2 * 0.5 / (0.3 ** 2 + 0.05 ** 2), rel=0.02)
     assert extra.item() > 4 * (shifted.initial_kl - on_path.initial_kl).item() / (steps - 1)
+    # a walk that starts at a known offset from the target view: the prior and the anchor start there
+    offset = torch.tensor([[1.0, -0.5]])
+    started = _read_path(model, path + offset[:, None], actions, starts=offset)
+    torch.testing.assert_close(started.initial_kl, on_path.initial_kl)
+    torch.testing.assert_close(started.anchor_kl, on_path.anchor_kl)
+    assert _read_path(model, path, actions, starts=offset).anchor_kl.item() > on_path.anchor_kl.item() + 4
+    with pytest.raises(CnvaeError, match=r"need starts of shape \(1, 2\)"):
+        _read_path(model, path, actions, starts=torch.zeros(1, 4))
     model.anchor_to_start = False
     assert _read_path(model, path, actions).anchor_kl is None
     with pytest.raises(CnvaeError, match="anchor_to_start rolls the transition from the x_0 prior: initial_prior_std must be > 0"):

@@ -65,6 +65,18 @@ def test_goal_latent_is_the_encoding_of_the_target_view(cnvae_path):
         assert model.goal_latent(name).shape == (2,)
 
 
+def test_a_walk_that_starts_away_from_the_target_view_gives_its_goal_less_its_start_offset():
+    from cnvae_suite.world_model.fit import target_view_latents
+
+    latents = np.zeros((3, 4, 2), dtype=np.float32)
+    latents[:, 0] = [[1.0, 2.0], [3.0, -1.0], [5.0, 5.0]]  # first frames, read at each walk's start
+    starts = np.array([[1.0, 2.0], [2.0, -2.0], [0.0, 0.0]], dtype=np.float32)  # where each walk started
+    goals = target_view_latents(latents, starts, {"a": np.array([True, True, False]), "b": np.array([False, False, True])})
+    assert goals == {"a": [0.5, 0.5], "b": [5.0, 5.0]}
+    # offsets of another size (a 4-D walk under a 2-D latent) are not subtracted
+    assert target_view_latents(latents, np.ones((3, 4)), {"b": np.array([False, False, True])}) == {"b": [5.0, 5.0]}
+
+
 def test_world_model_api_shapes(cnvae_path):
     model = load_world_model(cnvae_path)
     assert model.condition_size == 2 and model.image_size == (64, 64)

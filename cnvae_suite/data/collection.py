@@ -52,6 +52,11 @@ class CollectionConfig:
     # dof 4: how far (px) inside the image edge the object's bounding circle must stay; negative lets it spill
     # over, so that the walks of a tall or long object (the cracker box) also cover the heights below the target
     walk_view_margin_px: float = -12.0
+    # dof 4: each walk starts at a yaw uniform in [-walk_start_yaw_deg, walk_start_yaw_deg) and a height uniform in
+    # [-walk_start_height_m, walk_start_height_m] from the target view, reached by the gripper's own moves before the
+    # first frame (0: at the target view, the paper's walks); the moves it measures are the walk's start offset
+    walk_start_yaw_deg: float = 0.0
+    walk_start_height_m: float = 0.0
 
     def validate(self) -> None:
         if self.dof not in (2, 4):
@@ -59,6 +64,14 @@ class CollectionConfig:
         if self.dof == 4 and not (0.0 < self.walk_height_m <= 0.1 and 0.0 < self.walk_yaw_deg <= 90.0):
             raise CnvaeError(f"walk_height_m={self.walk_height_m}, walk_yaw_deg={self.walk_yaw_deg} are out of range; "
                              "allowed: (0, 0.1] m and (0, 90] degrees")
+        if self.dof != 4 and (self.walk_start_yaw_deg or self.walk_start_height_m):
+            raise CnvaeError(f"walk_start_yaw_deg={self.walk_start_yaw_deg}, walk_start_height_m={self.walk_start_height_m}: "
+                             "a start away from the target view needs dof=4")
+        if self.dof == 4 and not (0.0 <= self.walk_start_yaw_deg < self.walk_yaw_deg
+                                  and 0.0 <= self.walk_start_height_m < self.walk_height_m):
+            raise CnvaeError(f"walk_start_yaw_deg={self.walk_start_yaw_deg}, walk_start_height_m={self.walk_start_height_m} "
+                             f"are out of range; allowed: [0, {self.walk_yaw_deg:g}) degrees and [0, {self.walk_height_m:g}) m "
+                             "(inside the walk's own yaw and height bounds)")
         if self.dof == 4 and not -self.image_size / 2 <= self.walk_view_margin_px <= self.image_size / 4:
             raise CnvaeError(f"walk_view_margin_px={self.walk_view_margin_px} is out of range; allowed: "
                              f"{-self.image_size / 2:g} to {self.image_size / 4:g} px for {self.image_size}-px images")
@@ -150,9 +163,12 @@ def _next_action(env, rng, previous, object_rel, max_step_m, config, tries: int 
 def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionConfig) -> dict[str, np.ndarray]:
     """One random walk in x, y, z and yaw from the target view (PreGrasp4DoF); arrays for one Episode.
 
-    Besides the planar arrays it records ``achieved_displacement`` (the move since the first frame
+    Besides the planar arrays it records ``achieved_displacement`` (the move since the target view
     in the POSE_4DOF action frame: x, y in the current heading frame, z, yaw; what fit.py fits the
-    latent-to-action map on) and ``object_rel_pose`` (the pose error, ground truth for |r|).
+    latent-to-action map on) and ``object_rel_pose`` (the pose error, ground truth for |r|). With a
+    start spread (`walk_start_yaw_deg`, `walk_start_height_m`) the gripper first turns and rises to
+    a random start (:func:`_move_to_start`, no frames kept), so the first frame's displacement is
+    the start offset the arm measured.
     """
     from cnvae_suite.envs.pose_4dof import yaw_matrix
     from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
@@ -161,6 +177,8 @@ def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionCo
     obs = env.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.0)
     scale = env.controller.action_scale
     start = env.controlled_pose()
+    if config.walk_start_yaw_deg or config.walk_start_height_m:
+        obs = _move_to_start(env, rng, config)
     arrays: dict[str, list] = {name: [] for name in ("images", "actions", "eef_xy", "object_rel_xy",
                                                      "achieved_displacement", "object_rel_pose")}
     previous = np.zeros(4)
@@ -171,7 +189,7 @@ def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionCo
         arrays["object_rel_xy"].append(env.object_rel_xy())
         error = env.object_rel_pose()
         arrays["object_rel_pose"].append(error)
-        yaw = pose[3] - start[3]  # the walk stays within +-90 degrees: no wrap
+        yaw = pose[3] - start[3]  # the walk (and its start) stays within +-90 degrees: no wrap
         moved_xy = yaw_matrix(-pose[3])[:2, :2] @ (pose[:2] - start[:2])
         arrays["achieved_displacement"].append(np.concatenate([moved_xy, [pose[2] - start[2], yaw]]))
         if t == steps - 1:
@@ -184,6 +202,35 @@ def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionCo
     out = {name: np.stack(values).astype(np.float32) for name, values in arrays.items()}
     out["images"] = np.stack(arrays["images"]).astype(np.uint8)
     return out
+
+
+def _move_to_start(env, rng: np.random.Generator, config: CollectionConfig, tries: int = 30) -> dict:
+    """Turn and raise the gripper from the target view to a random start (yaw, height) drawn from the
+    config's start spread, with the object in view there; returns the observation at the start.
+
+    Full-scale z and yaw actions towards it, then one zero action to settle; where the arm ends is
+    what the walk records (its own measured move), not the drawn target.
+    """
+    scale = env.controller.action_scale
+    height = 0.0
+    for _ in range(tries):
+        height = float(rng.uniform(-config.walk_start_height_m, config.walk_start_height_m))
+        if env.object_in_view(np.zeros(2), margin_px=config.walk_view_margin_px, height_offset_m=height):
+            break
+    else:
+        height = 0.0
+    yaw = float(np.deg2rad(rng.uniform(-config.walk_start_yaw_deg, config.walk_start_yaw_deg)))
+    goal = np.array([0.0, 0.0, height, yaw])
+    start = env.controlled_pose()
+    steps = int(np.ceil(np.max(np.abs(goal[2:]) / scale[2:]))) if np.any(goal) else 0
+    obs = None
+    for _ in range(steps):
+        moved = env.controlled_pose() - start
+        action = np.zeros(4)
+        action[2:] = np.clip((goal[2:] - moved[2:]) / scale[2:], -1.0, 1.0)
+        obs, _, _, _ = env.step(action)
+    obs, _, _, _ = env.step(np.zeros(4))
+    return obs
 
 
 def _next_action_4dof(env, rng, previous, error, scale, config, tries: int = 30) -> np.ndarray:
@@ -331,6 +378,9 @@ def collection_record(config: CollectionConfig) -> dict:
         "action_scale": config.action_scale,
         **({"dof": 4, "walk_height_m": config.walk_height_m, "walk_yaw_deg": config.walk_yaw_deg,
             "walk_view_margin_px": config.walk_view_margin_px} if config.dof == 4 else {}),
+        # recorded only when set, so that walks from the target view keep their record and shard keys
+        **({"walk_start_yaw_deg": config.walk_start_yaw_deg, "walk_start_height_m": config.walk_start_height_m}
+           if config.walk_start_yaw_deg or config.walk_start_height_m else {}),
     }
 
 

@@ -26,7 +26,8 @@ File layout (format_version 1)::
                                                    (the PLANAR_XY config in env_args)
       dones                   (T,) uint8           1 at the last step
     Optional, in every demo or in none (4-DoF data sets, PreGrasp4DoF with POSE_4DOF):
-      obs/achieved_displacement (T, A) float32     the gripper's move since the demo's first frame in
+      obs/achieved_displacement (T, A) float32     the gripper's move since the target view (the demo's
+                                                   first frame unless the walk started away from it) in
                                                    the action's own frame and units before scaling
                                                    (POSE_4DOF: x, y in the current heading frame, z in
                                                    metres, yaw in radians); what the latent-to-action
@@ -156,6 +157,14 @@ class SequenceDataset:
             steps[:, :-1, 1] = sin * x_next + cos * y_next - moved[:, :-1, 1]
             steps[:, :-1, 2:] = np.diff(moved[..., 2:], axis=1)
         return (steps / scale).astype(np.float32)
+
+    def start_states(self) -> np.ndarray:
+        """(N, A) float32: where each walk's first frame is from the target view, in action units (the
+        latent's: one unit is one full-scale step); zeros for planar data and for walks that start at
+        the target view. The x_0 prior's mean in training, and what the goal latents subtract (fit.py)."""
+        if self.achieved_displacement is None:
+            return np.zeros((self.num_episodes, self.actions.shape[-1]), dtype=np.float32)
+        return (self.achieved_displacement[:, 0].astype(np.float64) / self.action_scale).astype(np.float32)
 
     @property
     def env_meta(self) -> dict[str, Any] | None:

@@ -1,8 +1,9 @@
 """What the controller needs, fitted after training from the training episodes.
 
 - `goal_latents[object]`: the mean encoding of the t = 0 frames of that object's training episodes
-  (all walks start from the target view); for the NewtonianVAE encoded without a condition
-  (the "per_object" goal protocol);
+  (all walks start from the target view; a walk that starts away from it, at a measured offset of
+  the gripper, has that offset in latent units subtracted: `SequenceDataset.start_states`); for
+  the NewtonianVAE encoded without a condition (the "per_object" goal protocol);
 - `one_goal_latent`: the mean of those per-object goals, each object weighted equally (the
   "one_goal" protocol: one goal for every object, known or unseen; bench/methods.py);
 - `latent_to_action` W (action x latent): the action that moves the gripper by a latent
@@ -67,6 +68,15 @@ def fit_latent_to_action(latents: np.ndarray, eef_xy: np.ndarray, max_step_m: "f
     return w_transposed.T.astype(np.float32), r2
 
 
+def target_view_latents(latents: np.ndarray, starts: np.ndarray, episodes_of: dict[str, np.ndarray]) -> dict[str, list[float]]:
+    """Per object, the mean latent of the target view: each episode's first-frame encoding (latents
+    (N, T, L)) less its start offset from the target view (starts (N, A), latent units; zero for
+    walks that start there, and not used when A != L); `episodes_of` maps each object to its
+    episodes (a boolean mask over N)."""
+    first = latents[:, 0] - starts if starts.shape[-1] == latents.shape[-1] else latents[:, 0]
+    return {name: first[own].mean(0).tolist() for name, own in episodes_of.items()}
+
+
 def colour_prototypes(pixels: np.ndarray, count: int = 4, iterations: int = 10) -> np.ndarray:
     """`count` representative RGB colours (count, 3) of pixels (n, 3): k-means, deterministic."""
     if len(pixels) == 0:
@@ -129,10 +139,8 @@ def fit_world_model(model: "NewtonianVAE", dataset: SequenceDataset, object_name
     index = dataset.episode_indices(train_keys)
     conditions = one_hot_conditions(dataset.object_ids[index], dataset.object_names, object_names, condition_size)
     latents = encode_episodes(model, dataset.images[index], conditions)
-    goal_latents = {}
-    for name in object_names:
-        own = dataset.object_ids[index] == dataset.object_id(name)
-        goal_latents[name] = latents[own, 0].mean(0).tolist()
+    goal_latents = target_view_latents(latents, dataset.start_states()[index],
+                                       {name: dataset.object_ids[index] == dataset.object_id(name) for name in object_names})
     one_goal = np.mean([goal_latents[name] for name in object_names], axis=0)
     if dataset.achieved_displacement is not None:  # 4-DoF data: the move in the action's frame, per-axis units
         w, r2 = fit_latent_to_action(latents, dataset.achieved_displacement[index], dataset.action_scale)

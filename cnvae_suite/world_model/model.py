@@ -62,6 +62,10 @@ Optionally (`initial_prior_std` > 0) the sequence ELBO also has the initial-stat
 condition's latents by a constant (the transition has A = 0), so each object's latent origin
 drifts freely and a pooled correlation over objects suffers. Every walk starts in the same
 target view, so a shared prior on x_0 is true to the data and fixes that origin for all objects.
+A 4-DoF walk may start away from the target view (`CollectionConfig.walk_start_yaw_deg`,
+`walk_start_height_m`): the gripper turns and rises from it by a move it measures itself, and the
+prior's mean is that move in latent units (`elbo_terms(starts=...)`), so the origin stays the
+target view.
 On the simulated 10-object data the damped CNVAE's held-out min-axis |corr| went from 0.927
 without it to 0.943 (std 1) and 0.983 (std 0.3, the default; 0.1 gave 0.980 but started slower).
 The per-object correlations were already 0.94-0.998 and centring each object on its goal latent
@@ -376,18 +380,23 @@ class NewtonianVAE(nn.Module):
         return self.decoder(latents, self.check_condition(condition, latents.shape[0]))
 
     def elbo_terms(self, images: torch.Tensor, actions: torch.Tensor, condition: torch.Tensor,
-                   targets: torch.Tensor | None = None) -> ElboTerms:
+                   targets: torch.Tensor | None = None, starts: torch.Tensor | None = None) -> ElboTerms:
         """Negative-ELBO terms of sequences: images (B, T, 3, H, W) float, actions (B, T, A), condition (B, C).
 
         Transition t -> t+1 uses actions[:, t] (applied after I_t, leading to I_{t+1}). `targets` (the
         images' shape) are what the decoder must reconstruct instead of `images`: the clean frames of
-        augmented inputs, so the latent cannot carry the augmentation.
+        augmented inputs, so the latent cannot carry the augmentation. `starts` (B, latent) is where
+        each walk's first frame is from the target view in latent units (the gripper's own measured
+        offset, `SequenceDataset.start_states`): the mean of the x_0 prior and the anchor's origin
+        (None: every walk starts at the target view, the latent origin).
         """
         batch, steps = images.shape[:2]
         self._check_images(images)
         if steps < 2 or actions.shape != (batch, steps, self.action_size):
             raise CnvaeError(f"need actions of shape ({batch}, {steps}, {self.action_size}) and T >= 2, got {tuple(actions.shape)}")
         condition = self.check_condition(condition, batch)
+        if starts is not None and starts.shape != (batch, self.latent_size):
+            raise CnvaeError(f"need starts of shape ({batch}, {self.latent_size}), got {tuple(starts.shape)}")
         frame_condition = condition[:, None].expand(batch, steps, self.condition_size).reshape(batch * steps, -1)
         mean_q, std_q = self.encoder(images.reshape(batch * steps, *images.shape[2:]), frame_condition)
         mean_q = mean_q.float().reshape(batch, steps, -1)
@@ -404,12 +413,12 @@ class NewtonianVAE(nn.Module):
         recon_nll = 0.5 * (recon - target).pow(2).flatten(1).sum(1) + 0.5 * pixels * math.log(2 * math.pi)
         kl = gaussian_kl(mean_q[:, 1:], std_q[:, 1:], mean_p, std_p)
         if self.initial_prior_std > 0:
-            prior_mean = torch.zeros_like(mean_q[:, 0])
+            prior_mean = torch.zeros_like(mean_q[:, 0]) if starts is None else starts.float()
             initial_kl = gaussian_kl(mean_q[:, 0], std_q[:, 0], prior_mean, torch.full_like(prior_mean, self.initial_prior_std))
         else:
             initial_kl = torch.zeros(batch)
         overshoot_kl = self._overshoot_kl(x, v, actions.float(), mean_q, std_q, std_p) if self.overshooting > 1 else None
-        anchor_kl = self._anchor_kl(actions.float(), mean_q, std_q, std_p) if self.anchor_to_start else None
+        anchor_kl = self._anchor_kl(actions.float(), mean_q, std_q, std_p, starts) if self.anchor_to_start else None
         return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q,
                          overshoot_kl=overshoot_kl, anchor_kl=anchor_kl)
 
@@ -419,16 +428,18 @@ class NewtonianVAE(nn.Module):
         mean, _ = self.transition(state, velocity, u)
         return mean, (mean - state) / self.transition.dt
 
-    def _anchor_kl(self, actions: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor, std_p: torch.Tensor) -> torch.Tensor:
-        """(B,) the mean over t = 1..T-1 of KL(q(x_t | I_t, C) || N(roll_t(0, u_0..t-1), s_0^2 + sigma_tr^2)).
+    def _anchor_kl(self, actions: torch.Tensor, mean_q: torch.Tensor, std_q: torch.Tensor, std_p: torch.Tensor,
+                   starts: torch.Tensor | None = None) -> torch.Tensor:
+        """(B,) the mean over t = 1..T-1 of KL(q(x_t | I_t, C) || N(roll_t(x_s, u_0..t-1), s_0^2 + sigma_tr^2)).
 
-        Every walk starts in the target view, where the x_0 prior N(0, s_0^2) puts the latent; rolled
-        through the walk's moves it says where each later frame's latent is. The one-step and
-        overshooting terms compare frames with each other and leave a per-object offset to the one
-        x_0 term a sequence has; this holds every frame to the shared origin.
+        Every walk starts in the target view, or at its known offset `starts` from it (x_s; zero when
+        None), where the x_0 prior N(x_s, s_0^2) puts the latent; rolled through the walk's moves it
+        says where each later frame's latent is. The one-step and overshooting terms compare frames
+        with each other and leave a per-object offset to the one x_0 term a sequence has; this holds
+        every frame to the shared origin.
         """
         steps = mean_q.shape[1]
-        state = torch.zeros_like(mean_q[:, :1])
+        state = torch.zeros_like(mean_q[:, :1]) if starts is None else starts.float()[:, None]
         velocity = torch.zeros_like(state)
         rolled = []
         for t in range(1, steps):

@@ -289,6 +289,8 @@ def _train(
     images = torch.from_numpy(dataset.images[train_index])  # uint8; scaled per batch to save memory
     moves = dataset.achieved_steps() if config.transition_input == "achieved" else dataset.actions
     actions = torch.from_numpy(moves[train_index])
+    start_states = dataset.start_states()[train_index]
+    starts = torch.from_numpy(start_states) if start_states.shape[-1] == config.latent_size and start_states.any() else None
     conditions = one_hot_conditions(dataset.object_ids[train_index], dataset.object_names, object_names, condition_size)
     use_bf16 = config.use_bf16()
     tensorboard = _open_tensorboard(out_dir) if start_epoch < config.epochs else None
@@ -337,7 +339,8 @@ def _train(
             # drawn from torch's generator, which the checkpoint keeps: a resumed run draws the same
             seen = augment_images(x, level=config.augment) if config.augment else x
             with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                terms = model.elbo_terms(seen, actions[batch], conditions[batch], targets=x if config.augment else None)
+                terms = model.elbo_terms(seen, actions[batch], conditions[batch], targets=x if config.augment else None,
+                                         starts=None if starts is None else starts[batch])
             loss = terms.loss(kl_weight)
             if not torch.isfinite(loss):
                 raise CnvaeError(

@@ -102,6 +102,9 @@ class FourDoFProfile:
     xy_epochs: int | None = None  # the xy-only model's epochs (None: `epochs`, which --epochs sets)
     grasp_2f85_objects: tuple[str, ...] = ()  # also grasped with the 2F-85 (Table III 4-DoF, 2F-85)
     test_episodes_per_object: int = 0  # walks per object of the test collection (0: held-out |r| only)
+    # the 4-D training walks' start yaw (deg) and height (m) spread from the target view (collection.py's
+    # walk_start_yaw_deg, walk_start_height_m); the test walks always start at the target view
+    start_spread: tuple[float, float] = (0.0, 0.0)
 
     @property
     def grasped(self) -> tuple[str, ...]:
@@ -164,7 +167,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     for data_name, dof in DATA_DOF.items():
         t0 = time.perf_counter()
         stages.collect_dataset(run_dir / data_name, profile.objects, profile.episodes_per_object, profile.steps_per_episode,
-                               options, dof=dof)
+                               options, dof=dof, start_spread=profile.start_spread if dof == 4 else (0.0, 0.0))
         timings[f"collect_{dof}dof_s"] = time.perf_counter() - t0
     test_seed = options.seed + TEST_SEED_OFFSET
     if profile.test_episodes_per_object:
@@ -241,13 +244,15 @@ def train_seed_models(run_dir: Path, profile: FourDoFProfile, options: FourDoFOp
                       seeds: Sequence[int]) -> dict[int, dict[str, Path]]:
     """Train the three models (MODEL_DATA) once per training seed, in one pool; {seed: {model: checkpoint}}.
     The run's own seed keeps the single-seed folder (runs/fourdof_<profile>/models/<model>), so a
-    single-seed run resumes into a multi-seed one; seed k trains in models/seed<k>/<model>."""
+    single-seed run resumes into a multi-seed one; seed k trains in models/seed<k>/<model>. The jobs go
+    to the pool model by model (every seed's 4-D models before the cheaper xy-only ones), so no worker
+    waits idle while one long job ends the run; each job is seeded on its own, so the order moves no number."""
     jobs = {(seed, model): stages.train_job(stages.model_folder(run_dir, seed, options.seed) / model, run_dir / data_name,
                                             architecture, seed,
                                             profile.epochs if DATA_DOF[data_name] == 4 else profile.xy_epochs or profile.epochs,
                                             early_stop_patience=profile.early_stop_patience, eval_every=profile.eval_every,
                                             fields=latent_fields(DATA_DOF[data_name], env_meta, architecture))
-            for seed in seeds for model, (data_name, architecture) in MODEL_DATA.items()}
+            for model, (data_name, architecture) in MODEL_DATA.items() for seed in seeds}
     trained = stages.train_models(jobs, options)
     return {seed: {model: trained[seed, model] for model in MODEL_DATA} for seed in seeds}
 

@@ -44,11 +44,14 @@ def workers_of(options: RunOptions) -> int:
 
 # ---- collect ---------------------------------------------------------------------------------------------
 def collect_dataset(path: Path, objects: Sequence[str], episodes_per_object: int, steps_per_episode: int,
-                    options: RunOptions, dof: int = 2) -> None:
-    """Collect the random walks of `objects` into `path` with the options' seed, unless it holds them already."""
+                    options: RunOptions, dof: int = 2, start_spread: tuple[float, float] = (0.0, 0.0)) -> None:
+    """Collect the random walks of `objects` into `path` with the options' seed, unless it holds them already
+    (`start_spread`: a 4-DoF walk's start yaw in degrees and height in metres from the target view,
+    CollectionConfig.walk_start_yaw_deg and walk_start_height_m)."""
     config = CollectionConfig(objects=tuple(objects), episodes_per_object=episodes_per_object,
                               steps_per_episode=steps_per_episode, seed=options.seed, dof=dof,
-                              objects_file=tuple(options.objects_file), ycb_root=options.ycb_root)
+                              objects_file=tuple(options.objects_file), ycb_root=options.ycb_root,
+                              walk_start_yaw_deg=start_spread[0], walk_start_height_m=start_spread[1])
     if existing_collection(path, config):
         print(f"[collect] {path} exists: skipped")
         return
