@@ -138,9 +138,9 @@ def test_augmented_training_is_seeded_resumes_exactly_and_redraws_clean_frames(t
     seen = {}
     original = NewtonianVAE.elbo_terms
 
-    def spy(self, images, actions, condition, targets=None):
+    def spy(self, images, actions, condition, targets=None, starts=None):
         seen["input"], seen["target"] = images, targets
-        return original(self, images, actions, condition, targets)
+        return original(self, images, actions, condition, targets, starts)
 
     monkeypatch.setattr(NewtonianVAE, "elbo_terms", spy)
     train(_tiny_config(epochs=1, augment=1), tiny_data, tmp_path / "spied", progress=False)
@@ -169,9 +169,9 @@ def test_nan_loss_stops_with_a_clear_error_and_keeps_the_last_good_checkpoint(ti
     calls = {"n": 0}
     original = NewtonianVAE.elbo_terms
 
-    def poisoned(self, images, actions, condition, targets=None):
+    def poisoned(self, images, actions, condition, targets=None, starts=None):
         calls["n"] += 1
-        terms = original(self, images, actions, condition, targets)
+        terms = original(self, images, actions, condition, targets, starts)
         if calls["n"] > 2:  # epoch 1 has 2 batches; then the loss turns NaN
             terms.kl = terms.kl * float("nan")
         return terms
