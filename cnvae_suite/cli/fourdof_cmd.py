@@ -9,7 +9,7 @@ from cnvae_suite.cli.options import add_command, add_run_options, require_at_lea
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "fourdof", run)
-    parser.add_argument("--profile", default="small", help="paper (the published one: the paper's 10 objects, 120 walks and 50 trials each; about an hour with two training seeds on 2 AVX-512 cores), small (default, about 40 minutes with one worker) or smoke (under a minute, numbers mean nothing)")
+    parser.add_argument("--profile", default="small", help="paper (the published one: the paper's 10 objects, 120 walks and 50 trials each; 4,802 s with --train-seeds 0,1 on 2 AVX-512 BF16 cores, beside the test suite for 40 minutes), small (default, about 40 minutes with one worker) or smoke (under a minute, numbers mean nothing)")
     parser.add_argument("--train-seeds", type=seed_list, default=(), metavar="K,K,...",
                         help="train the 4-D CNVAE, the 4-D NVAE and the xy-only CNVAE once per seed and run the same "
                         "trials with each; tables pool them and report the mean and spread over seeds (default: --seed "
