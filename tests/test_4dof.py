@@ -183,6 +183,14 @@ def test_4dof_walks_with_a_start_spread_start_where_the_arm_measured_and_keep_th
     assert "walk_start_yaw_deg" not in collection_record(plain)
     assert collection_record(config)["walk_start_yaw_deg"] == 60.0
     assert shard_key(config, "cracker_box") != shard_key(plain, "cracker_box")
+    # a latent without one axis per action axis cannot place those starts: refused in one line, nothing written
+    from cnvae_suite.world_model.config import TrainConfig
+    from cnvae_suite.world_model.training import train
+
+    with pytest.raises(CnvaeError, match="start away from the target view .* a latent of size 6 cannot take them"):
+        train(TrainConfig(model="cnvae", epochs=1, latent_size=6, transition="learned"), tmp_path / "data.hdf5",
+              tmp_path / "model", progress=False)
+    assert not (tmp_path / "model").exists()
 
 
 @pytest.mark.parametrize("fields, bad", [({"walk_start_yaw_deg": 90.0}, "walk_start_yaw_deg=90.0"),

@@ -58,13 +58,18 @@ class CollectionConfig:
     walk_start_yaw_deg: float = 0.0
     walk_start_height_m: float = 0.0
 
+    @property
+    def starts_away(self) -> bool:
+        """Whether the walks start away from the target view (a start spread is set)."""
+        return bool(self.walk_start_yaw_deg or self.walk_start_height_m)
+
     def validate(self) -> None:
         if self.dof not in (2, 4):
             raise CnvaeError(f"dof={self.dof!r} is not supported; allowed: 2 (xy), 4 (x, y, z, yaw)")
         if self.dof == 4 and not (0.0 < self.walk_height_m <= 0.1 and 0.0 < self.walk_yaw_deg <= 90.0):
             raise CnvaeError(f"walk_height_m={self.walk_height_m}, walk_yaw_deg={self.walk_yaw_deg} are out of range; "
                              "allowed: (0, 0.1] m and (0, 90] degrees")
-        if self.dof != 4 and (self.walk_start_yaw_deg or self.walk_start_height_m):
+        if self.dof != 4 and self.starts_away:
             raise CnvaeError(f"walk_start_yaw_deg={self.walk_start_yaw_deg}, walk_start_height_m={self.walk_start_height_m}: "
                              "a start away from the target view needs dof=4")
         if self.dof == 4 and not (0.0 <= self.walk_start_yaw_deg < self.walk_yaw_deg
@@ -177,7 +182,7 @@ def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionCo
     obs = env.reset(start_offset_xy_m=(0.0, 0.0), start_yaw_deg=0.0, start_height_m=0.0)
     scale = env.controller.action_scale
     start = env.controlled_pose()
-    if config.walk_start_yaw_deg or config.walk_start_height_m:
+    if config.starts_away:
         obs = _move_to_start(env, rng, config)
     arrays: dict[str, list] = {name: [] for name in ("images", "actions", "eef_xy", "object_rel_xy",
                                                      "achieved_displacement", "object_rel_pose")}
@@ -222,9 +227,7 @@ def _move_to_start(env, rng: np.random.Generator, config: CollectionConfig, trie
     yaw = float(np.deg2rad(rng.uniform(-config.walk_start_yaw_deg, config.walk_start_yaw_deg)))
     goal = np.array([0.0, 0.0, height, yaw])
     start = env.controlled_pose()
-    steps = int(np.ceil(np.max(np.abs(goal[2:]) / scale[2:]))) if np.any(goal) else 0
-    obs = None
-    for _ in range(steps):
+    for _ in range(int(np.ceil(np.max(np.abs(goal[2:]) / scale[2:])))):
         moved = env.controlled_pose() - start
         action = np.zeros(4)
         action[2:] = np.clip((goal[2:] - moved[2:]) / scale[2:], -1.0, 1.0)
@@ -380,7 +383,7 @@ def collection_record(config: CollectionConfig) -> dict:
             "walk_view_margin_px": config.walk_view_margin_px} if config.dof == 4 else {}),
         # recorded only when set, so that walks from the target view keep their record and shard keys
         **({"walk_start_yaw_deg": config.walk_start_yaw_deg, "walk_start_height_m": config.walk_start_height_m}
-           if config.walk_start_yaw_deg or config.walk_start_height_m else {}),
+           if config.starts_away else {}),
     }
 
 

@@ -282,15 +282,19 @@ def _train(
         print(config.describe())
         print(f"data {dataset.path}: {len(train_keys)} training / {len(heldout_keys)} held-out episodes of "
               f"{len(object_names)} objects, T={dataset.steps}, images {dataset.image_size}; condition size {condition_size}")
+    train_index = dataset.episode_indices(train_keys)
+    start_states = dataset.start_states()[train_index]
+    if start_states.any() and start_states.shape[-1] != config.latent_size:
+        raise CnvaeError(f"data set {dataset.path} has walks that start away from the target view ({start_states.shape[-1]}-D "
+                         f"offsets); a latent of size {config.latent_size} cannot take them: train a "
+                         f"{start_states.shape[-1]}-D latent, or collect walks from the target view")
     out_dir.mkdir(parents=True, exist_ok=True)
     write_json_atomic(out_dir / "config.json", dataclasses.asdict(config))
 
-    train_index = dataset.episode_indices(train_keys)
     images = torch.from_numpy(dataset.images[train_index])  # uint8; scaled per batch to save memory
     moves = dataset.achieved_steps() if config.transition_input == "achieved" else dataset.actions
     actions = torch.from_numpy(moves[train_index])
-    start_states = dataset.start_states()[train_index]
-    starts = torch.from_numpy(start_states) if start_states.shape[-1] == config.latent_size and start_states.any() else None
+    starts = torch.from_numpy(start_states) if start_states.any() else None  # None: every walk starts at the origin
     conditions = one_hot_conditions(dataset.object_ids[train_index], dataset.object_names, object_names, condition_size)
     use_bf16 = config.use_bf16()
     tensorboard = _open_tensorboard(out_dir) if start_epoch < config.epochs else None
