@@ -488,6 +488,36 @@ def test_fourdof_command_writes_both_tables_with_provenance_and_resumes(tmp_path
         f"{sum(r['success'] for r in rows + seed1 if r['method'] == 'cnvae.4dof' and r['task'] == 'positioning')}/4")
     assert table.loc["Total", f"{title}: Success over seeds"].endswith("(2 seeds)")
     assert not [c for c in table.columns if "racle" in c and "over seeds" in c]
+    # Table I: both 4-D latents on both walk sets, a line per seed and their mean, each seed's |r| its sidecar's
+    latents = pd.read_csv(results / "table1_4dof.csv", dtype=str)
+    assert len(latents) == 2 * 2 * 3 and set(latents["Training seed"]) == {"0", "1", "mean over 2 seeds"}
+    line = latents[(latents["Latent"] == title) & (latents["Training seed"] == "1")
+                   & latents["Walks"].str.startswith("test walks")].iloc[0]
+    assert float(line["yaw |r|"]) == pytest.approx(seeded["latents_by_train_seed"]["1"]["cnvae_4dof"]["test"]["abs_r"]["yaw"], abs=5e-4)
+    assert "issue 24" in (results / "table1_4dof.md").read_text()
+
+
+def test_the_4dof_latent_table_gives_each_seed_their_mean_and_how_far_the_lowest_axis_misses():
+    from cnvae_suite.bench.report.fourdof_tables import latent_table_4dof
+
+    def reading(x, yaw, frames=30):
+        return {"abs_r": {"x": x, "y": 0.99, "z": 0.97, "yaw": yaw}, "frames": frames}
+
+    measured = {0: {"cnvae_4dof": {"held-out": reading(0.99, 0.9476), "test": reading(0.99, 0.951, 20)}},
+                3: {"cnvae_4dof": {"held-out": reading(0.97, 0.9524), "test": reading(0.93, 0.975, 20)}}}
+    table = latent_table_4dof(measured, {"cnvae_4dof": "CNVAE"}, ("x", "y", "z", "yaw")).set_index(["Walks", "Training seed"])
+    target = "Target 0.95 on every axis"
+    assert list(table.index.get_level_values(1)) == ["0", "3", "mean over 2 seeds"] * 2
+    held = table.loc["held-out walks (30 frames)"]
+    assert held.loc["0", target] == "short by 0.002 (yaw)" and held.loc["0", "Lowest axis"] == "yaw 0.948"
+    assert held.loc["3", target] == "met"
+    # the mean line: mean ± sample std per axis, and the target read on the means (yaw 0.950)
+    assert held.loc["mean over 2 seeds", "x |r|"] == "0.980 ± 0.014" and held.loc["mean over 2 seeds", target] == "met"
+    test = table.loc["test walks (20 frames)"]
+    assert test.loc["3", target] == "short by 0.020 (x)" and test.loc["mean over 2 seeds", "Lowest axis"] == "x 0.960"
+    # a gap too small for three decimals still reads as one
+    close = latent_table_4dof({0: {"m": {"test": reading(0.9498, 0.99)}}}, {"m": "M"}, ("x", "y", "z", "yaw"))
+    assert close.loc[0, target] == "short by 0.0002 (x)" and len(close) == 1
 
 
 def test_tight_pose_success_needs_every_axis_within_its_threshold_and_the_table_counts_both():

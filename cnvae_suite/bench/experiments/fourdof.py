@@ -19,7 +19,8 @@ profile, on a test collection of its own seed (``data_4dof_test.hdf5``, ten walk
 Everything but the sizes, the 4-D latent's correlation and the tables is the common engine: the
 stages (collect, train, frozen manifest, trials) and one trial function whose PreGrasp4DoF hooks
 (engine/trial.py) draw the start yaw and height from the spec's seed and add the pose errors.
-Outputs: ``table2_4dof`` (pose success within the task's 70 mm / 15 deg / 20 mm and within the
+Outputs: ``table1_4dof`` (the 4-D latents' |r| per axis, walk set and training seed, and how far the
+lowest axis is from 0.95), ``table2_4dof`` (pose success within the task's 70 mm / 15 deg / 20 mm and within the
 tight 10 mm / 5 deg / 10 mm), ``table3_4dof`` (grasps with the 2F-140; the paper profile grasps
 the elongated objects only) and ``table3_4dof_2f85`` (the same with the Robotiq 2F-85, camera kept
 where it was, on :data:`GRASPING_2F85_OBJECTS`) (report/fourdof_tables.py), each as .csv, .md and a
@@ -41,14 +42,17 @@ from typing import Any, Collection, Sequence
 import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
+from cnvae_suite.bench.engine.methods import registered_title
 from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
 from cnvae_suite.bench.experiments import stages
 from cnvae_suite.bench.report.fourdof_tables import (
     ELONGATED,
+    LATENT_TARGET,
     TIGHT_POSE,
     display_names,
     footprints_mm,
     grasping_table_4dof,
+    latent_table_4dof,
     positioning_table_4dof,
 )
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
@@ -64,7 +68,7 @@ from cnvae_suite.world_model.metrics import matched_correlation, pearson, yaw_mi
 
 METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
            "oracle.xy_only")  # run and tabled in this order
-RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_4dof", "table3_4dof", "table3_4dof_2f85")
+RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table1_4dof", "table2_4dof", "table3_4dof", "table3_4dof_2f85")
                      for ext in ("csv", "md", "json"))
 # Grasped with the Robotiq 2F-85 too: the objects it holds whose grasp depends on yaw. robosuite's 2F-85
 # closes only to about 60 mm; at 5 start yaws the 4-DoF oracle held the cracker box at 4 and the pudding
@@ -77,6 +81,7 @@ MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", "cnvae"), "nvae_4dof": ("data_4do
 METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.4dof.one_goal": "cnvae_4dof", "nvae.4dof": "nvae_4dof",
                 "nvae.4dof.one_goal": "nvae_4dof", "cnvae.xy_only": "cnvae_xy"}
 AXES = ("x", "y", "z", "yaw")
+LATENT_MODELS = ("cnvae_4dof", "nvae_4dof")  # the models whose 4-D latent's |r| is read
 TEST_DATA = "data_4dof_test.hdf5"  # walks no model trains on: the latents' test |r|
 # The test walks' seed is the run's plus this: every walk's seed is hashed from (seed, object, index),
 # so they share no walk with the training data of this run or of any run seeded below it.
@@ -235,11 +240,27 @@ def run_fourdof(options: FourDoFOptions) -> dict:
         tables["table3_4dof_2f85"] = grasping_table_4dof(rows, METHODS, display, profile.grasped_2f85, footprints,
                                                          task="grasping_2f85")
     paths = [path for stem, table in tables.items() for path in write_table(table, results_dir, stem, sidecar).values()]
+    paths += write_latent_table(measured, results_dir, sidecar, profile).values()
     shown_seeds = "" if len(seeds) == 1 else f", training seeds {','.join(map(str, seeds))}"
     print(command_summary(f"cnvae-suite fourdof: profile {profile.name}, seed {options.seed}{shown_seeds}, "
                           f"{timings['total_s']:.0f} s ({'fresh run' if fresh else 'resumed'})",
                           fourdof_lines(rows, METHODS, latent, tests.get("cnvae_4dof")), paths))
     return sidecar
+
+
+def write_latent_table(measured: dict[int, dict[str, dict[str, Any]]], results_dir: Path, sidecar: dict,
+                       profile: FourDoFProfile) -> dict[str, Path]:
+    """table1_4dof.{csv,md,json}: the 4-D latents' |r| (fourdof_tables.latent_table_4dof) with a note on what was read."""
+    titles = {model: registered_title(method) or method for method, model in METHOD_MODEL.items()
+              if model in LATENT_MODELS and not method.endswith(".one_goal")}
+    table = latent_table_4dof(measured, titles, AXES)
+    test = (f"; the test walks are a collection of seed {sidecar['test_data']['seed']} that no model trained on, "
+            f"{profile.test_episodes_per_object} per object from the target view, every frame read") if "test_data" in sidecar else ""
+    note = ("4-DoF Table I (`cnvae-suite fourdof`): |Pearson r| of each 4-D latent's matched axis with the pose error "
+            "(x, y, z, yaw) over every frame; yaw on the objects that are not yaw-symmetric only. The held-out walks are "
+            f"the walks of the training collection the model did not train on{test}. The target column names the lowest "
+            f"axis's gap to {LATENT_TARGET:g} (issue 24's target).")
+    return write_table(table, results_dir, "table1_4dof", sidecar, markdown=table.to_markdown(index=False) + "\n\n" + note + "\n")
 
 
 def train_seed_models(run_dir: Path, profile: FourDoFProfile, options: FourDoFOptions, env_meta: dict,
@@ -264,7 +285,7 @@ def seed_latents(models: dict[str, Path], dataset: SequenceDataset, test_set: Se
     """One training seed's 4-D latents' |r| (latent_correlation): {model: {"held-out": ..., "test": ...}}
     ("test" only with a test collection); each printed on one line, `shown` after the model's name."""
     measured = {}
-    for model in ("cnvae_4dof", "nvae_4dof"):
+    for model in LATENT_MODELS:
         found = {"held-out": latent_correlation(models[model], dataset, symmetric)}
         if test_set is not None:
             found["test"] = latent_correlation(models[model], test_set, symmetric, every_walk=True)

@@ -1,4 +1,5 @@
-"""The 4-DoF Tables II and III: pose success with position, yaw and height errors; grasps at random yaw.
+"""The 4-DoF Tables I, II and III: the latents' |r|; pose success with position, yaw and height errors;
+grasps at random yaw.
 
 Per object and in total, per method; the elongated objects (where an xy-only gripper may close
 along the long side) are flagged and pooled. Pose success is counted at the task's thresholds (the
@@ -7,10 +8,12 @@ rates carry their Wilson 95% CI. A yaw-symmetric object's yaw (a can's) is not s
 (PreGrasp4DoF.yaw_scored): neither success counts it, and the yaw error columns leave it out.
 Rows of a method trained with several seeds (their `train_seed`) are pooled in the counts and CIs,
 and a last column per such method gives the mean and spread of its success rate over the seeds.
+Table I gives each 4-D latent's |r| per axis, walk set and training seed, with the mean over seeds,
+and how far the lowest axis is from :data:`LATENT_TARGET`.
 """
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 import pandas as pd
@@ -29,6 +32,9 @@ ELONGATED = ("power_drill", "cracker_box", "mustard_bottle")
 # The tight pose thresholds: planar position (m), |yaw| (deg), |height| (m), each strictly below.
 TIGHT_POSE = (0.010, 5.0, 0.010)
 TIGHT_LABEL = "within 10 mm, 5 deg, 10 mm"
+# The |r| every axis of a 4-D latent should reach (issue 24), and the walk sets it is read on.
+LATENT_TARGET = 0.95
+LATENT_WALKS = {"held-out": "held-out walks", "test": "test walks"}
 
 
 def display_names(objects_file: Sequence[str], objects: Sequence[str]) -> dict[str, str]:
@@ -160,3 +166,42 @@ def grasping_table_4dof(rows: Sequence[dict], methods: Sequence[str], display: d
             line[f"{titles[m]}: Success over seeds"] = _seeds_cell([r for n in names for r in cells[m, n]])
         table.append(line)
     return pd.DataFrame(table)
+
+
+def latent_table_4dof(measured: Mapping[int, Mapping[str, Mapping[str, Mapping[str, Any]]]], titles: Mapping[str, str],
+                      axes: Sequence[str], target: float = LATENT_TARGET) -> pd.DataFrame:
+    """Table I (4-DoF): each latent's |r| on every axis, per walk set and training seed.
+
+    `measured` is {training seed: {model: {walk set: latent_correlation's record}}} and `titles`
+    {model: its title}, in the order shown. With several seeds each model and walk set ends with a
+    "mean over k seeds" line (mean ± sample std per axis). "Lowest axis" names the weakest axis, and
+    the target column says "met" or by how much that axis misses `target`.
+    """
+    seeds = list(measured)
+    table = []
+    for model, title in titles.items():
+        walk_sets = [w for w in LATENT_WALKS if all(w in measured[s][model] for s in seeds)]
+        for walks in walk_sets:
+            readings = {s: measured[s][model][walks] for s in seeds}
+            for seed, found in readings.items():
+                values = {a: float(found["abs_r"][a]) for a in axes}
+                table.append(_latent_line(title, walks, found["frames"], str(seed),
+                                          {a: f"{v:.3f}" for a, v in values.items()}, values, target))
+            if len(seeds) > 1:
+                stacked = {a: np.array([float(r["abs_r"][a]) for r in readings.values()]) for a in axes}
+                means = {a: float(v.mean()) for a, v in stacked.items()}
+                shown = {a: f"{means[a]:.3f} ± {float(v.std(ddof=1)):.3f}" for a, v in stacked.items()}
+                table.append(_latent_line(title, walks, readings[seeds[0]]["frames"], f"mean over {len(seeds)} seeds",
+                                          shown, means, target))
+    return pd.DataFrame(table)
+
+
+def _latent_line(title: str, walks: str, frames: int, seed: str, shown: Mapping[str, str], values: Mapping[str, float],
+                 target: float) -> dict[str, Any]:
+    lowest = min(values, key=values.get)
+    gap = target - values[lowest]
+    short = f"{gap:.3f}" if round(gap, 3) > 0 else f"{gap:.4f}"  # a gap below 0.0005 would read 0.000
+    return {"Latent": title, "Walks": f"{LATENT_WALKS[walks]} ({frames} frames)", "Training seed": seed,
+            **{f"{axis} |r|": text for axis, text in shown.items()},
+            "Lowest axis": f"{lowest} {values[lowest]:.3f}",
+            f"Target {target:g} on every axis": "met" if gap <= 0 else f"short by {short} ({lowest})"}

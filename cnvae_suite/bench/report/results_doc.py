@@ -52,6 +52,7 @@ GROUPS: tuple[tuple[str, list[ResultSet]], ...] = (
                                                  "grasp_curve/grasp_curve.md", ("grasp_curve.png",))]),
     ("Stress suite", [ResultSet("Stress suite", "stress/stress.json", "stress/summary.md", ("stress_*.png",))]),
     ("4-DoF pre-grasp", [ResultSet("4-DoF leaderboard", "leaderboard_4dof.json", "leaderboard_4dof.md"),
+                         ResultSet("4-DoF Table I: latent correlation", "table1_4dof.json", "table1_4dof.md"),
                          ResultSet("4-DoF Table II: positioning", "table2_4dof.json", "table2_4dof.md"),
                          ResultSet("4-DoF Table III: grasping", "table3_4dof.json", "table3_4dof.md"),
                          ResultSet("4-DoF Table III: grasping with the Robotiq 2F-85", "table3_4dof_2f85.json",
