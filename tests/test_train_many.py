@@ -86,3 +86,18 @@ def test_a_resumed_run_takes_the_new_stopping_rule(tiny_data, tmp_path):
     with pytest.raises(CnvaeError, match="batch_size"):
         train(dataclasses.replace(stopper, batch_size=3), tiny_data, tmp_path / "run", resume=True, progress=False,
               overrides={"batch_size"})
+
+
+def test_a_run_asking_for_another_epoch_count_than_its_finished_checkpoint_is_refused_in_one_line(tiny_data, tmp_path):
+    from cnvae_suite.bench.experiments.options import RunOptions
+    from cnvae_suite.bench.experiments.stages import train_models
+
+    options = RunOptions(workers=1, progress=False)
+    folder = str(tmp_path / "model")
+    first = train_models({"m": TrainJob(_config(epochs=2), str(tiny_data), folder)}, options)["m"]
+    trained = read_checkpoint(first)
+    assert train_models({"m": TrainJob(_config(epochs=2), str(tiny_data), folder)}, options) == {"m": first}
+    for epochs in (3, 1):  # neither extended nor taken for a shorter run: the checkpoint stays as it was
+        with pytest.raises(CnvaeError, match=f"trained for 2 epochs, not the {epochs} this run asks for"):
+            train_models({"m": TrainJob(_config(epochs=epochs), str(tiny_data), folder)}, options)
+    assert read_checkpoint(first)["history"] == trained["history"] and load_world_model(first).epoch == 2

@@ -99,7 +99,9 @@ def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOption
 def _trained(job: TrainJob | RegressorJob, fingerprints: dict[str, str]) -> bool:
     """Whether the job's output is already there: a finished checkpoint, or a regressor trained with
     this config on this very data set (anything else is trained, or resumed, again). `fingerprints`
-    caches each data set's fingerprint (loading a data set reads all of it)."""
+    caches each data set's fingerprint (loading a data set reads all of it). A checkpoint finished at
+    another epoch count than the job's (no plateau stop) is refused in one line, not taken or extended:
+    the run's trial rows would stay the old model's."""
     if isinstance(job, RegressorJob):
         path = Path(job.out_dir)
         try:
@@ -115,12 +117,17 @@ def _trained(job: TrainJob | RegressorJob, fingerprints: dict[str, str]) -> bool
         return done
     checkpoint = Path(job.out_dir) / CHECKPOINT_NAME
     try:
-        if checkpoint.exists() and load_world_model(checkpoint).finished:
-            print(f"[train] {checkpoint} is finished: skipped")
-            return True
+        model = load_world_model(checkpoint) if checkpoint.exists() else None
     except CnvaeError:
-        pass  # unfinished: resumed
-    return False
+        return False  # unfinished: resumed
+    if model is None or not model.finished:
+        return False
+    if model.early_stop is None and model.epoch != job.config.epochs:
+        # a finished model of another length: its stored trial rows are not this request's either
+        raise CnvaeError(f"{checkpoint} is trained for {model.epoch} epochs, not the {job.config.epochs} this run asks for; "
+                         f"pass --epochs {model.epoch} to resume it, or start the run in another --runs-dir")
+    print(f"[train] {checkpoint} is finished: skipped")
+    return True
 
 
 def fit_blob_model(data_path: Path, out_path: Path) -> Path:
