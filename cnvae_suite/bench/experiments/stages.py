@@ -22,6 +22,7 @@ from cnvae_suite.bench.engine.manifest import (
     save_manifest,
 )
 from cnvae_suite.bench.engine.methods import BLOB_METHODS, REGRESSOR_METHODS
+from cnvae_suite.bench.engine.model_identity import check_rows_match_model
 from cnvae_suite.bench.engine.runner import TrialPool, default_workers, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, manifest_sampler, run_trial, settings_dict
@@ -214,7 +215,8 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
                       reuse_results: dict | None = None, method_ref: str | None = None,
                       trial_fn: Callable[[TrialSpec], dict] = run_trial, worker_init: Callable[..., None] = init_worker,
                       init_extra: tuple = ()) -> list[dict]:
-    """One method's trials of `manifest` (resuming from the rows in `store_path`); its rows in manifest order.
+    """One method's trials of `manifest` (resuming from the rows in `store_path`, if they were made with
+    this `checkpoint`: engine/model_identity.py); its rows in manifest order.
 
     `method_ref` finds the method (default: `method`, a registered name); `reuse_results`: trial_id ->
     result of the method's same_rollout_as on `checkpoint` (TrialSettings). `trial_fn`, `worker_init`
@@ -224,9 +226,11 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
                              checkpoint=None if checkpoint is None else str(checkpoint), max_steps=max_steps,
                              objects_file=tuple(options.objects_file), ycb_root=options.ycb_root,
                              reuse_results=reuse_results)
+    store = TrialStore(store_path)
+    check_rows_match_model(method, checkpoint, store)  # rows of a model retrained in place are not resumed onto
     reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
     print(f"[trials] {method}{label}: {len(manifest)} trials{reused}")
-    return run_trials(method, manifest, trial_fn, TrialStore(store_path), workers=options.workers,
+    return run_trials(method, manifest, trial_fn, store, workers=options.workers,
                       executor=options.executor, ray_address=options.ray_address, worker_init=worker_init,
                       init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool)
 
