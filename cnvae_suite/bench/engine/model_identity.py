@@ -44,9 +44,10 @@ def check_rows_match_model(method: str, artifact: str | Path | None, store: Tria
     record_path = models_record_path(store.path)
     record = _read_record(record_path)
     known = record.get(method)
-    if known is not None and known.get("sha256") != digest and store.rows(method):
+    stored = sum(1 for row_method, _ in store.done_keys() if row_method == method)
+    if known is not None and known.get("sha256") != digest and stored:
         raise CnvaeError(
-            f"{store.path} holds {len(store.rows(method))} trial rows of method {method!r} made with another "
+            f"{store.path} holds {stored} trial rows of method {method!r} made with another "
             f"{Path(artifact).name} (sha256 {str(known.get('sha256'))[:12]}, now {digest[:12]}): the model was "
             f"retrained or replaced; delete {store.path} and {record_path.name} to run its trials again, "
             f"or use another output folder")
