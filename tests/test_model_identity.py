@@ -8,7 +8,7 @@ import pytest
 from conftest import needs_ycb
 
 from cnvae_suite.bench.engine.manifest import make_manifest, save_manifest
-from cnvae_suite.bench.engine.model_identity import artifact_sha256, check_rows_match_model, models_record_path
+from cnvae_suite.bench.engine.model_identity import artifact_sha256, check_rows_match_model, forget_method, models_record_path
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.cli import main
 from cnvae_suite.envs.factory import default_env_meta
@@ -76,6 +76,42 @@ def test_an_unreadable_record_is_a_one_line_error(tmp_path):
             check_rows_match_model("cnvae", model, store)
 
 
+def test_forgetting_a_method_drops_its_rows_and_record_and_keeps_the_others_byte_for_byte(tmp_path):
+    model = tmp_path / "checkpoint.pt"
+    model.write_bytes(b"first model")
+    store = TrialStore(tmp_path / "trials.jsonl")
+    check_rows_match_model("cnvae", model, store)
+    other = tmp_path / "nvae.pt"
+    other.write_bytes(b"another model")
+    check_rows_match_model("nvae", other, store)  # a second recorded method
+    stored(store, "oracle", 2)
+    stored(store, "cnvae", 3)
+    store.append({"method": "oracle", "trial_id": "late", "success": False, "error": 0.125})
+    lines = store.path.read_bytes().splitlines(keepends=True)
+    assert forget_method(store.path, "cnvae") == 3
+    assert store.path.read_bytes() == b"".join(line for line in lines if b'"cnvae"' not in line)
+    assert [r["trial_id"] for r in TrialStore(store.path).rows()] == ["t/0", "t/1", "late"]
+    assert set(json.loads(models_record_path(store.path).read_text())) == {"nvae"}
+    model.write_bytes(b"retrained model")
+    check_rows_match_model("cnvae", model, TrialStore(store.path))  # no old rows: taken, and recorded
+    assert json.loads(models_record_path(store.path).read_text())["cnvae"]["sha256"] == artifact_sha256(model)
+
+
+def test_forgetting_refuses_in_one_line_and_changes_nothing(tmp_path):
+    path = tmp_path / "trials.jsonl"
+    with pytest.raises(CnvaeError, match="does not exist"):
+        forget_method(path, "cnvae")
+    stored(TrialStore(path), "oracle", 1)
+    before = path.read_bytes()
+    with pytest.raises(CnvaeError) as refused:
+        forget_method(path, "cnvae")
+    assert "no rows of method 'cnvae'" in str(refused.value) and "'oracle'" in str(refused.value)
+    models_record_path(path).write_text("{not json")
+    with pytest.raises(CnvaeError, match="trials.models.json"):
+        forget_method(path, "oracle")
+    assert path.read_bytes() == before and not list(tmp_path.glob("*.tmp"))
+
+
 @needs_ycb
 def test_evaluate_refuses_to_resume_onto_rows_of_a_replaced_checkpoint(tmp_path, capsys):
     manifest_path = tmp_path / "manifest.json"
@@ -97,3 +133,10 @@ def test_evaluate_refuses_to_resume_onto_rows_of_a_replaced_checkpoint(tmp_path,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'oracle'" in err and "weights.bin" in err
     assert TrialStore(tmp_path / "trials.jsonl").rows() == rows
+    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "trials.jsonl"), "--method", "oracle"]) == 0
+    assert "dropped 1 rows of method 'oracle'" in capsys.readouterr().out
+    assert main(command) == 0  # run again, with the second model
+    assert len(TrialStore(tmp_path / "trials.jsonl").rows()) == 1
+    assert json.loads(models_record_path(tmp_path / "trials.jsonl").read_text())["oracle"]["sha256"] == artifact_sha256(model)
+    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "none.jsonl"), "--method", "oracle"]) == 2
+    assert "none.jsonl does not exist" in capsys.readouterr().err

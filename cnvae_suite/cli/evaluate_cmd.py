@@ -12,7 +12,8 @@ FOLDER_HELP = "results folder (required)"
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    """Add `evaluate correlation`, `evaluate traversal`, `evaluate auto-condition` and `evaluate trials`."""
+    """Add `evaluate correlation`, `evaluate traversal`, `evaluate auto-condition`, `evaluate trials` and
+    `evaluate forget`."""
     parser = subparsers.add_parser("evaluate", help="Table I and Fig. 3 of the paper from checkpoints")
     commands = parser.add_subparsers(dest="evaluation", metavar="EVALUATION", required=True)
 
@@ -43,6 +44,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     trials.add_argument("--trials-file", default=None, help="results file (default: trials.jsonl beside the manifest)")
     trials.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the manifest's)")
     add_run_options(trials, without=("seed", "runs_dir"), results_dir="tables folder (default: results/ beside the manifest)")
+
+    forget = add_command(commands, "forget", forget_handler)
+    forget.add_argument("--trials-file", required=True, type=Path, help="the trials file, e.g. runs/paper/trials.jsonl")
+    forget.add_argument("--method", required=True, help="the method name its rows are stored under")
 
 
 def _folder_options(parser: argparse.ArgumentParser, *extra: str, **help_text: str) -> None:
@@ -154,4 +159,18 @@ def trials_handler(args: argparse.Namespace) -> int:
     evaluate_method(MethodTrialsOptions(
         **RunOptions.fields_from_args(args), manifest=args.manifest, method=args.method, name=args.name,
         checkpoint=checkpoints.get(name), trials_file=args.trials_file, max_steps=args.max_steps))
+    return 0
+
+
+def forget_handler(args: argparse.Namespace) -> int:
+    """Drop one method's rows from a trials file, so its trials run again (a retrained model, say).
+
+    The other methods' rows stay byte for byte; the file is rewritten atomically, and the method's
+    entry in the model record beside it (<name>.models.json) goes too. Rerun the command that made the
+    file to run that method's trials again and rewrite its tables.
+    """
+    from cnvae_suite.bench.engine.model_identity import forget_method
+
+    dropped = forget_method(args.trials_file, args.method)
+    print(f"dropped {dropped} rows of method {args.method!r} from {args.trials_file}")
     return 0

@@ -4,7 +4,8 @@ A trials file keys its rows by (method, trial_id), so a model retrained in place
 deleted and trained again, on other data or with other settings, or a user's `evaluate
 --checkpoint` file replaced) would otherwise resume onto the old model's rows. Beside each trials
 file, `<name>.models.json` records the SHA256 of the artifact each method's rows came from; a
-method whose artifact has changed since is refused in one line while its old rows are there.
+method whose artifact has changed since is refused in one line while its old rows are there;
+`forget_method` (`cnvae-suite evaluate forget`) drops that method's rows and record so its trials run again.
 """
 from __future__ import annotations
 
@@ -49,11 +50,26 @@ def check_rows_match_model(method: str, artifact: str | Path | None, store: Tria
         raise CnvaeError(
             f"{store.path} holds {stored} trial rows of method {method!r} made with another "
             f"{Path(artifact).name} (sha256 {str(known.get('sha256'))[:12]}, now {digest[:12]}): the model was "
-            f"retrained or replaced; delete {store.path} and {record_path.name} to run its trials again, "
-            f"or use another output folder")
+            f"retrained or replaced; drop its rows to run its trials again (`cnvae-suite evaluate forget "
+            f"--trials-file {store.path} --method {method}`), or use another output folder")
     if known is None or known.get("sha256") != digest:
         record[method] = {"artifact": str(artifact), "sha256": digest}
         write_json_atomic(record_path, record)
+
+
+def forget_method(store_path: str | Path, method: str) -> int:
+    """Drop `method`'s rows from the trials file at `store_path` and its entry in the record beside it, so
+    its trials run again (with a retrained model, say); the other methods' rows stay. Returns the rows dropped."""
+    path = Path(store_path)
+    if not path.is_file():
+        raise CnvaeError(f"--trials-file {path} does not exist; give a trials file a run wrote (e.g. runs/paper/trials.jsonl)")
+    record_path = models_record_path(path)
+    record = _read_record(record_path)  # an unreadable record is refused before any row is dropped
+    dropped = TrialStore(path).drop_method(method)
+    if method in record:
+        del record[method]
+        write_json_atomic(record_path, record)
+    return dropped
 
 
 def _read_record(path: Path) -> dict[str, dict]:

@@ -19,6 +19,7 @@ import numpy as np
 from cnvae_suite.bench.engine.manifest import SPEC_FIELDS, TrialSpec
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
+from cnvae_suite.io_utils import atomic_path
 
 
 class TrialError(CnvaeError):
@@ -140,6 +141,25 @@ class TrialStore:
 
     def __len__(self) -> int:
         return len(self._rows)
+
+    def drop_method(self, method: str) -> int:
+        """Rewrite the file without `method`'s rows (atomically: a kill leaves the old file or the new one,
+        every other row byte for byte); returns how many rows were dropped. CnvaeError if it has none."""
+        dropped = sum(1 for row in self._rows if row["method"] == method)
+        if not dropped:
+            held = sorted({row["method"] for row in self._rows})
+            raise CnvaeError(f"{self.path} holds no rows of method {method!r}; it holds "
+                             f"{', '.join(map(repr, held)) if held else 'no rows at all'}")
+        kept = [raw for raw in self.path.read_bytes().splitlines(keepends=True)
+                if raw.strip() and json.loads(raw)["method"] != method]
+        with atomic_path(self.path) as tmp:
+            with open(tmp, "wb") as handle:
+                handle.write(b"".join(kept))
+                handle.flush()
+                os.fsync(handle.fileno())
+        self._rows = [row for row in self._rows if row["method"] != method]
+        self._line_of = {(row["method"], row["trial_id"]): number for number, row in enumerate(self._rows, 1)}
+        return dropped
 
 
 def row_result(row: Mapping[str, Any]) -> dict[str, Any]:
