@@ -77,3 +77,20 @@ def torch_cpu_capability() -> str | None:
 
     torch = sys.modules.get("torch")
     return None if torch is None else str(torch.backends.cpu.get_cpu_capability())
+
+
+def numpy_blas() -> dict[str, str | None]:
+    """numpy's BLAS library, its version and the kernel it picked for this processor (its core type).
+
+    A sidecar records it: OpenBLAS picks its kernels per processor (``OPENBLAS_CORETYPE`` forces
+    one), and they give other low digits. The project's own small products avoid BLAS
+    (cnvae_suite.portable_linalg), so the data and rows should not depend on this; the record lets
+    a reader check that when two machines disagree.
+    """
+    import numpy  # noqa: F401  (threadpoolctl lists only libraries already loaded)
+
+    for pool in threadpoolctl.threadpool_info():
+        if pool.get("user_api") == "blas" and "numpy" in str(pool.get("filepath", "")):
+            return {"library": pool.get("internal_api"), "version": pool.get("version"),
+                    "core_type": pool.get("architecture")}
+    return {"library": None, "version": None, "core_type": None}

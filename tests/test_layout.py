@@ -8,7 +8,7 @@ import cnvae_suite
 
 PACKAGE = Path(cnvae_suite.__file__).resolve().parent
 # Shared helpers (one error type, atomic writes, process settings) sit below every stage.
-STAGES = {"errors": 0, "io_utils": 0, "runtime": 0, "parallel": 0, "faults": 0, "objects": 1, "envs": 2, "data": 3,
+STAGES = {"errors": 0, "io_utils": 0, "runtime": 0, "parallel": 0, "faults": 0, "portable_linalg": 0, "task_specs": 0, "controller_configs": 0, "objects": 1, "envs": 2, "data": 3,
           "world_model": 4, "policies": 5, "bench": 6, "cli": 7, "__main__": 7}
 # bench/ by job: the trial engine, then reporting (which may run a trial for a video), then the experiments.
 BENCH_STAGES = {"engine": 6.0, "report": 6.1, "experiments": 6.2}

@@ -23,6 +23,7 @@ from typing import Callable
 import numpy as np
 from tqdm import tqdm
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.data.dataset import Episode, write_dataset
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import kill_point
@@ -158,7 +159,7 @@ def _next_action(env, rng, previous, object_rel, max_step_m, config, tries: int 
         noise = rng.normal(0.0, config.action_scale, size=2)
         action = np.clip(rho * previous + np.sqrt(1 - rho**2) * noise, -1.0, 1.0)
         rel_after = object_rel - action * max_step_m
-        if np.linalg.norm(rel_after) <= config.walk_radius_m and env.object_in_view(rel_after):
+        if pl.norm(rel_after) <= config.walk_radius_m and env.object_in_view(rel_after):
             return action
         previous = -previous  # bounce off the boundary
     # Fall back to heading home: always allowed.
@@ -195,7 +196,7 @@ def random_walk_episode_4dof(env, rng: np.random.Generator, config: CollectionCo
         error = env.object_rel_pose()
         arrays["object_rel_pose"].append(error)
         yaw = pose[3] - start[3]  # the walk (and its start) stays within +-90 degrees: no wrap
-        moved_xy = yaw_matrix(-pose[3])[:2, :2] @ (pose[:2] - start[:2])
+        moved_xy = pl.matmul(yaw_matrix(-pose[3])[:2, :2], pose[:2] - start[:2])
         arrays["achieved_displacement"].append(np.concatenate([moved_xy, [pose[2] - start[2], yaw]]))
         if t == steps - 1:
             arrays["actions"].append(np.zeros(4))
@@ -251,9 +252,9 @@ def _next_action_4dof(env, rng, previous, error, scale, config, tries: int = 30)
         noise = rng.normal(0.0, config.action_scale, size=4)
         action = np.clip(rho * previous + np.sqrt(1 - rho**2) * noise, -1.0, 1.0)
         step = action * scale
-        rel_after = yaw_matrix(-step[3])[:2, :2] @ (error[:2] - step[:2])
+        rel_after = pl.matmul(yaw_matrix(-step[3])[:2, :2], error[:2] - step[:2])
         height_error_after, yaw_error_after = error[2] - step[2], error[3] - step[3]
-        if (np.linalg.norm(rel_after) <= config.walk_radius_m and abs(height_error_after) <= config.walk_height_m
+        if (pl.norm(rel_after) <= config.walk_radius_m and abs(height_error_after) <= config.walk_height_m
                 and abs(yaw_error_after) < np.deg2rad(config.walk_yaw_deg)
                 and env.object_in_view(rel_after, margin_px=config.walk_view_margin_px,
                                        height_offset_m=-height_error_after)):

@@ -4,6 +4,7 @@ from __future__ import annotations
 import mujoco
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.errors import CnvaeError
 
 
@@ -18,14 +19,14 @@ def straight_down_rotation(rotation: np.ndarray) -> np.ndarray:
     approach = rotation[:, axis_index]
     down = np.array([0.0, 0.0, -1.0])
     cross = np.cross(approach, down)
-    sin_angle = np.linalg.norm(cross)
-    cos_angle = float(np.dot(approach, down))
+    sin_angle = pl.norm(cross)
+    cos_angle = pl.dot(approach, down)
     if sin_angle < 1e-12:
         return rotation.copy()
     k = cross / sin_angle
     skew = np.array([[0, -k[2], k[1]], [k[2], 0, -k[0]], [-k[1], k[0], 0]])
-    align = np.eye(3) + sin_angle * skew + (1 - cos_angle) * skew @ skew
-    return align @ rotation
+    align = np.eye(3) + sin_angle * skew + (1 - cos_angle) * pl.matmul(skew, skew)
+    return pl.matmul(align, rotation)
 
 
 def orientation_error(target: np.ndarray, current: np.ndarray) -> np.ndarray:
@@ -54,14 +55,14 @@ def solve_site_pose(
         pos = data.site_xpos[site_id]
         rot = data.site_xmat[site_id].reshape(3, 3)
         error = np.concatenate([target_pos - pos, orientation_error(target_rot, rot)])
-        if float(error @ error) < tolerance**2:
+        if pl.dot(error, error) < tolerance**2:
             break
         mujoco.mj_jacSite(model, data, jacp, jacr, site_id)
         jac = np.vstack([jacp[:, dof_indexes], jacr[:, dof_indexes]])
-        step = jac.T @ np.linalg.solve(jac @ jac.T + damping * np.eye(6), error)
+        step = pl.matmul(jac.T, pl.solve_spd(pl.matmul(jac, jac.T) + damping * np.eye(6), error))
         data.qpos[qpos_indexes] += step
     else:
-        residual = float(np.linalg.norm(error))
+        residual = pl.norm(error)
         if residual > 1e-4:
             raise CnvaeError(
                 f"home pose {np.round(target_pos, 3).tolist()} is out of the arm's reach "

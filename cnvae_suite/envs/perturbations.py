@@ -35,6 +35,7 @@ from typing import Any
 import mujoco
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.errors import CnvaeError
 
 LEVELS = (0, 1, 2, 3, 4)
@@ -353,7 +354,7 @@ def _apply_camera_offset(p: Perturber, env, offset_mm: float, rng) -> None:
     angle = rng.uniform(0.0, 2 * np.pi)
     pos, quat = camera._defaults[EYE_IN_HAND_CAMERA]["pos"], camera._defaults[EYE_IN_HAND_CAMERA]["quat"]
     in_camera = np.array([np.cos(angle), np.sin(angle), 0.0]) * offset_mm / 1000.0
-    camera.set_pos(EYE_IN_HAND_CAMERA, pos + _quat_to_mat(quat) @ in_camera)
+    camera.set_pos(EYE_IN_HAND_CAMERA, pos + pl.matmul(_quat_to_mat(quat), in_camera))
     p.last_values["camera_pos"] = list(camera.get_pos(EYE_IN_HAND_CAMERA))
 
 
@@ -406,7 +407,7 @@ def _turn_object(env, axis: np.ndarray, angle_deg: float, lift_m: float | None) 
     mujoco.mju_axisAngle2Quat(turn, axis, np.deg2rad(angle_deg))
     mujoco.mju_mulQuat(quat, turn, qpos[3:7])
     if lift_m is None:  # the lowest corner of the collision geometry just above the table top
-        lowest = (_collision_corners(env) @ _quat_to_mat(quat).T)[:, 2].min()
+        lowest = pl.matmul(_collision_corners(env), _quat_to_mat(quat).T)[:, 2].min()
         lift_m = max(0.0, -lowest) + TILT_CLEARANCE_M
     qpos[2] += lift_m
     qpos[3:7] = quat
@@ -423,7 +424,7 @@ def _collision_corners(env) -> np.ndarray:
         geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
         centre, half = model.geom_aabb[geom, :3], model.geom_aabb[geom, 3:]
         local = centre + signs * half
-        corners.append(model.geom_pos[geom] + local @ _quat_to_mat(model.geom_quat[geom]).T)
+        corners.append(model.geom_pos[geom] + pl.matmul(local, _quat_to_mat(model.geom_quat[geom]).T))
     return np.concatenate(corners)
 
 
@@ -555,9 +556,9 @@ def distractor_place(env, distractor, fraction: float, rng) -> np.ndarray:
     """
     home = np.asarray(env.home_pos_world[:2], float)
     offset = np.asarray(env.start_offset_xy_m, float)
-    away = -offset / np.linalg.norm(offset) if np.linalg.norm(offset) > 1e-6 else np.array([1.0, 0.0])
+    away = -offset / pl.norm(offset) if pl.norm(offset) > 1e-6 else np.array([1.0, 0.0])
     turn = rng.uniform(-np.deg2rad(30.0), np.deg2rad(30.0))
-    direction = np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]]) @ away
+    direction = pl.matmul(np.array([[np.cos(turn), -np.sin(turn)], [np.sin(turn), np.cos(turn)]]), away)
     yaw = rng.uniform(0.0, 2 * np.pi)
     points = _box_points(distractor.geometry, yaw)
     target = home + offset
@@ -568,7 +569,7 @@ def distractor_place(env, distractor, fraction: float, rng) -> np.ndarray:
 
     # Smallest r that keeps the gap (the object lies on the other side, so distance grows with r).
     low = 0.0
-    while np.linalg.norm(home + low * direction - target) < min_gap:
+    while pl.norm(home + low * direction - target) < min_gap:
         low += 0.005
     high = 0.8
     closest = low
@@ -600,14 +601,14 @@ def _box_points(geometry, yaw: float, n: int = 7) -> np.ndarray:
     xs, ys = np.linspace(lo[0], hi[0], n), np.linspace(lo[1], hi[1], n)
     grid = np.array([[x, y, z] for x in xs for y in ys for z in (lo[2], hi[2])])
     c, s = np.cos(yaw), np.sin(yaw)
-    return grid @ np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]])
+    return pl.matmul(grid, np.array([[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]))
 
 
 def _fraction_in_view(env, points_world: np.ndarray) -> float:
     """Share of the points that project into the eye-in-hand image as the camera is now."""
     model, data = env.sim.model._model, env.sim.data._data
     camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, EYE_IN_HAND_CAMERA)
-    local = (points_world - data.cam_xpos[camera]) @ data.cam_xmat[camera].reshape(3, 3)
+    local = pl.matmul(points_world - data.cam_xpos[camera], data.cam_xmat[camera].reshape(3, 3))
     depth = -local[:, 2]
     height, width = int(env.camera_heights[0]), int(env.camera_widths[0])
     focal = 0.5 * height / np.tan(np.deg2rad(model.cam_fovy[camera]) / 2)
@@ -692,7 +693,7 @@ def rotate_hue(rgb: np.ndarray, angle_deg: float) -> np.ndarray:
         [0.213 - c * 0.213 + s * 0.143, 0.715 + c * 0.285 + s * 0.140, 0.072 - c * 0.072 - s * 0.283],
         [0.213 - c * 0.213 - s * 0.787, 0.715 - c * 0.715 + s * 0.715, 0.072 + c * 0.928 + s * 0.072],
     ])
-    return np.clip(np.asarray(rgb, dtype=float) @ matrix.T, 0.0, 1.0)
+    return np.clip(pl.matmul(np.asarray(rgb, dtype=float), matrix.T), 0.0, 1.0)
 
 
 def _smooth_noise(rng: np.random.Generator, size_px: int, cells: int) -> np.ndarray:
@@ -715,17 +716,17 @@ def _quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
 
 
 def _perpendicular_basis(vector: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    unit = vector / np.linalg.norm(vector)
+    unit = vector / pl.norm(vector)
     helper = np.array([1.0, 0.0, 0.0]) if abs(unit[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
     first = np.cross(unit, helper)
-    first /= np.linalg.norm(first)
+    first /= pl.norm(first)
     return first, np.cross(unit, first)
 
 
 def _rotate(vector: np.ndarray, axis: np.ndarray, angle_rad: float) -> np.ndarray:
     """Rodrigues' rotation of ``vector`` about the unit ``axis``."""
     return (vector * np.cos(angle_rad) + np.cross(axis, vector) * np.sin(angle_rad)
-            + axis * np.dot(axis, vector) * (1 - np.cos(angle_rad)))
+            + axis * pl.dot(axis, vector) * (1 - np.cos(angle_rad)))
 
 
 def _is_int(value: Any) -> bool:

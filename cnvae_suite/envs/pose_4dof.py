@@ -19,6 +19,7 @@ from typing import Any, Mapping
 import numpy as np
 from robosuite.controllers.composite.composite_controller import register_composite_controller
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import PlanarXYController
 from cnvae_suite.errors import CnvaeError
 
@@ -33,7 +34,7 @@ def yaw_matrix(yaw_rad: float) -> np.ndarray:
 
 def yaw_between(rotation: np.ndarray, base: np.ndarray) -> float:
     """The yaw (rad, in (-pi, pi]) about world z that turns ``base`` into ``rotation`` (both 3x3, straight down)."""
-    relative = np.asarray(rotation, dtype=float).reshape(3, 3) @ np.asarray(base, dtype=float).reshape(3, 3).T
+    relative = pl.matmul(np.asarray(rotation, dtype=float).reshape(3, 3), np.asarray(base, dtype=float).reshape(3, 3).T)
     return float(np.arctan2(relative[1, 0], relative[0, 0]))
 
 
@@ -125,7 +126,7 @@ class Pose4DoFController(PlanarXYController):
             position = self.measured_pos_world()
             yaw = yaw_between(self.measured_ori_world(), self.base_ori_world)
             heading = yaw_matrix(yaw)[:2, :2]
-            self.target_pos_world[:2] = position[:2] + heading @ (action[:2] * self.max_step_m)
+            self.target_pos_world[:2] = position[:2] + pl.matmul(heading, action[:2] * self.max_step_m)
             # An axis whose action is exactly zero keeps its latched target, as PLANAR_XY keeps z
             # and orientation: re-anchoring z to the measured height at every step let it sag 7.8 mm
             # over 100 random xy steps (yaw 0.16 degrees); latched, it stayed within 1.9 mm (yaw
@@ -133,5 +134,5 @@ class Pose4DoFController(PlanarXYController):
             if action[2] != 0.0:
                 self.target_pos_world[2] = position[2] + action[2] * self.max_step_z_m
             if action[3] != 0.0:
-                self.target_ori_world = yaw_matrix(yaw + action[3] * self.max_step_yaw_rad) @ self.base_ori_world
+                self.target_ori_world = pl.matmul(yaw_matrix(yaw + action[3] * self.max_step_yaw_rad), self.base_ori_world)
         self._push_goals()

@@ -8,6 +8,7 @@ import mujoco
 import numpy as np
 from robosuite.utils.observables import Observable, sensor
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.kinematics import solve_site_pose
 from cnvae_suite.envs.pose_4dof import Pose4DoFController, yaw_between, yaw_matrix
 from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
@@ -143,7 +144,7 @@ class PreGrasp4DoF(PreGraspGrasping):
 
     def object_rel_pose(self) -> np.ndarray:
         """(x, y in the gripper's heading frame (m), height error (m), yaw error (rad)): the move that reaches the pre-grasp pose."""
-        rel_hand = yaw_matrix(-self.grip_yaw_rad())[:2, :2] @ self.object_rel_xy()
+        rel_hand = pl.matmul(yaw_matrix(-self.grip_yaw_rad())[:2, :2], self.object_rel_xy())
         return np.array([rel_hand[0], rel_hand[1], self.height_error_m(), self.yaw_error_rad()])
 
     def controlled_pose(self) -> np.ndarray:

@@ -5,6 +5,7 @@ from typing import Any
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import GRIPPER_CLOSED, GRIPPER_OPEN
 from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
 from cnvae_suite.errors import CnvaeError
@@ -148,11 +149,11 @@ class PreGraspGrasping(PreGraspPositioning):
         """Distance (m) from the object's own vertical axis, at the grasp height, to the gripper's
         approach axis through the grip site (the object's origin is the point the task positions over)."""
         rotation = np.array(self.sim.data.body_xmat[self.object_body_id]).reshape(3, 3)
-        centre = self.object_pos() + rotation @ np.array([0.0, 0.0, self.grasp_height_m()])
+        centre = self.object_pos() + pl.matmul(rotation, np.array([0.0, 0.0, self.grasp_height_m()]))
         site_rotation = np.array(self.sim.data.site_xmat[self.grip_site_id]).reshape(3, 3)
         approach = site_rotation[:, 2]
         rel = centre - self.grip_site_pos()
-        return float(np.linalg.norm(rel - approach * (rel @ approach)))
+        return pl.norm(rel - approach * pl.dot(rel, approach))
 
     def _shake(self, target: np.ndarray) -> None:
         """Move the held object shake_m sideways and back along both table axes."""

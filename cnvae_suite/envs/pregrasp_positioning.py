@@ -15,6 +15,7 @@ from robosuite.models.tasks import ManipulationTask
 from robosuite.utils.mjcf_utils import IMAGE_CONVENTION_MAPPING
 from robosuite.utils.observables import Observable, sensor
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.fast_osc import RobotControl, robot_unsupported_reason
 from cnvae_suite.envs.kinematics import solve_site_pose, straight_down_rotation
 from cnvae_suite.envs.planar_xy import PlanarXYController
@@ -387,7 +388,7 @@ class PreGraspPositioning(ManipulationEnv):
 
     def pregrasp_error_m(self) -> float:
         """True planar distance (m) between the pre-grasp point and the object."""
-        return float(np.linalg.norm(self.object_rel_xy()))
+        return pl.norm(self.object_rel_xy())
 
     def task_info(self) -> dict[str, Any]:
         """What ``info`` reports each step."""
@@ -437,7 +438,7 @@ class PreGraspPositioning(ManipulationEnv):
         corners[:, :2] += self.home_pos_world[:2] + np.asarray(offset_xy_m, float)
         corners[:, 2] += self.table_top_z
         cam_pos, cam_rot = self._home_camera_pose
-        local = (corners - cam_pos) @ cam_rot  # camera frame: looks along -z
+        local = pl.matmul(corners - cam_pos, cam_rot)  # camera frame: looks along -z
         depth = -local[:, 2]
         if np.any(depth <= 1e-3):
             return False
@@ -516,7 +517,7 @@ class PreGraspPositioning(ManipulationEnv):
         left = self.sim.data.get_geom_xpos(gripper.important_geoms["left_fingerpad"][0])
         right = self.sim.data.get_geom_xpos(gripper.important_geoms["right_fingerpad"][0])
         axis = np.asarray(left[:2] - right[:2], dtype=float)
-        return axis / max(np.linalg.norm(axis), 1e-9)
+        return axis / max(pl.norm(axis), 1e-9)
 
     # --- physics without an env step ----------------------------------------------------------------
     def advance(self, n_control_steps: int) -> None:

@@ -25,6 +25,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.errors import CnvaeError
 
 if TYPE_CHECKING:
@@ -122,7 +123,7 @@ class FeatureClassifier:
 
     def scores(self, features: np.ndarray) -> np.ndarray:
         """(B, K) -log p(c | image) in nats: lower is likelier, as for :func:`condition_scores`."""
-        logits = ((features - self.feature_mean) / self.feature_scale) @ self.weights + self.bias
+        logits = pl.matmul((features - self.feature_mean) / self.feature_scale, self.weights) + self.bias
         logits = logits - logits.max(1, keepdims=True)
         return np.log(np.exp(logits).sum(1, keepdims=True)) - logits
 

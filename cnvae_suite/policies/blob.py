@@ -23,6 +23,7 @@ from typing import Any
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.data.dataset import SequenceDataset
 from cnvae_suite.envs.planar_xy import scale_into_action_box
 from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
@@ -127,9 +128,9 @@ def fit_blob(dataset: SequenceDataset) -> BlobModel:
         usable = np.isfinite(d_pixel).all(axis=1) & (np.linalg.norm(d_gripper, axis=1) > 1e-5)
         if usable.sum() < 10:
             continue
-        solution, *_ = np.linalg.lstsq(d_gripper[usable], d_pixel[usable], rcond=None)
+        solution = pl.lstsq(d_gripper[usable], d_pixel[usable])
         jacobian = solution.T  # d_pixel = J d_gripper
-        residual = d_pixel[usable] - d_gripper[usable] @ solution
+        residual = d_pixel[usable] - pl.matmul(d_gripper[usable], solution)
         r2 = 1.0 - float((residual ** 2).sum() / ((d_pixel[usable] - d_pixel[usable].mean(0)) ** 2).sum())
         goals = {}
         at_goal = np.linalg.norm(dataset.object_rel_xy, axis=-1) < GOAL_ERROR_M
@@ -165,7 +166,7 @@ class BlobPolicy(StoppingPolicy):
                  stop_m: float = STOP_M) -> None:
         self.model = model
         self.goal_px = np.asarray(goal_px, dtype=float)
-        self.inverse = np.linalg.pinv(model.jacobian_px_per_m)
+        self.inverse = pl.left_inverse(model.jacobian_px_per_m)
         self.max_step_m = float(max_step_m)
         self.gain = float(gain)
         self.stop_m = float(stop_m)
@@ -176,7 +177,7 @@ class BlobPolicy(StoppingPolicy):
         if centroid is None:  # nothing stands out: hold still and stop
             self.last_info = {"stopped": True, "blob_found": False}
             return np.zeros(2)
-        move_m = self.gain * self.inverse @ (self.goal_px - centroid)
-        self.last_info = {"stopped": bool(np.linalg.norm(move_m) < self.stop_m), "blob_found": True,
+        move_m = self.gain * pl.matmul(self.inverse, self.goal_px - centroid)
+        self.last_info = {"stopped": bool(pl.norm(move_m) < self.stop_m), "blob_found": True,
                           "centroid_px": centroid.tolist()}
         return scale_into_action_box(move_m / self.max_step_m)

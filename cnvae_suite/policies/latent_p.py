@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import scale_into_action_box
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.policies.auto_condition import AUTO_CONDITION, infer_condition, require_conditional
@@ -143,8 +144,8 @@ class LatentPController:
         if self.auto and self.condition is None:
             self._pick_condition(image_uint8)
         latent = self.world_model.encode_mean(image_uint8[None], [self.condition])[0]
-        u = self.kp * (self.gain_matrix @ (self.goal_latent - latent))
-        stopped = bool(np.linalg.norm(u) < self.stop_tolerance)
+        u = self.kp * pl.matmul(self.gain_matrix, self.goal_latent - latent)
+        stopped = bool(pl.norm(u) < self.stop_tolerance)
         action = np.zeros_like(u) if stopped else scale_into_action_box(u)
         info = {"latent": latent, "goal_latent": self.goal_latent.copy(), "u": u, "stopped": stopped, "condition": self.condition}
         if self.auto:

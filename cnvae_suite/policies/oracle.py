@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import scale_into_action_box
 
 
@@ -30,7 +31,7 @@ class OraclePolicy:
 
     def done(self, obs: dict) -> bool:
         """Stop once the true error is below the stopping tolerance."""
-        return float(np.linalg.norm(obs["object_rel_xy"])) < self.stop_tolerance_m
+        return pl.norm(obs["object_rel_xy"]) < self.stop_tolerance_m
 
 
 class Oracle4DoFPolicy:

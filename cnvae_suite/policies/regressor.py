@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import scale_into_action_box
 from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
 from cnvae_suite.policies.stopping import StoppingPolicy
@@ -25,5 +26,5 @@ class RegressorPolicy(StoppingPolicy):
 
     def __call__(self, obs: dict) -> np.ndarray:
         predicted = self.regressor.predict(eye_in_hand_image(obs)[None])[0]
-        self.last_info = {"stopped": bool(np.linalg.norm(predicted) < self.stop_m), "predicted_rel_xy": predicted.tolist()}
+        self.last_info = {"stopped": bool(pl.norm(predicted) < self.stop_m), "predicted_rel_xy": predicted.tolist()}
         return scale_into_action_box(self.gain * predicted / self.max_step_m)

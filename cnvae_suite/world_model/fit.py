@@ -24,6 +24,7 @@ from typing import TYPE_CHECKING, Sequence
 
 import numpy as np
 
+from cnvae_suite import portable_linalg as pl
 from cnvae_suite.data.dataset import SequenceDataset
 from cnvae_suite.world_model.conditions import one_hot_conditions
 
@@ -62,8 +63,8 @@ def fit_latent_to_action(latents: np.ndarray, eef_xy: np.ndarray, max_step_m: "f
     over all episodes (N, T, ...) and t >= 1, and the R^2 of that fit (max_step_m: one number, or one per action axis)."""
     dx = (latents[:, 1:] - latents[:, :1]).reshape(-1, latents.shape[-1]).astype(np.float64)
     u = ((eef_xy[:, 1:] - eef_xy[:, :1]) / max_step_m).reshape(-1, eef_xy.shape[-1]).astype(np.float64)
-    w_transposed, *_ = np.linalg.lstsq(dx, u, rcond=None)
-    residual = u - dx @ w_transposed
+    w_transposed = pl.lstsq(dx, u)
+    residual = u - pl.matmul(dx, w_transposed)
     r2 = 1.0 - float((residual ** 2).sum() / max(((u - u.mean(0)) ** 2).sum(), 1e-12))
     return w_transposed.T.astype(np.float32), r2
 

@@ -9,7 +9,7 @@ import subprocess
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from cnvae_suite.runtime import torch_cpu_capability
+from cnvae_suite.runtime import numpy_blas, torch_cpu_capability
 
 VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
 # The checkout this package lives in: cnvae_suite/bench/report/provenance.py -> four levels up.
@@ -37,6 +37,7 @@ def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None)
         "versions": versions,
         "platform": platform.platform(),
         "torch_cpu_capability": torch_cpu_capability(),
+        "numpy_blas": numpy_blas(),
         "utc_time": utc_now(),
         **dict(extra or {}),
     }
