@@ -114,7 +114,7 @@ def training_step(config: TrainConfig, seq_len: int = 15, image_side: int = 64, 
     condition = torch.zeros(batch, condition_size)
     if condition_size:
         condition[:, 0] = 1
-    bf16 = config.use_bf16()
+    bf16 = config.compute()[1] == "bf16"
 
     def step() -> None:
         x = preprocess_images(images, dequantise=True)
@@ -152,7 +152,7 @@ def op_profile(config: TrainConfig, steps: int = 5, top: int = 24) -> dict:
 def throughput(config: TrainConfig, steps: int = 15, seq_len: int = 15, image_side: int = 64, condition_size: int = 10, repeats: int = 8) -> dict:
     """Transitions/s of training steps at `config` on random data (median of `repeats` timings)."""
     step, model = training_step(config, seq_len, image_side, condition_size)
-    batch, bf16 = config.batch_size, config.use_bf16()
+    batch, bf16 = config.batch_size, config.compute()[1] == "bf16"
     for _ in range(2):
         step()
     timings = []

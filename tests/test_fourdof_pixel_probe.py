@@ -59,7 +59,6 @@ def test_condition_planes_give_the_convs_the_object_and_are_recorded(tmp_path):
 
 
 def test_the_doubled_yaw_is_read_back_as_an_angle_and_its_misses_are_kept(tmp_path):
-    import numpy as np
     import torch
 
     labels = torch.tensor([[0.1, -0.2, 0.3, 0.4], [0.0, 0.0, 0.0, -0.7]])

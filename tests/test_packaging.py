@@ -8,7 +8,9 @@ command line, every task and the smoke benchmark from a folder outside the repos
 """
 from __future__ import annotations
 
+import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -38,9 +40,13 @@ def checkout_package_files() -> set[str]:
 
 @pytest.fixture(scope="module")
 def wheel(tmp_path_factory) -> Path:
-    out = tmp_path_factory.mktemp("dist")
+    """The wheel, built from a copy of the sources (setuptools' build/ folder would keep stale modules in the checkout)."""
+    source, out = tmp_path_factory.mktemp("source"), tmp_path_factory.mktemp("dist")
+    for name in ("pyproject.toml", "README.md"):
+        shutil.copy2(CHECKOUT / name, source / name)
+    shutil.copytree(CHECKOUT / "cnvae_suite", source / "cnvae_suite", ignore=shutil.ignore_patterns("__pycache__"))
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(out),
-                    str(CHECKOUT)], check=True, capture_output=True, text=True)
+                    str(source)], check=True, capture_output=True, text=True)
     (found,) = out.glob("cnvae_suite-*.whl")
     return found
 
@@ -82,3 +88,6 @@ def test_the_installed_wheel_runs_every_task_and_the_smoke_benchmark_outside_the
     assert smoke.returncode == 0, smoke.stderr[-3000:]
     results = tmp_path / "runs" / "smoke" / "results"
     assert {"table1_correlation.md", "table2_positioning.md", "table3_grasping.md"} <= {p.name for p in results.iterdir()}
+    sidecar = json.loads((results / "table2_positioning.json").read_text())
+    assert sidecar["compute"]["device"] in ("cpu", "cuda") and sidecar["compute"]["precision"] in ("fp32", "bf16")
+    assert sidecar["numpy_blas"]["library"] is not None

@@ -14,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--episodes", type=int, default=30, help="episodes per object (default 30, as the paper)")
     parser.add_argument("--steps", type=int, default=15, help="images per episode (default 15, as the paper)")
     parser.add_argument("--image-size", type=int, default=64, help="camera image side in pixels (default 64)")
-    add_run_options(parser, without=("runs_dir", "results_dir"), seed="collection seed (default 0)")
+    add_run_options(parser, without=("runs_dir", "results_dir", "device", "precision"), seed="collection seed (default 0)")
 
 
 def resolve_object_names(value: str, objects_files: list[str]) -> tuple[str, ...]:

@@ -43,7 +43,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_checkpoint_option(trials, "the method's artifact, PATH or NAME=PATH (a checkpoint for nvae/cnvae)")
     trials.add_argument("--trials-file", default=None, help="results file (default: trials.jsonl beside the manifest)")
     trials.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the manifest's)")
-    add_run_options(trials, without=("seed", "runs_dir"), results_dir="tables folder (default: results/ beside the manifest)")
+    add_run_options(trials, without=("seed", "runs_dir", "precision"), results_dir="tables folder (default: results/ beside the manifest)")
 
     forget = add_command(commands, "forget", forget_handler)
     forget.add_argument("--trials-file", required=True, type=Path, help="the trials file, e.g. runs/paper/trials.jsonl")

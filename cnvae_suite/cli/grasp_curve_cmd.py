@@ -14,7 +14,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--size", default="default",
                         help="default (8 errors from 0 to 40 mm, 8 grasps per object and error; about 3 min on 2 cores) "
                              "or smoke (seconds)")
-    add_run_options(parser, seed="seed of the injected errors' directions (default 0)",
+    add_run_options(parser, without=("device", "precision"), seed="seed of the injected errors' directions (default 0)",
                     results_dir="where grasp_curve.* go (default results/grasp_curve/ for the default size, the run "
                     "folder's results/grasp_curve/ otherwise)")
 

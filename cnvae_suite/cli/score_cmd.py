@@ -18,7 +18,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     add_checkpoint_option(parser, "the method's artifact, PATH or NAME=PATH")
     parser.add_argument("--board", default=None, help="results folder of the shipped leaderboard: Tables II/III, "
                         "stress/ and leaderboard.csv (default results/)")
-    add_run_options(parser, without=("seed", "runs_dir"), results_dir="outputs (default RUN/results/score/NAME)")
+    add_run_options(parser, without=("seed", "runs_dir", "precision"), results_dir="outputs (default RUN/results/score/NAME)")
 
 
 def run(args: argparse.Namespace) -> int:

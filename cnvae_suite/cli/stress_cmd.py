@@ -27,7 +27,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
                           "for the latent methods, RUN/models/blob.json and RUN/models/regressor*/regressor.pt for the baselines)")
     parser.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the run's)")
     parser.add_argument("--list-factors", action="store_true", help="print the factors and their levels, then stop")
-    add_run_options(parser, without=("runs_dir",),
+    add_run_options(parser, without=("runs_dir", "precision"),
                     seed="seed of the stress manifest and the perturbations (default 0)",
                     results_dir="outputs, manifest and trials (default results/stress for runs/paper, RUN/results/stress "
                     "otherwise)")

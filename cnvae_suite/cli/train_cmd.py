@@ -7,6 +7,7 @@ from pathlib import Path
 
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.world_model.config import (  # torch-free: --help stays fast
+    DEVICES,
     MODELS,
     PRECISIONS,
     TRANSITIONS,
@@ -50,6 +51,8 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             kwargs["choices"] = MODELS
         elif f.name == "precision":
             kwargs["choices"] = PRECISIONS
+        elif f.name == "device":
+            kwargs["choices"] = DEVICES
         elif f.name == "transition":
             kwargs["choices"] = TRANSITIONS
         elif f.name == "variant":

@@ -153,8 +153,8 @@ class LatentPController:
         return action, info
 
 
-def load_checked_world_model(checkpoint: str | Path):
-    """Load the checkpoint the settings name, or fail with one line saying how to get one."""
+def load_checked_world_model(checkpoint: str | Path, device: str = "cpu"):
+    """Load the checkpoint the settings name (its model on `device`), or fail with one line saying how to get one."""
     from cnvae_suite.world_model.checkpoint import load_world_model
 
     path = Path(checkpoint).expanduser()
@@ -163,7 +163,7 @@ def load_checked_world_model(checkpoint: str | Path):
             f"CNVAE checkpoint {str(path)!r} does not exist; train one with `cnvae-suite train` "
             "or run `cnvae-suite benchmark`"
         )
-    return load_world_model(path)
+    return load_world_model(path, device=device)
 
 
 class CNVAEPolicy:

@@ -14,6 +14,7 @@ import numpy as np
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path
 from cnvae_suite.world_model.conditions import one_hot_conditions
+from cnvae_suite.world_model.compute import resolve_device
 from cnvae_suite.world_model.config import TrainConfig, build_model
 
 if TYPE_CHECKING:
@@ -217,7 +218,7 @@ class WorldModel:
         with torch.no_grad():
             for start in range(0, len(images), batch_size):
                 batch = preprocess_images(torch.from_numpy(images[start:start + batch_size]), dequantise=False)
-                means.append(self.model.encode(batch, condition[start:start + batch_size])[0])
+                means.append(self.model.encode(batch, condition[start:start + batch_size])[0].float().cpu())
         if not means:
             return np.zeros((0, self.latent_size), dtype=np.float32)
         return torch.cat(means).numpy().astype(np.float32)
@@ -237,7 +238,7 @@ class WorldModel:
         with torch.no_grad():
             for start in range(0, len(latents), batch_size):
                 z = torch.from_numpy(latents[start:start + batch_size])
-                out.append(images_to_uint8(self.model.decode(z, condition[start:start + batch_size])))
+                out.append(images_to_uint8(self.model.decode(z, condition[start:start + batch_size])).cpu())
         if not out:
             return np.zeros((0, *self.image_size, 3), dtype=np.uint8)
         return torch.cat(out).numpy()
@@ -254,11 +255,12 @@ class WorldModel:
             raise CnvaeError(f"data set {dataset.path} has {dataset.image_size} images, checkpoint {self.path} takes {self.image_size}")
 
 
-def load_world_model(path: str | os.PathLike, require_fit: bool = True) -> WorldModel:
-    """The trained world model in checkpoint `path` (one-line CnvaeError if it cannot be used)."""
+def load_world_model(path: str | os.PathLike, require_fit: bool = True, device: str = "cpu") -> WorldModel:
+    """The trained world model in checkpoint `path`, on `device` (auto, cpu or cuda: world_model/compute.py;
+    a checkpoint trained on either loads on either); a one-line CnvaeError if it cannot be used."""
     path = Path(path)
     checkpoint = read_checkpoint(path)
-    world_model = WorldModel(model_from_checkpoint(checkpoint, path), checkpoint, path)
+    world_model = WorldModel(model_from_checkpoint(checkpoint, path).to(resolve_device(device)), checkpoint, path)
     if require_fit:
         world_model._require_fit()
     return world_model

@@ -3,7 +3,8 @@
 Defaults (measured with benchmarks/train_throughput.py on a 2-core CPU; see its docstring and
 cnvae_suite/world_model/model.py): Adam at lr 1e-3 (3e-4, the paper's, needs 2-3x the epochs),
 batch 8 sequences, 40 epochs, the damped transition with dt = 1, a N(0, 0.3^2) prior on x_0, bf16
-autocast where the CPU has native bf16 (1.5x the fp32 speed, same learning curve).
+autocast where torch's CPU kernels do bf16 natively (1.5x the fp32 speed, same learning curve;
+world_model/compute.py says when that is).
 `TrainConfig.for_variant("paper")` is the paper's Eq. (1)-(4) as written (docs/paper_variant.md:
 the author's A = B = 0, C_u = I transition, no x_0 prior, the full-resolution decoder, the plain ELBO).
 On a machine shared with other jobs, set num_threads=1: two OpenMP threads competing with another
@@ -16,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.world_model.compute import DEVICES, PRECISIONS, resolve_device, resolve_precision
 
 # Training-time randomization (world_model/augment.py): level -> recipe.
 AUGMENT_LEVELS = {0: "off", 1: "light", 2: "cell"}
@@ -27,7 +29,6 @@ if TYPE_CHECKING:
 # without paying for torch's import.
 
 MODELS = ("cnvae", "nvae")
-PRECISIONS = ("auto", "fp32", "bf16")
 TRANSITIONS = ("fixed", "damped", "learned", "acceleration")  # the forms cnvae_suite.world_model.model implements
 TRANSITION_INPUTS = ("commanded", "achieved")  # what the transition reads as u_t (training.py)
 
@@ -96,7 +97,9 @@ class TrainConfig:
     holdout_fraction: float = _help("fraction of each object's episodes held out for evaluation (the last ones)", default=0.1)
     objects: list[str] = _help("train on these objects of the data set only (empty = all)", default_factory=list)
     train_episodes_per_object: int = _help("train on the first this many non-held-out episodes of each object (0 = all)", default=0)
-    precision: str = _help("auto (bf16 autocast where the CPU has native bf16) | fp32 | bf16", default="auto")
+    precision: str = _help("auto (bf16 autocast where torch's CPU kernels do bf16 natively, else fp32; fp32 on CUDA) "
+                           "| fp32 | bf16", default="auto")
+    device: str = _help("where torch trains: auto (CUDA where torch sees one, else the CPU) | cpu | cuda", default="auto")
     num_threads: int = _help("torch CPU threads of the run, recorded in the checkpoint (0 = the process's: one, "
                              "as cnvae_suite pins it)", default=1)
     eval_every: int = _help("log held-out |correlation| every this many epochs (0 = never)", default=1)
@@ -125,6 +128,8 @@ class TrainConfig:
             raise CnvaeError(f"transition_input must be one of {', '.join(TRANSITION_INPUTS)}, got {self.transition_input!r}")
         if self.precision not in PRECISIONS:
             raise CnvaeError(f"precision must be one of {', '.join(PRECISIONS)}, got {self.precision!r}")
+        if self.device not in DEVICES:
+            raise CnvaeError(f"device must be one of {', '.join(DEVICES)}, got {self.device!r}")
         for name in ("epochs", "batch_size", "latent_size", "transition_hidden", "decoder_channels", "decoder_downsample"):
             if getattr(self, name) < 1:
                 raise CnvaeError(f"{name} must be at least 1, got {getattr(self, name)}")
@@ -166,16 +171,10 @@ class TrainConfig:
             return self.kl_weight
         return self.kl_weight_start + (self.kl_weight - self.kl_weight_start) * epoch / self.kl_anneal_epochs
 
-    def use_bf16(self) -> bool:
-        """Whether to run convs under bf16 autocast (about 2x faster on CPUs with AMX/AVX512-BF16)."""
-        import torch
-
-        if self.precision != "auto":
-            return self.precision == "bf16"
-        try:
-            return bool(torch.cpu._is_amx_tile_supported() or torch.cpu._is_avx512_bf16_supported())
-        except AttributeError:  # older torch: stay exact
-            return False
+    def compute(self) -> tuple[str, str]:
+        """(device, precision) this config trains with on this machine: "cpu" or "cuda", "fp32" or "bf16"."""
+        device = resolve_device(self.device)
+        return device, resolve_precision(self.precision, device)
 
     def describe(self) -> str:
         """One `name = value  # help` line per field."""

@@ -53,7 +53,7 @@ def encode_episodes(model: "NewtonianVAE", images: np.ndarray, conditions: "torc
     with torch.no_grad():
         for start in range(0, len(flat), batch_size):
             batch = preprocess_images(torch.from_numpy(flat[start:start + batch_size]), dequantise=False)
-            means.append(model.encode(batch, frame_conditions[start:start + batch_size])[0].float())
+            means.append(model.encode(batch, frame_conditions[start:start + batch_size])[0].float().cpu())
     model.train(was_training)
     return torch.cat(means).numpy().reshape(n, steps, -1)
 
@@ -125,7 +125,7 @@ def reference_colours(
         own = own[:: max(1, len(own) // per_object)]
         condition = one_hot_conditions(np.full(len(own), dataset_names.index(name)), dataset_names, object_names, condition_size)
         with torch.no_grad():
-            decoded = images_to_uint8(model.decode(torch.from_numpy(own.astype(np.float32)), condition)).numpy()
+            decoded = images_to_uint8(model.decode(torch.from_numpy(own.astype(np.float32)), condition)).cpu().numpy()
         decoded = decoded.astype(np.float32)
         mask = np.linalg.norm(decoded - background.astype(np.float32), axis=-1) > RECONSTRUCTION_PIXEL_THRESHOLD
         colours[name] = colour_prototypes(decoded[mask]).tolist()

@@ -350,8 +350,13 @@ class NewtonianVAE(nn.Module):
                                               heading_turn_rad)
 
     # -- inputs --------------------------------------------------------------------------------
+    @property
+    def device(self) -> torch.device:
+        """Where the weights live; inputs are moved here (a no-op on the CPU), outputs stay here."""
+        return next(self.parameters()).device
+
     def check_condition(self, condition: torch.Tensor, batch: int) -> torch.Tensor:
-        """`condition` as a (batch, condition_size) tensor; CnvaeError if its size is wrong."""
+        """`condition` as a (batch, condition_size) tensor on the model's device; CnvaeError if its size is wrong."""
         if condition.ndim != 2 or condition.shape[1] != self.condition_size:
             raise CnvaeError(
                 f"condition has shape {tuple(condition.shape)} but this model takes ({batch}, {self.condition_size}) "
@@ -359,7 +364,7 @@ class NewtonianVAE(nn.Module):
             )
         if condition.shape[0] != batch:
             raise CnvaeError(f"condition has {condition.shape[0]} rows for {batch} inputs")
-        return condition
+        return condition.to(self.device)
 
     def _check_images(self, images: torch.Tensor) -> None:
         if tuple(images.shape[-3:]) != (3, *self.image_size):
@@ -371,13 +376,13 @@ class NewtonianVAE(nn.Module):
     def encode(self, images: torch.Tensor, condition: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """q(x | I, C): mean and std (N, latent) of float images (N, 3, H, W) in [-0.5, 0.5]."""
         self._check_images(images)
-        return self.encoder(images, self.check_condition(condition, images.shape[0]))
+        return self.encoder(images.to(self.device), self.check_condition(condition, images.shape[0]))
 
     def decode(self, latents: torch.Tensor, condition: torch.Tensor) -> torch.Tensor:
         """Mean of p(I | x, C): (N, 3, H, W) in [-0.5, 0.5]."""
         if latents.ndim != 2 or latents.shape[1] != self.latent_size:
             raise CnvaeError(f"latents have shape {tuple(latents.shape)}; this model takes (N, {self.latent_size})")
-        return self.decoder(latents, self.check_condition(condition, latents.shape[0]))
+        return self.decoder(latents.to(self.device), self.check_condition(condition, latents.shape[0]))
 
     def elbo_terms(self, images: torch.Tensor, actions: torch.Tensor, condition: torch.Tensor,
                    targets: torch.Tensor | None = None, starts: torch.Tensor | None = None) -> ElboTerms:
@@ -416,7 +421,7 @@ class NewtonianVAE(nn.Module):
             prior_mean = torch.zeros_like(mean_q[:, 0]) if starts is None else starts.float()
             initial_kl = gaussian_kl(mean_q[:, 0], std_q[:, 0], prior_mean, torch.full_like(prior_mean, self.initial_prior_std))
         else:
-            initial_kl = torch.zeros(batch)
+            initial_kl = torch.zeros(batch, device=mean_q.device)
         overshoot_kl = self._overshoot_kl(x, v, actions.float(), mean_q, std_q, std_p) if self.overshooting > 1 else None
         anchor_kl = self._anchor_kl(actions.float(), mean_q, std_q, std_p, starts) if self.anchor_to_start else None
         return ElboTerms(recon_nll=recon_nll.reshape(batch, steps - 1), kl=kl, initial_kl=initial_kl, posterior_mean=mean_q,
@@ -467,5 +472,5 @@ class NewtonianVAE(nn.Module):
             if k >= 2:
                 terms.append(gaussian_kl(mean_q[:, k:], std_q[:, k:], state, std_p[:, :starts]).mean(dim=1))
         if not terms:
-            return torch.zeros(x.shape[0])
+            return torch.zeros(x.shape[0], device=x.device)
         return torch.stack(terms, dim=1).mean(dim=1)

@@ -24,6 +24,7 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import atomic_path
 from cnvae_suite.world_model.augment import augment_images
 from cnvae_suite.world_model.checkpoint import read_checkpoint
+from cnvae_suite.world_model.compute import resolve_device
 from cnvae_suite.world_model.model import ENCODER_CHANNELS, preprocess_images
 from cnvae_suite.world_model.training import split_episodes
 
@@ -69,7 +70,8 @@ class Regressor:
     def predict(self, images_uint8: np.ndarray) -> np.ndarray:
         with torch.no_grad():
             images = preprocess_images(torch.from_numpy(np.ascontiguousarray(images_uint8)), dequantise=False)
-            return self.network(images).numpy().astype(np.float64) * LABEL_SCALE_M
+            device = next(self.network.parameters()).device
+            return self.network(images.to(device)).cpu().numpy().astype(np.float64) * LABEL_SCALE_M
 
 
 def train_regressor(config: RegressorConfig, dataset: SequenceDataset, out_path: str | Path, progress: bool = True) -> Path:
@@ -108,11 +110,12 @@ def train_regressor(config: RegressorConfig, dataset: SequenceDataset, out_path:
     return Path(out_path)
 
 
-def load_regressor(path: str | Path) -> Regressor:
-    """A regressor written by :func:`train_regressor`; a one-line CnvaeError for anything else."""
+def load_regressor(path: str | Path, device: str = "cpu") -> Regressor:
+    """A regressor written by :func:`train_regressor`, on `device` (auto, cpu, cuda); a one-line CnvaeError for anything else."""
     record = read_checkpoint(path, formats=(REGRESSOR_FORMAT,))
     network = PoseRegressor(tuple(record["image_size"]))
     network.load_state_dict(record["state_dict"])
+    network.to(resolve_device(device))
     return Regressor(Path(path), network, {k: v for k, v in record.items() if k != "state_dict"})
 
 

@@ -38,6 +38,7 @@ from cnvae_suite.world_model.checkpoint import (
     read_checkpoint,
     write_checkpoint,
 )
+from cnvae_suite.world_model.compute import autocast, compute_record
 from cnvae_suite.world_model.conditions import one_hot_conditions
 from cnvae_suite.world_model.config import TrainConfig, build_model
 from cnvae_suite.world_model.fit import encode_episodes, fit_world_model
@@ -257,12 +258,13 @@ def _train(
     np.random.seed(config.seed)
     torch.manual_seed(config.seed)
     shuffle_rng = np.random.default_rng(config.seed)
-    model = build_model(config, dataset.image_size, condition_size, dataset.actions.shape[-1])
+    device, precision = config.compute()
+    model = build_model(config, dataset.image_size, condition_size, dataset.actions.shape[-1]).to(device)
     optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
     history: list[dict] = []
     start_epoch = 0
     if stored is not None:
-        model = model_from_checkpoint(stored, checkpoint_path)
+        model = model_from_checkpoint(stored, checkpoint_path).to(device)
         optimiser = torch.optim.Adam(model.parameters(), lr=config.lr)
         optimiser.load_state_dict(stored["optimizer_state"])
         _set_rng_state(stored["rng"], shuffle_rng)
@@ -296,7 +298,6 @@ def _train(
     actions = torch.from_numpy(moves[train_index])
     starts = torch.from_numpy(start_states) if start_states.any() else None  # None: every walk starts at the origin
     conditions = one_hot_conditions(dataset.object_ids[train_index], dataset.object_names, object_names, condition_size)
-    use_bf16 = config.use_bf16()
     tensorboard = _open_tensorboard(out_dir) if start_epoch < config.epochs else None
 
     def checkpoint(epoch: int, fit: dict | None, early_stop: dict | None = None) -> dict:
@@ -309,6 +310,7 @@ def _train(
             "rng": _rng_state(shuffle_rng),
             "epoch": epoch,
             "torch_threads": torch.get_num_threads(),  # the run's own setting (config.num_threads, else the pin)
+            "compute": compute_record(device, precision),  # the device and precision resolved on this machine
             "history": history,
             "dataset": {"fingerprint": dataset.fingerprint, "path": str(dataset.path), "object_names": dataset.object_names},
             "env_meta": dataset.env_meta,
@@ -342,9 +344,11 @@ def _train(
             # augmented inputs, clean targets: the decoder redraws the clean frame, so the latent ignores the light;
             # drawn from torch's generator, which the checkpoint keeps: a resumed run draws the same
             seen = augment_images(x, level=config.augment) if config.augment else x
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=use_bf16):
-                terms = model.elbo_terms(seen, actions[batch], conditions[batch], targets=x if config.augment else None,
-                                         starts=None if starts is None else starts[batch])
+            # preprocessing and augmentation draw on the CPU (the same draws on every device); the batch then moves
+            seen, target = seen.to(device), x.to(device) if config.augment else None
+            with autocast(device, precision):
+                terms = model.elbo_terms(seen, actions[batch].to(device), conditions[batch], targets=target,
+                                         starts=None if starts is None else starts[batch].to(device))
             loss = terms.loss(kl_weight)
             if not torch.isfinite(loss):
                 raise CnvaeError(

@@ -67,6 +67,7 @@ class MethodContext:
     artifact: str | None  # checkpoint path (or any file the method needs); None if it needs none
     max_step_m: float  # metres the gripper moves per unit action
     action_scale: tuple[float, ...] | None = None  # per action axis (m, m, m, rad) in the 4-DoF task; None: planar
+    device: str = "cpu"  # where a method's torch models run ("cpu" or "cuda", as the run's --device resolved)
 
 
 @dataclass(frozen=True)
@@ -172,9 +173,8 @@ def stay_factory(context: MethodContext) -> Policy:
 
 
 @functools.lru_cache(maxsize=8)
-def _world_model(path: str):
-
-    return load_checked_world_model(path)
+def _world_model(path: str, device: str = "cpu"):
+    return load_checked_world_model(path, device)
 
 
 def latent_p_factory(context: MethodContext, goal: str = "per_object", control: str = "ls_map") -> Policy:
@@ -186,7 +186,7 @@ def latent_p_factory(context: MethodContext, goal: str = "per_object", control: 
     """
     if context.artifact is None:
         raise CnvaeError("a latent-space method needs a checkpoint; pass --checkpoint")
-    world_model = _world_model(str(context.artifact))
+    world_model = _world_model(str(context.artifact), context.device)
     core = LatentPController(world_model, context.condition, ControllerSettings.kp, ControllerSettings.stop_tolerance,
                              control=control, goal=goal)
     return CNVAEPolicy(core)
@@ -207,15 +207,15 @@ def blob_factory(context: MethodContext, goal: str = "per_object") -> Policy:
 
 
 @functools.lru_cache(maxsize=8)
-def _regressor(path: str) -> Regressor:
-    return load_regressor(path)
+def _regressor(path: str, device: str = "cpu") -> Regressor:
+    return load_regressor(path, device)
 
 
 def regressor_factory(context: MethodContext) -> Policy:
     """P control on the object position a supervised CNN reads off the image (world_model/regressor.py)."""
     if context.artifact is None:
         raise CnvaeError("regressor needs its trained checkpoint (built by the benchmark); pass --checkpoint")
-    return RegressorPolicy(_regressor(str(context.artifact)), context.max_step_m)
+    return RegressorPolicy(_regressor(str(context.artifact), context.device), context.max_step_m)
 
 
 def auto_condition_factory(context: MethodContext) -> Policy:

@@ -45,6 +45,7 @@ class TrialSettings:
     objects_file: tuple[str, ...] = ()
     ycb_root: str | None = None
     torch_threads: int = 1
+    device: str = "cpu"  # where the method's torch models run (resolved: "cpu" or "cuda"; world_model/compute.py)
     perturbation: dict | None = None  # {"factor", "level", "seed"} for every trial (envs.perturbations); None: none
     # trial_id -> result of the method's same_rollout_as on the same checkpoint and settings
     # (harness.row_result): taken where the first action's condition is the trial's; None: roll out every trial
@@ -229,7 +230,7 @@ def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
     env = _env(spec.task, spec.object_name, settings.perturbation if perturbation is _UNSET else perturbation)
     env.rng = np.random.default_rng(spec.seed)
     context = MethodContext(object_name=spec.object_name, condition=spec.condition, artifact=settings.checkpoint,
-                            max_step_m=env.controller.max_step_m, **hooks.context_fields(env))
+                            max_step_m=env.controller.max_step_m, device=settings.device, **hooks.context_fields(env))
     policy = _CACHE["method"].factory(context)
     obs, start = hooks.reset(env, spec)
     policy.reset()

@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from cnvae_suite.bench.experiments.benchmark import PUBLISHED_PROFILE, Profile, get_profile, profile_train_job, trial_manifest
-from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import collect_dataset, run_method_trials, train_models, trial_pool
 from cnvae_suite.bench.report.ablation_report import GOALS, MODELS, ablation_table, write_ablation
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
@@ -168,7 +168,7 @@ def _trials(run_dir: Path, checkpoints: dict[tuple[str, str], Path], manifest: l
 def _sidecar(options: AblationOptions, profile: Profile, checkpoints: dict, timings: dict, fresh: bool,
              known: tuple[str, ...]) -> dict:
 
-    return run_metadata(list(options.command), {
+    return run_metadata(list(options.command), {**compute_fields(options), 
         "profile": asdict(profile),
         "seed": options.seed,
         "trials_per_object": options.trials_per_object,

@@ -34,7 +34,7 @@ from cnvae_suite.bench.experiments.data_seeds import (
     data_run_dir,
     data_seeds_of,
 )
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     artifact_dir,
     baseline_artifact,
@@ -342,7 +342,7 @@ def _sidecar(options: BenchmarkOptions, profile: Profile, parts: list[DataSeedRu
             checkpoints.update({f"{prefix}{k if len(part.models_by_seed) == 1 else f'seed{seed}/{k}'}": str(v)
                                 for k, v in models.items()})
         checkpoints.update({f"{prefix}{method}": str(path) for method, path in part.fixed.items()})
-    return run_metadata(list(options.command), {
+    return run_metadata(list(options.command), {**compute_fields(options), 
         "profile": asdict(profile),
         "seed": options.seed,
         **({"data_seeds": [part.seed for part in parts]} if len(parts) > 1 else {}),

@@ -16,7 +16,7 @@ from cnvae_suite.bench.engine.methods import resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS
 from cnvae_suite.bench.experiments.benchmark import TABLE_METHODS
-from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import run_method_trials
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary, positioning_lines
@@ -95,7 +95,7 @@ def write_method_tables(rows: list[dict], manifest: list[TrialSpec], results_dir
     grasping = [r for r in rows if r["task"] == "grasping"]
     grasping_2f85 = [r for r in rows if r["task"] == "grasping_2f85"]
     known_2f85 = list(dict.fromkeys(s.object_name for s in manifest if s.task == "grasping_2f85"))
-    records = {name: run_metadata(list(options.command), {"method_ref": options.method, "title": title,
+    records = {name: run_metadata(list(options.command), {**compute_fields(options), "method_ref": options.method, "title": title,
                                                           "checkpoint": options.checkpoint, "manifest": str(options.manifest)})
                for name, title in titles.items()}  # this run's methods: one record for both tables
     tables = {}
@@ -135,6 +135,6 @@ def _merged_sidecar(path: Path, records: dict[str, dict], methods: list[str], co
     except (OSError, ValueError):
         previous = None
     if not isinstance(previous, dict) or "git_commit" not in previous:
-        previous = run_metadata(list(options.command), {"manifest": str(options.manifest)})
+        previous = run_metadata(list(options.command), {**compute_fields(options), "manifest": str(options.manifest)})
     evaluated = {**(previous.get("evaluated_methods") or {}), **records}
     return {**previous, "methods": methods, "methods_complete": complete, "evaluated_methods": evaluated}

@@ -43,7 +43,7 @@ import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.engine.methods import registered_title
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments import stages
 from cnvae_suite.bench.report.fourdof_tables import (
     ELONGATED,
@@ -203,7 +203,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     rows = seed_trials(run_dir, checkpoints_by_seed, manifest, options, env_meta, profile.max_steps)
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = run_metadata(list(options.command), {
+    sidecar = run_metadata(list(options.command), {**compute_fields(options), 
         "profile": asdict(profile),
         "seed": options.seed,
         "workers": options.workers,

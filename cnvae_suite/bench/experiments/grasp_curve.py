@@ -24,7 +24,7 @@ from cnvae_suite.bench.engine.runner import run_trials
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import task_gripper_kwargs
 from cnvae_suite.bench.experiments.benchmark import GRASPING_2F85_OBJECTS
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import workers_of
 from cnvae_suite.bench.report.grasp_curve_report import RESULT_FILES, grasp_curve_table, write_grasp_curve
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
@@ -125,7 +125,7 @@ def run_grasp_curve(options: GraspCurveOptions) -> dict:
     if not rows:
         raise CnvaeError("the grasp curve has no trials; check the size's objects")
     table = grasp_curve_table(rows)
-    sidecar = run_metadata(list(options.command), {
+    sidecar = run_metadata(list(options.command), {**compute_fields(options), 
         "seed": options.seed, "size": size.name, "offsets_mm": list(size.offsets_mm), "trials": size.trials,
         "objects": {"grasping": list(objects_140), "grasping_2f85": list(size.objects_2f85)},
         **wall_time_record({"total_s": time.perf_counter() - started}, fresh)})

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence, TypeVar
 
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.world_model.compute import DEVICES, PRECISIONS, compute_record, resolve_device, resolve_precision
 
 PUBLISHED_RESULTS = Path("results")
 P = TypeVar("P")  # where the published profile of each command writes by default
@@ -39,6 +40,12 @@ class RunOptions:
         "tables and pictures (default: results/ for the published profile, the run folder's results/ otherwise)"))
     objects_file: tuple[str, ...] = field(default=(), metadata=_help("extra object spec TOML (repeatable)"))
     ycb_root: str | None = field(default=None, metadata=_help("YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)"))
+    device: str = field(default="auto", metadata=_help(
+        "where torch trains and runs the methods' models: auto (CUDA where torch sees one, else the CPU), cpu or cuda",
+        choices=DEVICES))
+    precision: str = field(default="auto", metadata=_help(
+        "training precision: auto (bf16 autocast where torch's CPU kernels do bf16 natively, else fp32; fp32 on CUDA), "
+        "fp32 or bf16", choices=PRECISIONS))
     progress: bool = field(default=True, metadata=_help("no progress bars", flag="--no-progress"))
     overwrite: bool = field(default=False, metadata=_help("replace output files that cnvae-suite did not write"))
     command: Sequence[str] = field(default=(), metadata=_help("", flag=None))  # the command line, for the sidecars
@@ -56,6 +63,12 @@ class RunOptions:
                 value = getattr(args, item.name)
                 values[item.name] = tuple(value) if item.name == "objects_file" else value
         return values
+
+
+def compute_fields(options: RunOptions) -> dict[str, Any]:
+    """A sidecar's record of where torch ran: the resolved device and training precision (world_model/compute.py)."""
+    device = resolve_device(options.device)
+    return {"compute": compute_record(device, resolve_precision(options.precision, device))}
 
 
 def results_folder(options: RunOptions, run_dir: Path, published: bool, subfolder: str = "") -> Path:

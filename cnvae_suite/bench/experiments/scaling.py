@@ -47,7 +47,7 @@ import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.experiments.benchmark import get_profile
-from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     collect_dataset,
     frozen_manifest,
@@ -315,7 +315,7 @@ def _sidecar(options: ScalingOptions, size: ScalingSize, patience: int, points: 
              objects_file: tuple[str, ...], data_path: Path, checkpoints: dict, per_point_objects: dict, timings: dict,
              fresh: bool) -> dict:
 
-    return run_metadata(list(options.command), {
+    return run_metadata(list(options.command), {**compute_fields(options), 
         "size": asdict(size),
         "seed": options.seed,
         "early_stop_patience": patience,

@@ -27,7 +27,7 @@ import pandas as pd
 from cnvae_suite.bench.engine.manifest import load_manifest_meta
 from cnvae_suite.bench.engine.methods import Method, resolve_method
 from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
-from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, results_folder
+from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
@@ -77,7 +77,7 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
     if mine.empty:
         raise CnvaeError(f"method {method.name!r} has no complete Table II column in {out}; rerun to finish its trials")
     combined = ranked(pd.concat([board[board["method"] != method.name], mine], ignore_index=True))
-    sidecar = run_metadata(list(options.command), {"method": method.name, "method_ref": options.method,
+    sidecar = run_metadata(list(options.command), {**compute_fields(options), "method": method.name, "method_ref": options.method,
                                                    "checkpoint": options.checkpoint, "run": str(run_dir),
                                                    "board": str(board_dir), "board_sources": sources,
                                                    "stress": {k: stress_meta[k] for k in ("seed", "levels", "trials_per_object")},

@@ -33,6 +33,7 @@ from cnvae_suite.envs.factory import make_env
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.policies.blob import BLOB_FILE, BlobModel, fit_blob, save_blob
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME, load_world_model
+from cnvae_suite.world_model.compute import resolve_device
 from cnvae_suite.world_model.config import TrainConfig
 from cnvae_suite.world_model.regressor import RegressorConfig, load_regressor
 from cnvae_suite.world_model.train_many import RegressorJob, TrainJob, train_many
@@ -86,6 +87,7 @@ def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOption
     """
     paths, pending = {}, {}
     fingerprints: dict[str, str] = {}  # data set -> fingerprint, read once for every regressor on it
+    jobs = {key: with_compute(job, options) for key, job in jobs.items()}
     for key, job in jobs.items():
         if _trained(job, fingerprints):
             paths[key] = Path(job.out_dir) / CHECKPOINT_NAME if isinstance(job, TrainJob) else Path(job.out_dir)
@@ -95,6 +97,13 @@ def train_models(jobs: Mapping[Any, TrainJob | RegressorJob], options: RunOption
                          ray_address=options.ray_address, progress=options.progress)
     paths.update({key: trained[job.out_dir] for key, job in pending.items()})
     return {key: paths[key] for key in jobs}
+
+
+def with_compute(job: TrainJob | RegressorJob, options: RunOptions) -> TrainJob | RegressorJob:
+    """A world model's job with the run's --device and --precision (regressors train on the CPU in fp32)."""
+    if isinstance(job, RegressorJob):
+        return job
+    return dataclasses.replace(job, config=dataclasses.replace(job.config, device=options.device, precision=options.precision))
 
 
 def _trained(job: TrainJob | RegressorJob, fingerprints: dict[str, str]) -> bool:
@@ -225,7 +234,7 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
     settings = TrialSettings(method=method, method_ref=method_ref or method, env_meta=env_meta,
                              checkpoint=None if checkpoint is None else str(checkpoint), max_steps=max_steps,
                              objects_file=tuple(options.objects_file), ycb_root=options.ycb_root,
-                             reuse_results=reuse_results)
+                             reuse_results=reuse_results, device=resolve_device(options.device))
     store = TrialStore(store_path)
     check_rows_match_model(method, checkpoint, store)  # rows of a model retrained in place are not resumed onto
     reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""

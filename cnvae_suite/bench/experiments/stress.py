@@ -37,7 +37,7 @@ from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_man
 from cnvae_suite.bench.engine.methods import Method, method_model, resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, init_worker, run_trial
-from cnvae_suite.bench.experiments.options import RunOptions, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     artifact_dir,
     baseline_artifact,
@@ -199,7 +199,7 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
                      "trials_per_object": options.trials_per_object, "max_steps": max_steps, "workers": options.workers}
     sidecar_path = results_dir / SIDECAR
     # Written first, so a killed run's folder is recognised as ours when it is resumed.
-    write_json_atomic(sidecar_path, run_metadata(list(options.command), {**sidecar_extra, "status": "running"}))
+    write_json_atomic(sidecar_path, run_metadata(list(options.command), {**compute_fields(options), **sidecar_extra, "status": "running"}))
     base = base_manifest(results_dir / "manifest.json", options, env_meta, objects)
     specs = stress_specs(base, factors, levels, need_grasping=any(f in DYNAMICS_FACTORS for f in factors))
     wall: dict[str, float] = {}
@@ -217,7 +217,7 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
     threshold_mm = 1000.0 * float(env_meta["env_kwargs"].get("success_threshold_m", 0.07))
     long = long_table(rows, factors, levels, [m.name for m in methods], threshold_mm)
     summary = summary_table(long, threshold_mm)
-    sidecar = run_metadata(list(options.command), {**sidecar_extra, "status": "complete", "wall_time_s": wall,
+    sidecar = run_metadata(list(options.command), {**compute_fields(options), **sidecar_extra, "status": "complete", "wall_time_s": wall,
                                                    "n_trials": len(rows), "sizes": _sizes(specs)})
     paths = write_outputs(long, summary, results_dir, sidecar, threshold_mm, [m.name for m in methods])
     write_json_atomic(sidecar_path, sidecar)
