@@ -23,7 +23,7 @@ from gymnasium import spaces
 from robosuite import macros
 
 from cnvae_suite.envs.factory import TASK_CLASSES
-from cnvae_suite.envs.pregrasp_positioning import EYE_IN_HAND_CAMERA, PreGraspPositioning
+from cnvae_suite.envs.pregrasp_positioning import DEFAULT_HORIZON, EYE_IN_HAND_CAMERA, PreGraspPositioning
 from cnvae_suite.errors import CnvaeError
 
 GYMNASIUM_IDS: dict[str, str] = {name: f"cnvae_suite/{name}-v0" for name in TASK_CLASSES}
@@ -38,7 +38,9 @@ class PreGraspGymEnv(gymnasium.Env):
     Box(0, 255, (H, W, 3)), top row first whatever robosuite's image convention; every other key
     as a float32 Box (scalars as shape (1,)), in the task's units (m, rad, m/s; see robosuite).
     Actions: the task's action_spec, Box(-1, 1, (2,)) for the PLANAR_XY planar displacement
-    command of the 2-D tasks, (4,) for PreGrasp4DoF's POSE_4DOF (x, y, z, yaw). Reward: 1.0 while the task succeeds, else 0.0.
+    command of the 2-D tasks, (4,) for PreGrasp4DoF's POSE_4DOF (x, y, z, yaw). Reward: 1.0 while the task succeeds,
+    else 0.0; with ``reward_shaping=True`` the dense ``1 - tanh(d)`` of the task (PreGraspPositioning.reward).
+    The registered ids stop an episode after ``max_episode_steps`` = the task's default horizon (60 steps).
     ``terminated`` is task success, ``truncated`` is the task's horizon reached (``horizon``
     control steps; never with ``ignore_done=True``). ``info`` carries ``pregrasp_error_m`` (m)
     and ``success``, plus the task's other per-step info.
@@ -191,7 +193,8 @@ def register_gymnasium_ids() -> None:
     """Register the gymnasium ids of the PreGrasp tasks; registering again is a no-op."""
     for env_name, env_id in GYMNASIUM_IDS.items():
         if env_id not in gymnasium.registry:
-            gymnasium.register(id=env_id, entry_point=ENTRY_POINT, kwargs={"env_name": env_name})
+            gymnasium.register(id=env_id, entry_point=ENTRY_POINT, kwargs={"env_name": env_name},
+                               max_episode_steps=DEFAULT_HORIZON)
 
 
 def make_env_fns(env_id: str, num_envs: int, **kwargs: Any) -> list:

@@ -12,10 +12,11 @@ from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.kinematics import solve_site_pose
 from cnvae_suite.envs.pose_4dof import Pose4DoFController, yaw_between, yaw_matrix
 from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
-from cnvae_suite.envs.pregrasp_positioning import normalised_env_kwargs
+from cnvae_suite.envs.pregrasp_positioning import SHAPING_DISTANCE_M, normalised_env_kwargs
 from cnvae_suite.errors import CnvaeError
 
 ENV_NAME = "PreGrasp4DoF"
+SHAPING_YAW_DEG = 30.0  # the shaped reward counts 30 degrees of yaw error like 50 mm of position error
 # Recorded beside PreGraspPositioning's keywords (envs.factory.RECORDED_KWARGS): what fixes the
 # start distribution and success of this task.
 RECORDED_4DOF_KWARGS = ("yaw_range_deg", "start_height_range_m", "success_yaw_deg", "success_height_m")
@@ -124,6 +125,12 @@ class PreGrasp4DoF(PreGraspGrasping):
         return bool(self.pregrasp_error_m() < self.success_threshold_m
                     and (not self.yaw_scored or abs(np.rad2deg(self.yaw_error_rad())) < self.success_yaw_deg)
                     and abs(self.height_error_m()) < self.success_height_m)
+
+    def shaped_distance(self) -> float:
+        """The shaped reward's distance: the xy and height error together in units of SHAPING_DISTANCE_M, plus
+        the yaw error in units of SHAPING_YAW_DEG where :attr:`yaw_scored`."""
+        position = float(np.hypot(self.pregrasp_error_m(), self.height_error_m())) / SHAPING_DISTANCE_M
+        return position + (abs(np.rad2deg(self.yaw_error_rad())) / SHAPING_YAW_DEG if self.yaw_scored else 0.0)
 
     # --- state queries --------------------------------------------------------------------------------
     def grip_yaw_rad(self) -> float:

@@ -34,6 +34,12 @@ EYE_IN_HAND_CAMERA = "robot0_eye_in_hand"
 # Eye-in-hand camera position in the UR5e hand frame (m): 6 cm beside the flange axis, 10 cm down it.
 CAMERA_POS_IN_HAND_M = (0.06, 0.0, 0.10)
 
+# The shaped reward's length scale (reward_shaping=True): 1 - tanh(error / this) is 0.80 at 10 mm,
+# 0.12 at the 70 mm success threshold and about 0.01 at 150 mm, so it still pulls from every start.
+SHAPING_DISTANCE_M = 0.05
+# Control steps an episode lasts (robosuite's horizon; the gymnasium ids' max_episode_steps).
+DEFAULT_HORIZON = 60
+
 # Home-pose IK solutions, keyed by everything that determines them (a hard reset reuses them).
 _HOME_QPOS_CACHE: dict[tuple, np.ndarray] = {}
 
@@ -77,6 +83,10 @@ class PreGraspPositioning(ManipulationEnv):
             trained on data rendered the same way (5 objects x 10 positioning trials): mean final
             error 0.85 mm at 1, 0.59 mm at 2, 0.39 mm at 4; a render costs 3.7, 4.4 and 5.1 ms.
         use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
+        reward_shaping: False (default): the sparse reward, 1 on success else 0. True: the dense
+            reward ``1 - tanh(d)``, in (0, 1], 1 at the pre-grasp pose and falling with the
+            distance ``d`` of :meth:`shaped_distance` (planar error / 50 mm here), as robosuite's
+            ``reward_shaping`` gives a dense reward on its own tasks.
         seed: seeds the start positions (``env.rng``).
         perturbation: a stress-test perturbation ``{"factor": name, "level": 0-4, "seed": int}``
             (envs.perturbations: lighting, table, camera, image, object pose and appearance,
@@ -110,7 +120,7 @@ class PreGraspPositioning(ManipulationEnv):
         render_gpu_device_id: int = -1,
         control_freq: float = 10,
         lite_physics: bool = True,
-        horizon: int = 60,
+        horizon: int = DEFAULT_HORIZON,
         ignore_done: bool = False,
         hard_reset: bool = False,
         camera_names: str | Sequence[str] = EYE_IN_HAND_CAMERA,
@@ -123,6 +133,7 @@ class PreGraspPositioning(ManipulationEnv):
         seed: int | None = None,
         initialization_noise=None,
         perturbation: dict | None = None,
+        reward_shaping: bool = False,
     ) -> None:
         from cnvae_suite.envs.perturbations import Perturber
         from cnvae_suite.objects.specs import load_object_specs
@@ -158,7 +169,8 @@ class PreGraspPositioning(ManipulationEnv):
         self.table_full_size = table_full_size
         self.table_offset = np.array((0.0, 0.0, 0.8))
         self.use_object_obs = use_object_obs
-        self.reward_scale = 1.0  # sparse success reward in [0, 1] (GymWrapper reads this)
+        self.reward_scale = 1.0  # rewards lie in [0, 1] (GymWrapper reads this)
+        self.reward_shaping = bool(reward_shaping)
         self._pending_start_offset: np.ndarray | None = None
         self.start_offset_xy_m = np.zeros(2)
         self.home_pos_world = np.zeros(3)
@@ -205,8 +217,14 @@ class PreGraspPositioning(ManipulationEnv):
 
     # --- reward and success ------------------------------------------------------------------------
     def reward(self, action=None) -> float:
-        """Sparse reward: 1 when the pre-grasp error is below the success threshold."""
+        """Sparse: 1 when the task succeeds, else 0. With ``reward_shaping``: ``1 - tanh(shaped_distance())``."""
+        if self.reward_shaping:
+            return float(1.0 - np.tanh(self.shaped_distance()))
         return float(self._check_success())
+
+    def shaped_distance(self) -> float:
+        """The shaped reward's distance (dimensionless): the planar pre-grasp error in units of SHAPING_DISTANCE_M."""
+        return self.pregrasp_error_m() / SHAPING_DISTANCE_M
 
     def _check_success(self) -> bool:
         return bool(self.pregrasp_error_m() < self.success_threshold_m)
