@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 
 import threadpoolctl
 
@@ -51,6 +52,26 @@ def configure_headless_rendering() -> None:
         logger.addFilter(RobosuiteNoiseFilter())
 
 
+def load_triton_before_rendering() -> None:
+    """Import triton, where torch's CUDA build brought it, before anything renders.
+
+    Why: rendering with EGL on Mesa's llvmpipe loads Mesa's libLLVM; triton's libtriton carries its
+    own copy of LLVM, and when it loads later its static initialisers bind to Mesa's already loaded
+    LLVM symbols and corrupt the heap. torch imports triton lazily (an optimizer's first step
+    imports torch._dynamo, which imports triton), so with torch's CUDA build the smoke benchmark
+    died with a segmentation fault in its first LBFGS after a render. Loaded first, triton keeps
+    its own symbols. Costs about 0.2 s, and nothing where triton is not installed (torch's CPU build).
+    """
+    import importlib.util
+
+    if "triton" in sys.modules or importlib.util.find_spec("triton") is None:
+        return
+    try:
+        import triton  # noqa: F401
+    except Exception:  # a triton that does not import: torch meets the same error where it needs it
+        pass
+
+
 def pin_numeric_threads() -> None:
     """Run BLAS and OpenMP on NUMERIC_THREADS threads in this process and every process it starts.
 
@@ -73,8 +94,6 @@ def torch_cpu_capability() -> str | None:
     but makes the default bf16 training about 30x slower (no bf16 instructions: measured 360 s an
     epoch against 11 s), so it is not capped; tables say which kernels made them.
     """
-    import sys
-
     torch = sys.modules.get("torch")
     return None if torch is None else str(torch.backends.cpu.get_cpu_capability())
 
