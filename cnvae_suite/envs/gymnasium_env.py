@@ -41,8 +41,10 @@ class PreGraspGymEnv(gymnasium.Env):
     command of the 2-D tasks, (4,) for PreGrasp4DoF's POSE_4DOF (x, y, z, yaw). Reward: 1.0 while the task succeeds,
     else 0.0; with ``reward_shaping=True`` the dense ``1 - tanh(d)`` of the task (PreGraspPositioning.reward).
     The registered ids stop an episode after ``max_episode_steps`` = the task's default horizon (60 steps).
-    ``terminated`` is task success, ``truncated`` is the task's horizon reached (``horizon``
-    control steps; never with ``ignore_done=True``). ``info`` carries ``pregrasp_error_m`` (m)
+    ``terminated`` is task success (never with ``reward_shaping=True``: the dense reward keeps
+    rewarding precision inside the 70 mm success radius, so the episode runs to its end),
+    ``truncated`` is the task's horizon reached (``horizon`` control steps; never with
+    ``ignore_done=True``). ``info`` carries ``pregrasp_error_m`` (m)
     and ``success``, plus the task's other per-step info.
 
     Args:
@@ -94,7 +96,8 @@ class PreGraspGymEnv(gymnasium.Env):
         self._make_gl_current()
         obs, reward, done, info = self.task.step(action)
         info = dict(info)
-        return self._observation(obs), float(reward), bool(info["success"]), bool(done), info
+        terminated = bool(info["success"]) and not self.task.reward_shaping
+        return self._observation(obs), float(reward), terminated, bool(done), info
 
     def render(self) -> np.ndarray | None:
         """The current eye-in-hand RGB image (H, W, 3) uint8, top row first; None without a render mode."""
