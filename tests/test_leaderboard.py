@@ -61,6 +61,45 @@ def test_the_leaderboard_ranks_by_the_stress_factors_then_clean_success(results)
     assert sources["stress/stress.json"]["git_commit"] == "abc1234"
 
 
+def board_row(method: str, clean_70: str, stress: float | None, error_mm: float, clean_10_pct: float = 100.0) -> dict:
+    nan = float("nan")
+    return {"method": method, "title": method, "clean_below_70_mm": clean_70, "clean_below_10_mm_pct": clean_10_pct,
+            "clean_error_mm": f"{error_mm:.2f}", "stress_all_L1_2_pct": nan if stress is None else stress,
+            "stress_heldout_L1_2_pct": nan if stress is None else stress}
+
+
+def test_a_method_that_does_nothing_ranks_last_and_missing_stress_ranks_after_the_ones_that_ran():
+    from cnvae_suite.bench.report.leaderboard import ranked
+
+    board = ranked(pd.DataFrame([
+        board_row("do_nothing", "0/15", 0.0, 100.0, clean_10_pct=0.0),  # fails nothing it never tried
+        board_row("no_stress", "15/15", None, 1.0),
+        board_row("noisy_oracle", "15/15", 100.0, 8.7),
+        board_row("oracle", "15/15", 100.0, 0.26),
+        board_row("half", "7/15", 90.0, 30.0),
+        board_row("learned", "14/15", 60.0, 3.0),
+    ]))
+    assert list(board["method"]) == ["oracle", "noisy_oracle", "learned", "no_stress", "half", "do_nothing"]
+    assert list(board["rank"]) == [1, 2, 3, 4, 5, 6]
+    standing = dict(zip(board["method"], board["standing"]))
+    assert standing["oracle"] == "" and standing["no_stress"] == "stress not run"
+    assert standing["do_nothing"] == "clean < 90% within 70 mm"
+
+
+def test_the_shipped_board_ranks_stay_last_and_a_do_nothing_row_after_it():
+    from pathlib import Path
+
+    from cnvae_suite.bench.report.leaderboard import ranked
+
+    shipped = Path(__file__).resolve().parents[1] / "results"
+    board, _ = leaderboard_table(shipped)
+    assert board["method"].iloc[-1] == "stay"
+    nothing = board[board["method"] == "stay"].assign(method="do_nothing")  # never moves, so no stress cell fails it
+    again = ranked(pd.concat([board, nothing.assign(stress_all_L1_2_pct=100.0, stress_heldout_L1_2_pct=100.0)],
+                             ignore_index=True))
+    assert set(again["method"].iloc[-2:]) == {"stay", "do_nothing"} and len(again) == len(board) + 1
+
+
 def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(results, tmp_path):
     paths = write_leaderboard(results, ["cnvae-suite", "leaderboard"])
     assert "| 1 | Oracle (true state)" in paths["md"].read_text().replace("|      1 |", "| 1 |")

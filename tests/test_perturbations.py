@@ -300,6 +300,24 @@ def test_the_stress_command_runs_resumes_and_writes_its_outputs(tmp_path):
     assert main([*argv, "--seed", "1"]) == 2  # another seed is refused: the rows run are not its trials
 
 
+def test_stress_refuses_a_level_list_without_a_perturbed_level_before_writing_anything(tmp_path):
+    from cnvae_suite.cli import main
+
+    out = tmp_path / "stress"
+    base = ["stress", "--run", str(tmp_path / "runs" / "none"), "--methods", "oracle", "--results-dir", str(out), "--no-progress"]
+    for levels in ("0", "0,0"):
+        assert main([*base, "--levels", levels]) == 2
+    assert main([*base, "--levels", "1", "--factors", "no_such_factor"]) == 2
+    assert not out.exists()
+
+
+def test_stress_runs_level_0_itself_when_the_list_leaves_it_out():
+    from cnvae_suite.bench.experiments.stress import StressOptions, check_options
+
+    factors, levels = check_options(StressOptions(run="runs/x", factors=("image_noise",), levels=(2, 1)))
+    assert factors == ("image_noise",) and levels == (0, 1, 2)
+
+
 def test_the_summary_names_where_the_oracle_holds_and_a_learned_method_falls():
     from cnvae_suite.bench.report.stress_report import long_table, separation, summary_markdown, summary_table
 

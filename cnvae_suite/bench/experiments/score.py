@@ -32,13 +32,15 @@ from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
     IMAGE_SIDE_FACTORS,
+    RANK_RULE,
     leaderboard_table,
-    percent_text,
+    stress_text,
     ranked,
     write_board,
 )
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary
+from cnvae_suite.envs.perturbations import FACTOR_NAMES
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 
@@ -83,8 +85,10 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
                                                    "stress": {k: stress_meta[k] for k in ("seed", "levels", "trials_per_object")},
                                                    "factors": list(factors)})
     paths = write_board(combined, out, sidecar)
-    print(command_summary(f"cnvae-suite score: {method.name} on {run_dir}, ranked among {len(board)} methods of {board_dir}",
-                          score_lines(combined, method.name), paths.values()))
+    rank = int(combined.loc[combined["method"] == method.name, "rank"].iloc[0])
+    print(command_summary(f"cnvae-suite score: {method.name} on {run_dir} ranks {rank} of {len(combined)} (its row and the "
+                          f"{len(combined) - 1} other rows of {board_dir})", [RANK_RULE, *score_lines(combined, method.name)],
+                          paths.values()))
     return paths
 
 
@@ -104,6 +108,12 @@ def board_stress(board_dir: Path) -> dict[str, Any]:
     missing = [k for k in ("seed", "factors", "levels", "trials_per_object", "objects") if k not in meta]
     if missing or meta.get("status") != "complete":
         raise CnvaeError(f"{path} is not a finished stress run's sidecar (missing {missing or 'status: complete'})")
+    unknown = [f for f in meta["factors"] if f not in FACTOR_NAMES]
+    levels = meta["levels"] if isinstance(meta["levels"], list) else []
+    if unknown or 0 not in levels or not any(isinstance(v, int) and 0 < v <= 4 for v in levels):
+        raise CnvaeError(f"the board's stress run {path} cannot be reproduced here (factors {unknown or 'known'}, levels "
+                         f"{meta['levels']}; a board needs known factors and level 0 with at least one of 1-4); remake it "
+                         "with `cnvae-suite stress`")
     return meta
 
 
@@ -126,13 +136,14 @@ def check_same_run(run_dir: Path, board_dir: Path) -> None:
 
 def score_lines(board: pd.DataFrame, name: str) -> list[str]:
     """The ranked board, one short line per method, the scored one marked."""
-    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>6}  worst L1-2"
+    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>7}  worst L1-2"
     lines = [header]
     for _, row in board.iterrows():
         mark = "->" if row["method"] == name else ""
         lines.append(f"{mark:2}{row['rank']:>4} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
-                     f"{percent_text(row['stress_all_L1_2_pct']):>9} {percent_text(row['stress_heldout_L1_2_pct']):>9} "
-                     f"{percent_text(row['stress_L3_4_pct']):>6}  {row['worst_factor_L1_2']}")
+                     f"{stress_text(row['stress_all_L1_2_pct']):>9} {stress_text(row['stress_heldout_L1_2_pct']):>9} "
+                     f"{stress_text(row['stress_L3_4_pct']):>7}  {row['worst_factor_L1_2']}"
+                     + (f"  ({row['standing']})" if row.get("standing") else ""))
     return lines
 
 

@@ -168,9 +168,12 @@ def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, .
     unknown = [f for f in factors if f not in FACTOR_NAMES]
     if unknown:
         raise CnvaeError(f"unknown factors {unknown}; allowed: {', '.join(FACTOR_NAMES)}")
-    levels = tuple(sorted(set(options.levels)))
-    if not levels or any(level not in LEVELS for level in levels):
+    if any(level not in LEVELS for level in options.levels):
         raise CnvaeError(f"levels {list(options.levels)} are not allowed; allowed: 0, 1, 2, 3, 4")
+    if not any(level > 0 for level in options.levels):
+        raise CnvaeError(f"levels {list(options.levels)} hold no perturbed level; give at least one of 1, 2, 3, 4 "
+                         "(level 0, the clean cell every level is compared with, always runs)")
+    levels = tuple(sorted(set(options.levels) | {0}))  # every drop is measured against level 0
     if options.trials_per_object < 1:
         raise CnvaeError(f"trials per object is {options.trials_per_object}; need at least 1")
     if not options.methods:

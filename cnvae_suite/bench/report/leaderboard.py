@@ -8,8 +8,8 @@ image-side stress factors (what the camera sees: lighting, table, camera, image,
 appearance, distractors) the mean success within 10 mm at levels 1-2 (all of them, then split
 into the factors the method's training randomized, ``world_model.augment.SEEN_FACTORS`` of its
 ``engine.methods.training_augment`` level, and those it never saw) and at levels 3-4 (blank for a
-method the stress run did not include), and its worst factor at levels 1-2. Sorted by
-:data:`SORTED_BY`; Wilson 95% CIs on the pooled counts.
+method the stress run did not include: "not run"), and its worst factor at levels 1-2. Ranked by
+:data:`RANK_RULE` (:func:`ranked`); Wilson 95% CIs on the pooled counts.
 """
 from __future__ import annotations
 
@@ -39,16 +39,24 @@ IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance"
 IMAGE_SIDE_FACTORS = tuple(name for name, factor in FACTORS.items() if factor.group in IMAGE_SIDE_GROUPS)
 STEM = "leaderboard"
 BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
-# Every image-side factor first (the held-out set differs between methods: a robust model's is smaller),
-# then the held-out ones, then clean success.
+# The ranking rule (:func:`ranked`). A method must first position: below CLEAN_GATE_PCT clean success
+# within the task's threshold it ranks after every method above it, however its stress cells came out
+# (a method that never moves fails no perturbation, since it does nothing a perturbation can spoil).
+# Then a method whose stress cells ran ranks before one whose did not ("not run"). Then every
+# image-side factor (the held-out set differs between methods: a robust model's is smaller), the
+# held-out ones and clean success within 10 mm, higher first; ties by the clean mean error, lower first.
+CLEAN_GATE_PCT = 90.0
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
+RANK_RULE = (f"Ranked: methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
+             "first, then the rest; within each, methods whose stress cells ran before those whose did not ('not run'); "
+             "then by the image-side stress mean at levels 1-2, its held-out part and clean success within 10 mm "
+             "(higher first); ties by the clean mean error (lower first).")
 NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95% Wilson CI]; 'Error over data "
         "seeds': the mean error's mean ± std over data seeds (each one's first training seed); grasps: Table III "
         "(strict rule) with the 2F-140 (known / unseen) and the 2F-85 (its objects). "
         "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
         "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
-        "randomized, 'held-out' the rest. Sorted by all image-side factors at levels 1-2, then the held-out ones, "
-        "then clean < 10 mm.")
+        "randomized, 'held-out' the rest. " + RANK_RULE)
 
 
 def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
@@ -73,11 +81,31 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
 
 
 def ranked(board: pd.DataFrame) -> pd.DataFrame:
-    """`board`'s rows sorted by :data:`SORTED_BY` (blanks last, ties in their order), numbered from 1 in "rank"."""
-    board = board.drop(columns="rank", errors="ignore").sort_values(SORTED_BY, ascending=False, na_position="last",
-                                                                    kind="stable").reset_index(drop=True)
+    """`board`'s rows in the order of :data:`RANK_RULE`, numbered from 1 in "rank", with each row's "standing"
+    ("" where it passed the gate and its stress cells ran, else why it ranks below those)."""
+    board = board.drop(columns=["rank", "standing"], errors="ignore").reset_index(drop=True)
+    if board.empty:
+        return board.assign(rank=pd.Series(dtype=int), standing=pd.Series(dtype=str))
+    passed = board["clean_below_70_mm"].map(_percent_of_count) >= CLEAN_GATE_PCT
+    ran = board["stress_all_L1_2_pct"].notna()
+    keys = pd.DataFrame({"passed": passed.astype(int), "ran": ran.astype(int),
+                         **{column: board[column].fillna(-1.0) for column in SORTED_BY},
+                         "error": -pd.to_numeric(board["clean_error_mm"], errors="coerce").fillna(float("inf"))})
+    order = keys.sort_values(list(keys.columns), ascending=False, kind="stable").index
+    standing = [", ".join(why for why, failed in ((f"clean < {CLEAN_GATE_PCT:.0f}% within 70 mm", not p), ("stress not run", not r))
+                          if failed) for p, r in zip(passed, ran)]
+    board = board.assign(standing=standing).loc[order].reset_index(drop=True)
     board.insert(0, "rank", range(1, len(board) + 1))
     return board
+
+
+def _percent_of_count(text: str) -> float:
+    """'12/15' -> 80.0; 0 for anything else (no trials)."""
+    try:
+        done, total = (int(part) for part in str(text).split("/"))
+    except ValueError:
+        return 0.0
+    return 100.0 * done / total if total else 0.0
 
 
 def write_leaderboard(results_dir: Path, command: list[str]) -> dict[str, Path]:
@@ -129,10 +157,11 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Error over data seeds (mm)": board["clean_error_data_seeds"] if "clean_error_data_seeds" in board else "-",
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
         "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
-        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(percent_text),
-        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(percent_text),
-        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(percent_text),
-        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(percent_text),
+        "Standing": board["standing"] if "standing" in board else "",
+        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(stress_text),
+        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(stress_text),
+        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(stress_text),
+        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(stress_text),
         "Worst factor, L1-2": board["worst_factor_L1_2"],
     })
 
@@ -211,6 +240,11 @@ def wilson_range_text(successes: int, n: int) -> str:
     """A count's Wilson 95% CI as the boards show it: '81.4-87.7%'."""
     low, high = wilson_interval(successes, n)
     return f"{100 * low:.1f}-{100 * high:.1f}%"
+
+
+def stress_text(value: float) -> str:
+    """A stress mean on a board: '97', or 'not run' where the method has no stress cells."""
+    return "not run" if value != value else f"{value:.0f}"
 
 
 def percent_text(value: float) -> str:
