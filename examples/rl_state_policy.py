@@ -73,9 +73,11 @@ def make_state_env(object_name: str, seed: int) -> gymnasium.Env:
 
 def train(out: Path, steps: int, seed: int) -> None:
     from stable_baselines3 import SAC
+    from stable_baselines3.common.logger import Logger
 
     env = RandomObject(seed)
     model = SAC("MlpPolicy", env, seed=seed, learning_starts=500, gamma=0.9, verbose=0, device="cpu")
+    model.set_logger(Logger(folder=None, output_formats=[]))  # SB3's default logger makes a folder in /tmp per run
     model.learn(total_timesteps=steps, progress_bar=False)
     out.parent.mkdir(parents=True, exist_ok=True)
     model.save(out)
@@ -127,6 +129,9 @@ def sac_state(context):
             return self.steps >= EPISODE_STEPS
 
     return Policy()
+
+
+sac_state.privileged = True  # it reads object_rel_xy, the true state: scored in the oracle's tier
 
 
 _MODELS: dict = {}

@@ -49,7 +49,9 @@ def results(tmp_path):
 
 def test_the_leaderboard_ranks_by_the_stress_factors_then_clean_success(results):
     board, sources = leaderboard_table(results)
-    assert list(board["method"]) == ["oracle", "blob", "cnvae.robust", "cnvae"]
+    # the oracle reads the true state: it ranks first in its own tier, after the image methods
+    assert list(board["method"]) == ["blob", "cnvae.robust", "cnvae", "oracle"]
+    assert list(board["tier"]) == ["image", "image", "image", "privileged"] and list(board["rank"]) == [1, 2, 3, 1]
     cnvae = board.set_index("method").loc["cnvae"]
     assert cnvae["clean_below_10_mm"] == "4/4" and cnvae["grasp_known"] == "4/4" and cnvae["grasp_unseen"] == "4/4"
     assert cnvae["stress_heldout_L1_2_pct"] == 0.0 and cnvae["stress_L3_4_pct"] == 0.0
@@ -93,16 +95,20 @@ def test_the_shipped_board_ranks_stay_last_and_a_do_nothing_row_after_it():
 
     shipped = Path(__file__).resolve().parents[1] / "results"
     board, _ = leaderboard_table(shipped)
-    assert board["method"].iloc[-1] == "stay"
+    image = board[board["tier"] == "image"]
+    assert image["method"].iloc[-1] == "stay" and board.set_index("method").loc["oracle", "tier"] == "privileged"
     nothing = board[board["method"] == "stay"].assign(method="do_nothing")  # never moves, so no stress cell fails it
     again = ranked(pd.concat([board, nothing.assign(stress_all_L1_2_pct=100.0, stress_heldout_L1_2_pct=100.0)],
                              ignore_index=True))
-    assert set(again["method"].iloc[-2:]) == {"stay", "do_nothing"} and len(again) == len(board) + 1
+    again_image = again[again["tier"] == "image"]
+    assert set(again_image["method"].iloc[-2:]) == {"stay", "do_nothing"} and len(again) == len(board) + 1
+    assert set(again_image["rank"].iloc[-2:]) == {len(image), len(image) + 1}
 
 
 def test_the_leaderboard_files_carry_the_command_and_a_missing_input_is_named(results, tmp_path):
     paths = write_leaderboard(results, ["cnvae-suite", "leaderboard"])
-    assert "| 1 | Oracle (true state)" in paths["md"].read_text().replace("|      1 |", "| 1 |")
+    text = " ".join(paths["md"].read_text().split())
+    assert "| 1 | image | Blob servoing (no learning)" in text and "| 1 | privileged | Oracle (true state)" in text
     assert json.loads(paths["json"].read_text())["command_line"] == "cnvae-suite leaderboard"
     assert len(pd.read_csv(paths["csv"])) == 4 and paths["png"].stat().st_size > 0
     (results / "stress" / "stress_long.csv").unlink()

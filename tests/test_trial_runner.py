@@ -86,3 +86,29 @@ def test_an_unknown_method_is_a_one_line_error(frozen_manifest, capsys):
     assert "no_such_method" in err and "oracle" in err and len(err.splitlines()) == 1
     assert main(["evaluate", "trials", "--manifest", str(frozen_manifest), "--method", "user_methods:missing"]) == 2
     assert "has no attribute" in capsys.readouterr().err
+
+
+def test_an_undeclared_read_of_a_privileged_observation_is_refused_in_one_line(frozen_manifest, tmp_path, capsys):
+    argv = ["evaluate", "trials", "--manifest", str(frozen_manifest), "--method", "user_methods:peeking_oracle",
+            "--workers", "1", "--no-progress", "--trials-file", str(tmp_path / "peek.jsonl"), "--results-dir", str(tmp_path / "r")]
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip()
+    assert "read the privileged observation 'object_rel_xy'" in err and "privileged = True" in err
+    assert len(err.splitlines()) == 1
+
+
+def test_a_method_without_the_declaration_sees_the_image_and_proprioception_only():
+    from cnvae_suite.bench.engine.observations import MethodObservation, privileged_keys
+    from cnvae_suite.envs.factory import make_env
+
+    env = make_env(default_env_meta(), object="mustard_bottle", ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
+    try:
+        hidden = privileged_keys(env)
+        seen = MethodObservation(env.reset(), hidden, "mine")
+    finally:
+        env.close()
+    assert {"object_rel_xy", "pregrasp_error_m", "object-state"} <= hidden
+    assert "robot0_eye_in_hand_image" in seen and "robot0_eef_pos" in seen and not hidden & set(seen)
+    with pytest.raises(KeyError):
+        seen["no_such_key"]
+

@@ -1,4 +1,5 @@
-"""A method defined outside the package, as a user would write it: a noisy oracle."""
+"""Methods defined outside the package, as a user would write them: a noisy oracle (declared privileged,
+since it reads the object's true position) and the same policy undeclared."""
 from __future__ import annotations
 
 import numpy as np
@@ -30,3 +31,12 @@ class NoisyOracle:
 def noisy_oracle(context: MethodContext) -> NoisyOracle:
     """The factory: one policy per trial, seeded by the trial's object so that reruns agree."""
     return NoisyOracle(context.max_step_m, seed=sum(map(ord, context.object_name)))
+
+
+noisy_oracle.privileged = True  # it reads object_rel_xy: its row ranks beside the oracle
+
+
+def peeking_oracle(context: MethodContext) -> NoisyOracle:
+    """The noisy oracle without the declaration: its first read of object_rel_xy stops the trial."""
+    return noisy_oracle(context)
+

@@ -85,6 +85,9 @@ class Method:
     # hand-picked condition, is cnvae from there on. A run that has that method's rows for the same
     # checkpoint takes them instead of rolling out again (bench/trial.py, TrialSettings.reuse_results).
     same_rollout_as: str | None = None
+    # Reads what a real eye-in-hand robot does not have (the object's true position: engine/observations.py).
+    # An undeclared read stops the trial in one line; a privileged row ranks in its own tier beside the oracle.
+    privileged: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not _NAME.match(self.name):
@@ -97,9 +100,11 @@ _REGISTRY: dict[str, Method] = {}
 
 
 def register_method(name: str, factory: Callable[[MethodContext], Policy], *, needs_artifact: bool = False,
-                    uses_camera: bool = True, title: str | None = None, same_rollout_as: str | None = None) -> Method:
+                    uses_camera: bool = True, title: str | None = None, same_rollout_as: str | None = None,
+                    privileged: bool = False) -> Method:
     """Add a method under ``name`` (in this process; worker processes import it again by ``ref``)."""
-    method = Method(name, factory, needs_artifact, uses_camera, title, ref=name, same_rollout_as=same_rollout_as)
+    method = Method(name, factory, needs_artifact, uses_camera, title, ref=name, same_rollout_as=same_rollout_as,
+                    privileged=privileged)
     _REGISTRY[name] = method
     return method
 
@@ -110,6 +115,13 @@ def registered_methods() -> list[str]:
     names = list(_REGISTRY)
     names += [ep.name for ep in importlib.metadata.entry_points(group=ENTRY_POINT_GROUP) if ep.name not in _REGISTRY]
     return names
+
+
+def registered_privileged(name: str) -> bool:
+    """Whether the method registered under ``name`` reads privileged observations (False for a name not registered here)."""
+    _register_builtins()
+    method = _REGISTRY.get(name)
+    return bool(method is not None and method.privileged)
 
 
 def registered_title(name: str) -> str | None:
@@ -156,8 +168,8 @@ def _import_attribute(ref: str) -> Any:
 def _as_method(thing: Any, ref: str, default_name: str) -> Method:
     if isinstance(thing, Method):
         return replace(thing, ref=ref)
-    if callable(thing):
-        return Method(default_name, thing, ref=ref)
+    if callable(thing):  # a plain factory declares itself privileged with an attribute: factory.privileged = True
+        return Method(default_name, thing, ref=ref, privileged=bool(getattr(thing, "privileged", False)))
     raise CnvaeError(f"method {ref!r} is {type(thing).__name__}; expected a factory function or a cnvae_suite Method")
 
 
@@ -296,7 +308,7 @@ def training_augment(name: str) -> int:
 def _register_builtins() -> None:
     if "oracle" in _REGISTRY:
         return
-    register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)")
+    register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)", privileged=True)
     register_method("stay", stay_factory, uses_camera=False, title="Do nothing (stays at the start)")
     for name, (_, goal, control) in LATENT_METHODS.items():
         register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
@@ -310,4 +322,5 @@ def _register_builtins() -> None:
         register_method(name, regressor_factory, needs_artifact=True,
                         title="CNN regressor (supervised)" + (", light augmentation" if augment else ""))
     for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
-        register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title)
+        register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title,
+                        privileged=not needs_artifact)  # the 4-DoF oracles

@@ -19,6 +19,7 @@ import torch
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
+from cnvae_suite.bench.engine.observations import ObservationGuard, privileged_keys
 from cnvae_suite.envs.factory import check_same_rendering, make_env
 from cnvae_suite.envs.perturbations import model_key, set_perturbation
 from cnvae_suite.envs.pregrasp_positioning import gripper_swap_kwargs
@@ -231,7 +232,10 @@ def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
     env.rng = np.random.default_rng(spec.seed)
     context = MethodContext(object_name=spec.object_name, condition=spec.condition, artifact=settings.checkpoint,
                             max_step_m=env.controller.max_step_m, device=settings.device, **hooks.context_fields(env))
-    policy = _CACHE["method"].factory(context)
+    method = _CACHE["method"]
+    policy = method.factory(context)
+    if not method.privileged:  # the image and proprioception only (engine/observations.py)
+        policy = ObservationGuard(policy, privileged_keys(env), method.name)
     obs, start = hooks.reset(env, spec)
     policy.reset()
     action = policy(obs)

@@ -75,7 +75,7 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
         levels=tuple(stress_meta["levels"]), trials_per_object=int(stress_meta["trials_per_object"]),
         objects=tuple(stress_meta["objects"]), seed=int(stress_meta["seed"]), results_dir=str(out / "stress")))
     board, sources = leaderboard_table(board_dir)
-    mine, _ = leaderboard_table(out, titles={method.name: title_of(method)})
+    mine, _ = leaderboard_table(out, titles={method.name: title_of(method)}, privileged=[method.name] if method.privileged else [])
     if mine.empty:
         raise CnvaeError(f"method {method.name!r} has no complete Table II column in {out}; rerun to finish its trials")
     combined = ranked(pd.concat([board[board["method"] != method.name], mine], ignore_index=True))
@@ -85,10 +85,11 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
                                                    "stress": {k: stress_meta[k] for k in ("seed", "levels", "trials_per_object")},
                                                    "factors": list(factors)})
     paths = write_board(combined, out, sidecar)
-    rank = int(combined.loc[combined["method"] == method.name, "rank"].iloc[0])
-    print(command_summary(f"cnvae-suite score: {method.name} on {run_dir} ranks {rank} of {len(combined)} (its row and the "
-                          f"{len(combined) - 1} other rows of {board_dir})", [RANK_RULE, *score_lines(combined, method.name)],
-                          paths.values()))
+    row = combined[combined["method"] == method.name].iloc[0]
+    tier = combined[combined["tier"] == row["tier"]]
+    print(command_summary(f"cnvae-suite score: {method.name} on {run_dir} ranks {int(row['rank'])} of the {len(tier)} "
+                          f"{row['tier']} methods ({len(combined)} rows: its own and the {len(combined) - 1} of {board_dir})",
+                          [RANK_RULE, *score_lines(combined, method.name)], paths.values()))
     return paths
 
 
@@ -136,11 +137,11 @@ def check_same_run(run_dir: Path, board_dir: Path) -> None:
 
 def score_lines(board: pd.DataFrame, name: str) -> list[str]:
     """The ranked board, one short line per method, the scored one marked."""
-    header = f"{'':2}{'rank':>4} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>7}  worst L1-2"
+    header = f"{'':2}{'rank':>4} {'tier':<10} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>7}  worst L1-2"
     lines = [header]
     for _, row in board.iterrows():
         mark = "->" if row["method"] == name else ""
-        lines.append(f"{mark:2}{row['rank']:>4} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
+        lines.append(f"{mark:2}{row['rank']:>4} {row['tier']:<10} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
                      f"{stress_text(row['stress_all_L1_2_pct']):>9} {stress_text(row['stress_heldout_L1_2_pct']):>9} "
                      f"{stress_text(row['stress_L3_4_pct']):>7}  {row['worst_factor_L1_2']}"
                      + (f"  ({row['standing']})" if row.get("standing") else ""))

@@ -17,13 +17,13 @@ import json
 import math
 import re
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Iterable, Mapping
 
 import matplotlib
 import numpy as np
 import pandas as pd
 
-from cnvae_suite.bench.engine.methods import registered_methods, registered_title, training_augment
+from cnvae_suite.bench.engine.methods import registered_methods, registered_privileged, registered_title, training_augment
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
@@ -47,7 +47,9 @@ BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # held-out ones and clean success within 10 mm, higher first; ties by the clean mean error, lower first.
 CLEAN_GATE_PCT = 90.0
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
-RANK_RULE = (f"Ranked: methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
+TIERS = ("image", "privileged")  # a method that reads the object's true state ranks in its own tier, after the image methods
+RANK_RULE = (f"Ranked within each tier (image methods, then privileged ones that read the object's true state, the "
+             f"oracle's tier): methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
              "first, then the rest; within each, methods whose stress cells ran before those whose did not ('not run'); "
              "then by the image-side stress mean at levels 1-2, its held-out part and clean success within 10 mm "
              "(higher first); ties by the clean mean error (lower first).")
@@ -59,11 +61,13 @@ NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95
         "randomized, 'held-out' the rest. " + RANK_RULE)
 
 
-def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
+def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None,
+                      privileged: Iterable[str] = ()) -> tuple[pd.DataFrame, dict[str, Any]]:
     """(the leaderboard, the sources it read with their commits); CnvaeError naming a missing file.
 
     One row per method of `titles` (name -> its column title in the tables; default: every registered
-    method) that Table II has a column for.
+    method) that Table II has a column for. A method is in the privileged tier when it is registered so or named
+    in `privileged` (engine/observations.py).
     """
     table2 = read_table_csv(results_dir / "table2_positioning.csv")
     table3 = read_table_csv(results_dir / "table3_grasping.csv")
@@ -71,8 +75,9 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     stress = read_table_csv(results_dir / "stress" / "stress_long.csv")
     if titles is None:
         titles = {method: registered_title(method) for method in registered_methods()}
-    lines = [_row(method, title, table2, table3, table3_2f85, stress) for method, title in titles.items()
-             if f"{title}: {SUCCESSES}" in table2]
+    lines = [{**_row(method, title, table2, table3, table3_2f85, stress),
+              "tier": TIERS[1] if method in set(privileged) or registered_privileged(method) else TIERS[0]}
+             for method, title in titles.items() if f"{title}: {SUCCESSES}" in table2]
     board = ranked(pd.DataFrame(lines))
     read = ("table2_positioning.json", "table3_grasping.json", *(("table3_grasping_2f85.json",) if table3_2f85 is not None
                                                                   else ()), "stress/stress.json")
@@ -84,18 +89,20 @@ def ranked(board: pd.DataFrame) -> pd.DataFrame:
     """`board`'s rows in the order of :data:`RANK_RULE`, numbered from 1 in "rank", with each row's "standing"
     ("" where it passed the gate and its stress cells ran, else why it ranks below those)."""
     board = board.drop(columns=["rank", "standing"], errors="ignore").reset_index(drop=True)
+    if "tier" not in board:
+        board["tier"] = TIERS[0]
     if board.empty:
         return board.assign(rank=pd.Series(dtype=int), standing=pd.Series(dtype=str))
     passed = board["clean_below_70_mm"].map(_percent_of_count) >= CLEAN_GATE_PCT
     ran = board["stress_all_L1_2_pct"].notna()
-    keys = pd.DataFrame({"passed": passed.astype(int), "ran": ran.astype(int),
+    keys = pd.DataFrame({"image": (board["tier"] == TIERS[0]).astype(int), "passed": passed.astype(int), "ran": ran.astype(int),
                          **{column: board[column].fillna(-1.0) for column in SORTED_BY},
                          "error": -pd.to_numeric(board["clean_error_mm"], errors="coerce").fillna(float("inf"))})
     order = keys.sort_values(list(keys.columns), ascending=False, kind="stable").index
     standing = [", ".join(why for why, failed in ((f"clean < {CLEAN_GATE_PCT:.0f}% within 70 mm", not p), ("stress not run", not r))
                           if failed) for p, r in zip(passed, ran)]
     board = board.assign(standing=standing).loc[order].reset_index(drop=True)
-    board.insert(0, "rank", range(1, len(board) + 1))
+    board.insert(0, "rank", board.groupby("tier", sort=False).cumcount() + 1)
     return board
 
 
@@ -151,7 +158,7 @@ def leaderboard_markdown(board: pd.DataFrame) -> str:
 def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
     """The leaderboard as people read it (Markdown, the report page): titles, counts with CIs, percentages."""
     return pd.DataFrame({
-        "Rank": board["rank"], "Method": board["title"],
+        "Rank": board["rank"], "Tier": board["tier"] if "tier" in board else TIERS[0], "Method": board["title"],
         "< 5 mm": board["clean_below_5_mm"], "< 10 mm": [f"{c} [{ci}]" for c, ci in zip(board["clean_below_10_mm"], board["clean_below_10_mm_ci"])],
         "< 70 mm": board["clean_below_70_mm"], "Error (mm)": board["clean_error_mm"],
         "Error over data seeds (mm)": board["clean_error_data_seeds"] if "clean_error_data_seeds" in board else "-",
