@@ -165,3 +165,37 @@ def test_the_4dof_board_ranks_by_tight_pose_success_and_the_command_writes_it_be
     text = (results / "leaderboard_4dof.md").read_text()
     assert "Conditional NewtonianVAE 4-DoF" in text and "2/4 [15.0-85.0%]" in text
     assert json.loads((results / "leaderboard_4dof.json").read_text())["command_line"].startswith("cnvae-suite leaderboard")
+
+
+def test_factors_the_pixel_ceiling_fails_are_calibration_shown_apart_and_left_out_of_the_headline(tmp_path):
+    from cnvae_suite.bench.report.leaderboard import calibration_factors, leaderboard_markdown
+
+    positioning, grasping, stress = [], [], []
+    # camera_tilt moves what the image shows: the pixel ceiling ends off like every image method
+    errors = {"pixel_oracle": (0.3, {"light_intensity": 0.3, "camera_tilt": 12.0}),
+              "cnvae": (0.5, {"light_intensity": 3.0, "camera_tilt": 12.0})}
+    for method, (clean, perturbed) in errors.items():
+        positioning += rows_of(method, clean, "positioning")
+        grasping += rows_of(method, clean, "grasping") + rows_of(method, clean, "grasping", "unseen")
+        stress += [{**row, "factor": "none", "level": 0} for row in rows_of(method, clean, "positioning")]
+        for factor, error in perturbed.items():
+            for level in (1, 2):
+                stress += [{**row, "factor": factor, "level": level, "trial_id": f"{factor}/{level}/{row['trial_id']}"}
+                           for row in rows_of(method, error, "positioning")]
+    display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
+    positioning_table(positioning, list(errors), display, ["mustard_bottle"],
+                      thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table2_positioning.csv", index=False)
+    grasping_table(grasping, display, ["mustard_bottle"], ["soup_can"], methods=list(errors),
+                   thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table3_grasping.csv", index=False)
+    (tmp_path / "stress").mkdir()
+    long = long_table(stress, ("light_intensity", "camera_tilt"), (0, 1, 2), list(errors), 70.0)
+    long.to_csv(tmp_path / "stress" / "stress_long.csv", index=False)
+    (tmp_path / "stress" / "stress.json").write_text(json.dumps({"git_commit": "abc1234", "git_dirty": False}))
+    assert calibration_factors(long) == ("camera_tilt",)
+    board, _ = leaderboard_table(tmp_path)
+    cnvae = board.set_index("method").loc["cnvae"]
+    assert cnvae["stress_all_L1_2_pct"] == 100.0 and cnvae["stress_calibration_L1_2_pct"] == 0.0
+    assert cnvae["worst_factor_L1_2"] == "light_intensity 100%" and cnvae["calibration_factors"] == "camera_tilt"
+    assert "not in the stress means): camera_tilt." in leaderboard_markdown(board)
+    assert calibration_factors(long[long["method"] != "pixel_oracle"]) == ()  # no ceiling rows: none labelled
+

@@ -340,6 +340,17 @@ class PreGraspPositioning(ManipulationEnv):
         self.arm_qpos_indexes = np.array(robot._ref_joint_pos_indexes)
         self.arm_dof_indexes = np.array(robot._ref_joint_vel_indexes)
         self.table_top_z = float(self.table_offset[2])
+        # The eye-in-hand camera as built (in its body's frame), before any stress factor moves it: what a
+        # calibrated camera model assumes (object_rel_xy_seen). Read once per sim: this runs at every reset,
+        # before the perturber puts back the last reset's camera.
+        if getattr(self, "_built_camera_sim", None) is self.sim:
+            return
+        self._built_camera_sim = self.sim
+        model = self.sim.model._model
+        camera = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, EYE_IN_HAND_CAMERA)
+        built_rot = np.zeros(9)
+        mujoco.mju_quat2Mat(built_rot, np.array(model.cam_quat[camera]))
+        self._built_camera = (np.array(model.cam_pos[camera]), built_rot.reshape(3, 3), float(model.cam_fovy[camera]))
 
     # --- observables -----------------------------------------------------------------------------
     def _setup_observables(self) -> dict:
@@ -354,7 +365,11 @@ class PreGraspPositioning(ManipulationEnv):
             def pregrasp_error_m(obs_cache):
                 return np.array([self.pregrasp_error_m()])
 
-            for s in (object_rel_xy, pregrasp_error_m):
+            @sensor(modality="object")
+            def object_rel_xy_seen(obs_cache):
+                return self.object_rel_xy_seen()
+
+            for s in (object_rel_xy, pregrasp_error_m, object_rel_xy_seen):
                 observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
         return observables
 
@@ -403,6 +418,33 @@ class PreGraspPositioning(ManipulationEnv):
     def object_rel_xy(self) -> np.ndarray:
         """Object xy relative to the pre-grasp point (m); zero at the target place in the view."""
         return self.object_pos()[:2] - self.grip_site_pos()[:2]
+
+    def object_rel_xy_seen(self) -> np.ndarray:
+        """``object_rel_xy`` as a perfectly calibrated camera model reads it off the current image (m).
+
+        The object's true centre is projected through the eye-in-hand camera as it is now (a stress
+        factor may have moved, tilted or zoomed it), then back-projected through the camera as it
+        was built (rigid on the hand as at the home pose, the task's field of view) onto the plane of
+        the object's centre. Without a camera perturbation it is ``object_rel_xy``; under one it is
+        off by what the image cannot show (a 2-degree tilt: about 12 mm). Servoing it to zero is what
+        a perfect goal-image method does (the ``pixel_oracle`` method, the pixel ceiling).
+        """
+        data, model = self.sim.data, self.sim.model
+        camera = model.camera_name2id(EYE_IN_HAND_CAMERA)
+        height = float(self.object_geometry.height_m)
+        rotation = np.array(data.body_xmat[self.object_body_id]).reshape(3, 3)
+        centre = self.object_pos() + pl.matmul(rotation, np.array([0.0, 0.0, 0.5 * height - self.object_geometry.bottom_offset_m]))
+        local = pl.matmul(centre - np.array(data.cam_xpos[camera]), np.array(data.cam_xmat[camera]).reshape(3, 3))
+        built_pos, built_rot, built_fovy_deg = self._built_camera
+        zoom = np.tan(np.deg2rad(built_fovy_deg) / 2) / np.tan(np.deg2rad(float(model.cam_fovy[camera])) / 2)
+        ray_local = np.array([local[0] / -local[2] / zoom, local[1] / -local[2] / zoom, -1.0])
+        body = int(model.cam_bodyid[camera])
+        body_rot = np.array(data.xmat[body]).reshape(3, 3)
+        camera_pos = np.array(data.xpos[body]) + pl.matmul(body_rot, built_pos)
+        ray = pl.matmul(pl.matmul(body_rot, built_rot), ray_local)
+        plane_z = self.table_top_z + 0.5 * height
+        seen = camera_pos + ray * (plane_z - camera_pos[2]) / ray[2]
+        return seen[:2] - self.grip_site_pos()[:2]
 
     def pregrasp_error_m(self) -> float:
         """True planar distance (m) between the pre-grasp point and the object."""

@@ -17,21 +17,23 @@ class OraclePolicy:
 
     name = "oracle"
 
-    def __init__(self, max_step_m: float, gain: float = 1.0, stop_tolerance_m: float = 0.0005) -> None:
+    def __init__(self, max_step_m: float, gain: float = 1.0, stop_tolerance_m: float = 0.0005,
+                 key: str = "object_rel_xy") -> None:
         self.max_step_m = float(max_step_m)
         self.gain = float(gain)
         self.stop_tolerance_m = float(stop_tolerance_m)
+        self.key = key  # "object_rel_xy_seen": the pixel ceiling, the true centre as the image shows it
 
     def reset(self) -> None:
         """No internal state."""
 
     def __call__(self, obs: dict) -> np.ndarray:
-        error_xy = np.asarray(obs["object_rel_xy"], dtype=float)
+        error_xy = np.asarray(obs[self.key], dtype=float)
         return scale_into_action_box(self.gain * error_xy / self.max_step_m)
 
     def done(self, obs: dict) -> bool:
-        """Stop once the true error is below the stopping tolerance."""
-        return pl.norm(obs["object_rel_xy"]) < self.stop_tolerance_m
+        """Stop once the error it reads is below the stopping tolerance."""
+        return pl.norm(obs[self.key]) < self.stop_tolerance_m
 
 
 class Oracle4DoFPolicy:

@@ -179,6 +179,13 @@ def oracle_factory(context: MethodContext) -> Policy:
     return OraclePolicy(context.max_step_m)
 
 
+def pixel_oracle_factory(context: MethodContext) -> Policy:
+    """The pixel ceiling: the oracle on what a perfect goal-image method sees, the object's true centre in the
+    current (perturbed) image read through the camera as built (``object_rel_xy_seen``). Where it fails, no
+    image method can succeed: the factor is one of calibration."""
+    return OraclePolicy(context.max_step_m, key="object_rel_xy_seen")
+
+
 def stay_factory(context: MethodContext) -> Policy:
     """The do-nothing baseline: a zero action, done at once (the grasp starts where the trial starts)."""
     return StayPolicy(len(context.action_scale) if context.action_scale else 2)
@@ -310,6 +317,8 @@ def _register_builtins() -> None:
         return
     register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)", privileged=True)
     register_method("stay", stay_factory, uses_camera=False, title="Do nothing (stays at the start)")
+    register_method("pixel_oracle", pixel_oracle_factory, uses_camera=False, privileged=True,
+                    title="Pixel ceiling (true object centre in the image)")
     for name, (_, goal, control) in LATENT_METHODS.items():
         register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
                         title=latent_method_title(name))

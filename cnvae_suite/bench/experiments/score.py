@@ -33,9 +33,11 @@ from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
     IMAGE_SIDE_FACTORS,
     RANK_RULE,
+    calibration_factors,
     leaderboard_table,
-    stress_text,
     ranked,
+    read_table_csv,
+    stress_text,
     write_board,
 )
 from cnvae_suite.bench.report.provenance import run_metadata
@@ -75,7 +77,9 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
         levels=tuple(stress_meta["levels"]), trials_per_object=int(stress_meta["trials_per_object"]),
         objects=tuple(stress_meta["objects"]), seed=int(stress_meta["seed"]), results_dir=str(out / "stress")))
     board, sources = leaderboard_table(board_dir)
-    mine, _ = leaderboard_table(out, titles={method.name: title_of(method)}, privileged=[method.name] if method.privileged else [])
+    calibration = calibration_factors(read_table_csv(board_dir / "stress" / "stress_long.csv"))  # the board's, for its row too
+    mine, _ = leaderboard_table(out, titles={method.name: title_of(method)}, privileged=[method.name] if method.privileged else [],
+                                calibration=calibration)
     if mine.empty:
         raise CnvaeError(f"method {method.name!r} has no complete Table II column in {out}; rerun to finish its trials")
     combined = ranked(pd.concat([board[board["method"] != method.name], mine], ignore_index=True))

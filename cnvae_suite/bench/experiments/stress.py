@@ -63,7 +63,7 @@ from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 
-DEFAULT_METHODS = ("oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
+DEFAULT_METHODS = ("oracle", "pixel_oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
 DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects (see the module docstring)
 # A saved base manifest with other values of these is refused; one with another trial count is remade
 # from the seed, and the trials both share keep their rows (stages.frozen_manifest), as in the benchmark.

@@ -47,6 +47,9 @@ BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # held-out ones and clean success within 10 mm, higher first; ties by the clean mean error, lower first.
 CLEAN_GATE_PCT = 90.0
 SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
+# The pixel ceiling: where it fails, a factor is one of calibration, shown apart and left out of the headline.
+PIXEL_CEILING = "pixel_oracle"
+PIXEL_CEILING_HOLDS = 0.95
 TIERS = ("image", "privileged")  # a method that reads the object's true state ranks in its own tier, after the image methods
 RANK_RULE = (f"Ranked within each tier (image methods, then privileged ones that read the object's true state, the "
              f"oracle's tier): methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
@@ -61,13 +64,14 @@ NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95
         "randomized, 'held-out' the rest. " + RANK_RULE)
 
 
-def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None,
-                      privileged: Iterable[str] = ()) -> tuple[pd.DataFrame, dict[str, Any]]:
+def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None, privileged: Iterable[str] = (),
+                      calibration: tuple[str, ...] | None = None) -> tuple[pd.DataFrame, dict[str, Any]]:
     """(the leaderboard, the sources it read with their commits); CnvaeError naming a missing file.
 
     One row per method of `titles` (name -> its column title in the tables; default: every registered
     method) that Table II has a column for. A method is in the privileged tier when it is registered so or named
-    in `privileged` (engine/observations.py).
+    in `privileged` (engine/observations.py). `calibration`: the factors left out of the stress means (default:
+    :func:`calibration_factors` of this folder's stress run).
     """
     table2 = read_table_csv(results_dir / "table2_positioning.csv")
     table3 = read_table_csv(results_dir / "table3_grasping.csv")
@@ -75,7 +79,8 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     stress = read_table_csv(results_dir / "stress" / "stress_long.csv")
     if titles is None:
         titles = {method: registered_title(method) for method in registered_methods()}
-    lines = [{**_row(method, title, table2, table3, table3_2f85, stress),
+    calibration = calibration_factors(stress) if calibration is None else tuple(calibration)
+    lines = [{**_row(method, title, table2, table3, table3_2f85, stress, calibration),
               "tier": TIERS[1] if method in set(privileged) or registered_privileged(method) else TIERS[0]}
              for method, title in titles.items() if f"{title}: {SUCCESSES}" in table2]
     board = ranked(pd.DataFrame(lines))
@@ -152,7 +157,11 @@ def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
 
 def leaderboard_markdown(board: pd.DataFrame) -> str:
     """The leaderboard as Markdown: counts with their CIs, stress means in percent."""
-    return leaderboard_view(board).to_markdown(index=False) + "\n\n" + NOTE + "\n"
+    factors = board["calibration_factors"].iloc[0] if "calibration_factors" in board and len(board) else "-"
+    calibration = (f"Calibration factors (the pixel ceiling below {100 * PIXEL_CEILING_HOLDS:.0f}% within 10 mm at "
+                   f"levels 1-2; shown apart, not in the stress means): {factors}." if factors != "-" else
+                   "Calibration factors: none found (the stress run has no pixel-ceiling rows, or it held every factor).")
+    return leaderboard_view(board).to_markdown(index=False) + "\n\n" + NOTE + " " + calibration + "\n"
 
 
 def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
@@ -169,16 +178,30 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(stress_text),
         "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(stress_text),
         "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(stress_text),
+        "Calibration L1-2 (%)": board["stress_calibration_L1_2_pct"].map(stress_text)
+        if "stress_calibration_L1_2_pct" in board else "not run",
         "Worst factor, L1-2": board["worst_factor_L1_2"],
     })
 
 
+def calibration_factors(stress: pd.DataFrame) -> tuple[str, ...]:
+    """The image-side factors where the pixel ceiling (method ``pixel_oracle``) is below PIXEL_CEILING_HOLDS within
+    10 mm at levels 1-2: no goal-image method can hold them, since the image does not show the change (a tilted or
+    shifted camera). Empty where the stress run has no pixel-ceiling rows."""
+    ceiling = stress[(stress["method"] == PIXEL_CEILING) & stress["factor"].isin(IMAGE_SIDE_FACTORS)
+                     & stress["level"].isin([1, 2])]
+    rates = ceiling.groupby("factor")["rate_10mm"].mean()
+    return tuple(factor for factor in IMAGE_SIDE_FACTORS if factor in rates and rates[factor] < PIXEL_CEILING_HOLDS)
+
+
 def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None,
-         stress: pd.DataFrame) -> dict[str, Any]:
+         stress: pd.DataFrame, calibration: tuple[str, ...] = ()) -> dict[str, Any]:
     total = table_line(table2, "Total")
     successes, n = count_of(total[f"{title}: {SUCCESSES}"])
     below = {t: count_of(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
-    mine = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
+    image_side = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
+    calibrating = image_side[image_side["factor"].isin(calibration) & image_side["level"].isin([1, 2])]
+    mine = image_side[~image_side["factor"].isin(calibration)]
     seen = SEEN_FACTORS.get(training_augment(method), ())
     low_levels = mine[mine["level"].isin([1, 2])]
     by_factor = low_levels.groupby("factor")["rate_10mm"].mean()
@@ -198,7 +221,9 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         "stress_seen_L1_2_pct": _mean_pct(low_levels[low_levels["factor"].isin(seen)]),
         "stress_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
         "worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
-        "stress_trials": int(mine["n"].sum()) if len(mine) else 0,
+        "stress_calibration_L1_2_pct": _mean_pct(calibrating),
+        "calibration_factors": ", ".join(calibration) or "-",
+        "stress_trials": int(image_side["n"].sum()) if len(image_side) else 0,
     }
 
 
