@@ -18,6 +18,11 @@ level 3 draws the same direction, sign or pattern as level 1, with a larger magn
 Two factors change the model and need an env built with them (``model_key``): "distractor" adds a
 second object, "table_texture" gives the table a texture. Every other factor can be switched on a
 live env with :func:`set_perturbation`; it takes effect at the next reset.
+
+A user's factor: a :class:`Factor` with an ``on_reset(scene, magnitude, rng)`` hook (changes to the
+scene through :class:`FactorScene`, undone at the next reset) and/or an ``on_image(image,
+magnitude, rng)`` hook, importable as ``package.module:attribute``; that reference is its name in a
+perturbation and on the ``stress --factors`` command line (:func:`factor_of`).
 """
 from __future__ import annotations
 
@@ -61,6 +66,9 @@ class Factor:
     description: str
     tasks: tuple[str, ...] = (POSITIONING, GRASPING)
     edits_model: bool = False  # needs an env built with it (model_key)
+    # A user's factor brings its own effect (the built-in ones are applied by name below):
+    on_reset: Callable[["FactorScene", float, np.random.Generator], None] | None = None  # after the object is placed
+    on_image: Callable[[np.ndarray, float, np.random.Generator], np.ndarray] | None = None  # every eye-in-hand render
 
 
 FACTORS: dict[str, Factor] = {f.name: f for f in (
@@ -122,8 +130,8 @@ class Perturbation:
 
     @property
     def magnitude(self) -> float:
-        """The factor's value at this level, in ``FACTORS[factor].unit``."""
-        return FACTORS[self.factor].magnitudes[self.level]
+        """The factor's value at this level, in its unit."""
+        return factor_of(self.factor).magnitudes[self.level]
 
     @property
     def active(self) -> bool:
@@ -145,15 +153,14 @@ def parse_perturbation(value: Any, env_name: str | None = None) -> Perturbation 
             raise CnvaeError(f"perturbation={dict(value)!r} needs the keys 'factor' and 'level' (and optionally "
                              f"'seed'), nothing else{f'; unknown: {unknown}' if unknown else ''}")
         factor, level, seed = value["factor"], value["level"], value.get("seed", 0)
-        if factor not in FACTORS:
-            raise CnvaeError(f"perturbation factor {factor!r} is unknown; allowed: {', '.join(FACTOR_NAMES)}")
+        factor_of(factor)  # a one-line CnvaeError for an unknown one
         if not _is_int(level) or level not in LEVELS:
             raise CnvaeError(f"perturbation level {level!r} is not allowed; allowed: 0, 1, 2, 3, 4 (0: none)")
         if not _is_int(seed) or seed < 0:
             raise CnvaeError(f"perturbation seed {seed!r} must be a whole number >= 0")
         spec = Perturbation(str(factor), int(level), int(seed))
-    if spec is not None and env_name is not None and spec.active and env_name not in FACTORS[spec.factor].tasks:
-        raise CnvaeError(f"perturbation factor {spec.factor!r} applies to {', '.join(FACTORS[spec.factor].tasks)} "
+    if spec is not None and env_name is not None and spec.active and env_name not in factor_of(spec.factor).tasks:
+        raise CnvaeError(f"perturbation factor {spec.factor!r} applies to {', '.join(factor_of(spec.factor).tasks)} "
                          f"only, not {env_name}")
     return spec
 
@@ -161,7 +168,7 @@ def parse_perturbation(value: Any, env_name: str | None = None) -> Perturbation 
 def model_key(perturbation: Any) -> str:
     """Which model an env needs for this perturbation: "base", "distractor" or "table_texture"."""
     spec = parse_perturbation(perturbation)
-    if spec is None or not spec.active or not FACTORS[spec.factor].edits_model:
+    if spec is None or not spec.active or not factor_of(spec.factor).edits_model:
         return "base"
     return spec.factor
 
@@ -226,6 +233,9 @@ class Perturber:
             elif spec.factor in _RESET_EFFECTS:
                 _RESET_EFFECTS[spec.factor](self, env, spec.magnitude, self._rng)
                 changed = True
+            elif factor_of(spec.factor).on_reset is not None:
+                factor_of(spec.factor).on_reset(FactorScene(self, env), spec.magnitude, self._rng)
+                changed = True
         if changed:  # nothing at all happens to an unperturbed env
             env.sim.forward()
 
@@ -259,7 +269,12 @@ class Perturber:
     def on_image(self, image: np.ndarray) -> np.ndarray:
         """The eye-in-hand image (H, W, 3) uint8, perturbed if the factor is an image factor."""
         spec = self.perturbation
-        if spec is None or not spec.active or FACTORS[spec.factor].group != "image" or self._rng is None:
+        if spec is None or not spec.active or self._rng is None:
+            return image
+        factor = factor_of(spec.factor)
+        if factor.on_image is not None:
+            return np.asarray(factor.on_image(image, spec.magnitude, self._rng), dtype=np.uint8)
+        if factor.group != "image" or spec.factor not in FACTORS:
             return image
         if spec.factor == "image_noise":
             noisy = image.astype(np.float32) + self._rng.normal(0.0, spec.magnitude, image.shape).astype(np.float32)
@@ -271,7 +286,8 @@ class Perturber:
     def on_action(self, action: np.ndarray, policy_step: bool) -> np.ndarray:
         """The action the robot gets: drawn once per control step, reused for its physics substeps."""
         spec = self.perturbation
-        if spec is None or not spec.active or FACTORS[spec.factor].group != "action" or self._rng is None:
+        if spec is None or not spec.active or spec.factor not in FACTORS or FACTORS[spec.factor].group != "action" \
+                or self._rng is None:
             return action
         if policy_step or self._action is None:
             action = np.asarray(action, dtype=float)
@@ -281,6 +297,69 @@ class Perturber:
                 self._delayed.append(action.copy())
                 self._action = self._delayed.popleft()
         return self._action
+
+
+class FactorScene:
+    """What a user factor's ``on_reset`` may change, each change undone at the next reset.
+
+    ``model`` and ``data`` are MuJoCo's; ``env`` the task (read its state: ``object_pos()``,
+    ``grip_site_pos()``, ``object_name``). Change a model array only after :meth:`remember` of it.
+    """
+
+    def __init__(self, perturber: "Perturber", env) -> None:
+        self._perturber, self.env = perturber, env
+        self.model, self.data = env.sim.model._model, env.sim.data._data
+
+    def remember(self, array: np.ndarray, index: Any = slice(None)) -> None:
+        """Keep ``array[index]`` as it is now, to put it back at the next reset."""
+        self._perturber.saved(array, index)
+
+    def material_id(self, name: str) -> int:
+        """A material's index (``TABLE_MATERIAL``: the table's); CnvaeError naming an unknown one."""
+        index = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_MATERIAL, name)
+        if index < 0:
+            raise CnvaeError(f"material {name!r} is not in this task's model")
+        return index
+
+    def set_table_rgb(self, rgb) -> None:
+        """The plain table's colour (RGB in [0, 1]) until the next reset."""
+        rgb = np.asarray(rgb, dtype=float)
+        if rgb.shape != (3,) or not np.all((0.0 <= rgb) & (rgb <= 1.0)):
+            raise CnvaeError(f"table colour {rgb.tolist()} must be three numbers in [0, 1]")
+        material = self.material_id(TABLE_MATERIAL)
+        self.remember(self.model.mat_rgba, material)
+        self.model.mat_rgba[material, :3] = rgb
+        self._perturber.last_values["table_rgba"] = self.model.mat_rgba[material].tolist()
+
+
+_USER_FACTORS: dict[str, Factor] = {}
+
+
+def factor_of(name: str) -> Factor:
+    """The factor a perturbation names: a built-in one (:data:`FACTORS`) or a user's ``package.module:attribute``
+    (a :class:`Factor` with an ``on_reset`` or ``on_image`` hook and five magnitudes); a one-line CnvaeError otherwise."""
+    if name in FACTORS:
+        return FACTORS[name]
+    if name in _USER_FACTORS:
+        return _USER_FACTORS[name]
+    if not isinstance(name, str) or ":" not in name:
+        raise CnvaeError(f"perturbation factor {name!r} is unknown; allowed: {', '.join(FACTOR_NAMES)}, "
+                         "or a factor of your own as package.module:attribute")
+    import functools
+    import importlib
+
+    module_name, _, attribute = name.partition(":")
+    try:
+        factor = functools.reduce(getattr, attribute.split("."), importlib.import_module(module_name))
+    except (ImportError, AttributeError) as exc:
+        raise CnvaeError(f"factor {name!r} cannot be imported ({exc}); it must be importable (on PYTHONPATH)") from None
+    if not isinstance(factor, Factor) or (factor.on_reset is None and factor.on_image is None):
+        raise CnvaeError(f"factor {name!r} is {type(factor).__name__}; expected a cnvae_suite.envs.perturbations.Factor "
+                         "with an on_reset or on_image hook")
+    if len(factor.magnitudes) != len(LEVELS) or factor.edits_model:
+        raise CnvaeError(f"factor {name!r} needs {len(LEVELS)} magnitudes (levels 0-4) and edits_model False")
+    _USER_FACTORS[name] = factor
+    return factor
 
 
 def episode_rng(seed: int, env_rng: np.random.Generator) -> np.random.Generator:

@@ -31,9 +31,9 @@ from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions,
 from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
-    IMAGE_SIDE_FACTORS,
     RANK_RULE,
     calibration_factors,
+    is_image_side,
     leaderboard_table,
     ranked,
     read_table_csv,
@@ -70,7 +70,7 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
     evaluate_method(MethodTrialsOptions(
         **_shared(options), manifest=str(run_dir / "manifest.json"), method=options.method, name=method.name,
         checkpoint=options.checkpoint, trials_file=str(out / "trials.jsonl"), results_dir=str(out)))
-    factors = tuple(f for f in stress_meta["factors"] if f in IMAGE_SIDE_FACTORS)
+    factors = tuple(f for f in stress_meta["factors"] if is_image_side(f))
     run_stress(StressOptions(
         **_shared(options), run=str(run_dir), methods=(options.method,), names={options.method: method.name},
         checkpoints={method.name: options.checkpoint} if options.checkpoint else {}, factors=factors,
@@ -113,7 +113,7 @@ def board_stress(board_dir: Path) -> dict[str, Any]:
     missing = [k for k in ("seed", "factors", "levels", "trials_per_object", "objects") if k not in meta]
     if missing or meta.get("status") != "complete":
         raise CnvaeError(f"{path} is not a finished stress run's sidecar (missing {missing or 'status: complete'})")
-    unknown = [f for f in meta["factors"] if f not in FACTOR_NAMES]
+    unknown = [f for f in meta["factors"] if f not in FACTOR_NAMES and ":" not in str(f)]
     levels = meta["levels"] if isinstance(meta["levels"], list) else []
     if unknown or 0 not in levels or not any(isinstance(v, int) and 0 < v <= 4 for v in levels):
         raise CnvaeError(f"the board's stress run {path} cannot be reproduced here (factors {unknown or 'known'}, levels "

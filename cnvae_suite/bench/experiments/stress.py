@@ -52,12 +52,13 @@ from cnvae_suite.bench.report.stress_report import (
     SIDECAR,
     SUMMARY,
     cell_task,
+    factor_plot_name,
     long_table,
     summary_table,
     write_outputs,
 )
 from cnvae_suite.bench.report.summary import command_summary
-from cnvae_suite.envs.perturbations import DYNAMICS_FACTORS, FACTOR_NAMES, LEVELS, model_key
+from cnvae_suite.envs.perturbations import DYNAMICS_FACTORS, FACTOR_NAMES, LEVELS, factor_of, model_key
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
@@ -165,9 +166,11 @@ def run_stress_trial(spec) -> dict:
 def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, ...]]:
     """(factors, levels) after validation; one-line CnvaeError for anything else."""
     factors = tuple(options.factors or FACTOR_NAMES)
-    unknown = [f for f in factors if f not in FACTOR_NAMES]
+    unknown = [f for f in factors if f not in FACTOR_NAMES and ":" not in f]
     if unknown:
-        raise CnvaeError(f"unknown factors {unknown}; allowed: {', '.join(FACTOR_NAMES)}")
+        raise CnvaeError(f"unknown factors {unknown}; allowed: {', '.join(FACTOR_NAMES)}, or package.module:factor")
+    for factor in factors:
+        factor_of(factor)  # a user factor is imported now: a one-line error before anything is written
     if any(level not in LEVELS for level in options.levels):
         raise CnvaeError(f"levels {list(options.levels)} are not allowed; allowed: 0, 1, 2, 3, 4")
     if not any(level > 0 for level in options.levels):
@@ -183,7 +186,7 @@ def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, .
 
 def output_names(factors: Sequence[str]) -> list[str]:
     return [SIDECAR, LONG_CSV, f"{SUMMARY}.csv", f"{SUMMARY}.md", "manifest.json", "trials.jsonl",
-            *(f"stress_{f}.png" for f in factors)]
+            *(factor_plot_name(f) for f in factors)]
 
 
 def run_stress(options: StressOptions) -> dict[str, Path]:

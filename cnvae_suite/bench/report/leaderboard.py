@@ -27,7 +27,7 @@ from cnvae_suite.bench.engine.methods import registered_methods, registered_priv
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
-from cnvae_suite.envs.perturbations import FACTORS
+from cnvae_suite.envs.perturbations import FACTORS, factor_of
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_png_atomic
 from cnvae_suite.world_model.augment import SEEN_FACTORS
@@ -37,6 +37,14 @@ import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is ch
 
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
 IMAGE_SIDE_FACTORS = tuple(name for name, factor in FACTORS.items() if factor.group in IMAGE_SIDE_GROUPS)
+
+
+def is_image_side(name: str) -> bool:
+    """Whether a stress factor, built-in or a user's ``module:attribute``, changes what the camera sees (its group)."""
+    try:
+        return factor_of(name).group in IMAGE_SIDE_GROUPS
+    except CnvaeError:
+        return False
 STEM = "leaderboard"
 BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # The ranking rule (:func:`ranked`). A method must first position: below CLEAN_GATE_PCT clean success
@@ -188,10 +196,10 @@ def calibration_factors(stress: pd.DataFrame) -> tuple[str, ...]:
     """The image-side factors where the pixel ceiling (method ``pixel_oracle``) is below PIXEL_CEILING_HOLDS within
     10 mm at levels 1-2: no goal-image method can hold them, since the image does not show the change (a tilted or
     shifted camera). Empty where the stress run has no pixel-ceiling rows."""
-    ceiling = stress[(stress["method"] == PIXEL_CEILING) & stress["factor"].isin(IMAGE_SIDE_FACTORS)
+    ceiling = stress[(stress["method"] == PIXEL_CEILING) & stress["factor"].map(is_image_side)
                      & stress["level"].isin([1, 2])]
-    rates = ceiling.groupby("factor")["rate_10mm"].mean()
-    return tuple(factor for factor in IMAGE_SIDE_FACTORS if factor in rates and rates[factor] < PIXEL_CEILING_HOLDS)
+    rates = ceiling.groupby("factor", sort=False)["rate_10mm"].mean()
+    return tuple(factor for factor, rate in rates.items() if rate < PIXEL_CEILING_HOLDS)
 
 
 def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, table3_2f85: pd.DataFrame | None,
@@ -199,7 +207,7 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
     total = table_line(table2, "Total")
     successes, n = count_of(total[f"{title}: {SUCCESSES}"])
     below = {t: count_of(total[f"{title}: {SUCCESSES} < {t} mm"]) for t in (5, 10)}
-    image_side = stress[(stress["method"] == method) & stress["factor"].isin(IMAGE_SIDE_FACTORS)]
+    image_side = stress[(stress["method"] == method) & stress["factor"].map(is_image_side)]
     calibrating = image_side[image_side["factor"].isin(calibration) & image_side["level"].isin([1, 2])]
     mine = image_side[~image_side["factor"].isin(calibration)]
     seen = SEEN_FACTORS.get(training_augment(method), ())

@@ -18,7 +18,7 @@ import numpy as np
 import pandas as pd
 
 from cnvae_suite.bench.report.stats import wilson_interval
-from cnvae_suite.envs.perturbations import DYNAMICS_FACTORS, FACTORS
+from cnvae_suite.envs.perturbations import DYNAMICS_FACTORS, factor_of
 from cnvae_suite.io_utils import write_png_atomic, write_text_atomic
 
 matplotlib.use("Agg")
@@ -31,6 +31,11 @@ THRESHOLDS_MM = (5.0, 10.0, 20.0)  # besides the task's own success threshold (7
 ORACLE_STAYS, LEARNED_FALLS = 0.95, 0.80  # item 4: the oracle at or above, a learned method below
 
 SIDECAR, LONG_CSV, SUMMARY = "stress.json", "stress_long.csv", "summary"
+
+
+def factor_plot_name(factor: str) -> str:
+    """The file name of a factor's plot: ``stress_<factor>.png``, a user factor's ``module:attribute`` with ':' as '__'."""
+    return f"stress_{factor.replace(':', '__')}.png"
 
 
 def cell_task(factor: str) -> tuple[str, ...]:
@@ -66,8 +71,8 @@ def long_table(rows: Sequence[Mapping], factors: Sequence[str], levels: Sequence
                     continue
                 errors_mm = np.array([1000.0 * r["final_error_m"] for r in cell])
                 line: dict[str, Any] = {
-                    "method": method, "factor": factor, "level": level, "magnitude": FACTORS[factor].magnitudes[level],
-                    "unit": FACTORS[factor].unit, "task": task, "baseline_shared": level == 0, "n": len(cell),
+                    "method": method, "factor": factor, "level": level, "magnitude": factor_of(factor).magnitudes[level],
+                    "unit": factor_of(factor).unit, "task": task, "baseline_shared": level == 0, "n": len(cell),
                     "mean_error_mm": float(errors_mm.mean()), "median_error_mm": float(np.median(errors_mm))}
                 for t in sorted({*THRESHOLDS_MM, threshold_mm}):
                     _rate_columns(line, _metric(t), int((errors_mm < t).sum()), len(cell), wilson_interval)
@@ -144,7 +149,7 @@ def write_outputs(long, summary, results_dir: Path, sidecar: dict, threshold_mm:
     write_text_atomic(paths["summary_csv"], summary.to_csv(index=False, float_format="%.4g"))
     write_text_atomic(paths["summary_md"], summary_markdown(long, summary, sidecar, threshold_mm, methods))
     for factor in dict.fromkeys(long["factor"]) if not long.empty else []:
-        paths[f"png_{factor}"] = factor_plot(long[long["factor"] == factor], factor, results_dir / f"stress_{factor}.png",
+        paths[f"png_{factor}"] = factor_plot(long[long["factor"] == factor], factor, results_dir / factor_plot_name(factor),
                                              threshold_mm, methods)
     return paths
 
@@ -176,7 +181,7 @@ def summary_markdown(long, summary, sidecar: dict, threshold_mm: float, methods:
     lines += _separation_markdown(separation(long, methods, threshold_mm), methods)
     lines += ["## Factors", "", "| factor | levels 0..4 | unit | what changes |", "|---|---|---|---|"]
     for name in dict.fromkeys(long["factor"]) if not long.empty else []:
-        f = FACTORS[name]
+        f = factor_of(name)
         lines.append(f"| {name} | {', '.join(f'{m:g}' for m in f.magnitudes)} | {f.unit} | {f.description} |")
     return "\n".join(lines) + "\n"
 
@@ -239,7 +244,7 @@ def factor_plot(rows, factor: str, path: Path, threshold_mm: float, methods: Seq
     """Success vs level for one factor: one panel per metric, one line per method, Wilson 95% bands."""
     metrics = [m for m in metric_names(threshold_mm) if f"rate_{m}" in rows and not rows[f"rate_{m}"].isna().all()]
     fig, axes = plt.subplots(1, len(metrics), figsize=(3.2 * len(metrics), 3.0), sharey=True, squeeze=False)
-    spec = FACTORS[factor]
+    spec = factor_of(factor)
     for ax, metric in zip(axes[0], metrics):
         for method in methods:
             part = rows[rows["method"] == method].sort_values("level")
