@@ -311,30 +311,35 @@ def test_a_saved_manifest_is_remade_for_new_counts_and_refused_for_another_seed_
 
 
 def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smoke_run, tmp_path):
+    """A user's method and a user's stress factor, both in a file outside the repo, through stress and score."""
     tmp, _ = smoke_run
     run, board = tmp / "runs" / "smoke", tmp_path / "board"
     import shutil
 
     shutil.copytree(tmp / "results", board)  # the shipped board: the smoke run's tables, a stress run and its leaderboard
-    cli = [sys.executable, "-m", "cnvae_suite"]
-    stress = [*cli, "stress", "--run", str(run), "--methods", "oracle,cnvae", "--factors", "light_intensity,object_yaw",
-              "--levels", "0,1", "--trials-per-object", "1", "--workers", "2", "--results-dir", str(board / "stress"),
-              "--no-progress"]
-    for command in (stress, [*cli, "leaderboard", "--results-dir", str(board)]):
-        done = subprocess.run(command, capture_output=True, text=True, timeout=900)
-        assert done.returncode == 0, done.stderr[-3000:]
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     (elsewhere / "my_method.py").write_text(
-        "import numpy as np\n\n"
+        "import numpy as np\n"
+        "from cnvae_suite.envs.perturbations import Factor\n\n"
         "class Halfway:\n"
         "    def __init__(self, step):\n        self.step, self.n = step, 0\n"
         "    def reset(self):\n        self.n = 0\n"
         "    def __call__(self, obs):\n        self.n += 1\n"
         "        return np.clip(0.5 * np.asarray(obs['object_rel_xy']) / self.step, -1, 1)\n"
         "    def done(self, obs):\n        return self.n >= 6\n\n"
-        "def factory(context):\n    return Halfway(context.max_step_m)\n")
+        "def factory(context):\n    return Halfway(context.max_step_m)\n\n"
+        "factory.privileged = True  # it reads the true state\n\n"
+        "def _grey(scene, grey, rng):\n    scene.set_table_rgb([grey] * 3)\n\n"
+        "grey_table = Factor('grey_table', 'table', (0.0, 0.45, 0.3, 0.6, 0.15), 'grey', 'a grey table', on_reset=_grey)\n")
     env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(elsewhere), os.environ.get("PYTHONPATH", "")])}
+    cli = [sys.executable, "-m", "cnvae_suite"]
+    stress = [*cli, "stress", "--run", str(run), "--methods", "oracle,cnvae", "--levels", "0,1", "--trials-per-object", "1",
+              "--factors", "light_intensity,object_yaw,my_method:grey_table", "--workers", "2",
+              "--results-dir", str(board / "stress"), "--no-progress"]
+    for command in (stress, [*cli, "leaderboard", "--results-dir", str(board)]):
+        done = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
+        assert done.returncode == 0, done.stderr[-3000:]
     score = [*cli, "score", "--run", str(run), "--method", "my_method:factory", "--name", "halfway", "--board", str(board),
              "--workers", "2", "--no-progress"]
     done = subprocess.run(score, capture_output=True, text=True, timeout=900, env=env)
@@ -343,12 +348,16 @@ def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smok
     import pandas as pd
 
     shipped, ranked = pd.read_csv(board / "leaderboard.csv"), pd.read_csv(out / "leaderboard.csv")
-    assert set(ranked["method"]) == set(shipped["method"]) | {"halfway"} and list(ranked["rank"]) == list(range(1, len(ranked) + 1))
+    assert set(ranked["method"]) == set(shipped["method"]) | {"halfway"}
+    for _, tier in ranked.groupby("tier"):
+        assert list(tier["rank"]) == list(range(1, len(tier) + 1))
     mine = ranked.set_index("method").loc["halfway"]
+    assert mine["tier"] == "privileged"  # declared: ranked with the oracle, not among the image methods
     assert mine["clean_below_70_mm"].endswith("/2") and mine["grasp_known"].endswith("/2") and mine["stress_trials"] > 0
-    # the board's stress size, on the image-side factors alone (object_yaw is a dynamics factor)
+    # the board's stress size, on the image-side factors alone (object_yaw is a dynamics factor), the user's one too
     sidecar = json.loads((out / "stress" / "stress.json").read_text())
-    assert sidecar["factors"] == ["light_intensity"] and sidecar["levels"] == [0, 1] and sidecar["trials_per_object"] == 1
+    assert sidecar["factors"] == ["light_intensity", "my_method:grey_table"] and sidecar["levels"] == [0, 1]
+    assert sidecar["trials_per_object"] == 1
     assert "-> " in done.stdout and "halfway" in done.stdout and max(map(len, done.stdout.splitlines())) < 120
     trials = (out / "trials.jsonl").read_text()
     again = subprocess.run(score, capture_output=True, text=True, timeout=900, env=env)
