@@ -60,7 +60,7 @@ def load_triton_before_rendering() -> None:
     LLVM symbols and corrupt the heap. torch imports triton lazily (an optimizer's first step
     imports torch._dynamo, which imports triton), so with torch's CUDA build the smoke benchmark
     died with a segmentation fault in its first LBFGS after a render. Loaded first, triton keeps
-    its own symbols. Costs about 0.2 s, and nothing where triton is not installed (torch's CPU build).
+    its own symbols. Nothing is imported where triton is not installed (torch's CPU build).
     """
     import importlib.util
 

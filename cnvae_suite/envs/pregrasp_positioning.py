@@ -424,9 +424,9 @@ class PreGraspPositioning(ManipulationEnv):
 
         The object's true centre is projected through the eye-in-hand camera as it is now (a stress
         factor may have moved, tilted or zoomed it), then back-projected through the camera as it
-        was built (rigid on the hand as at the home pose, the task's field of view) onto the plane of
+        was built (its pose on the hand and field of view before any perturbation) onto the plane of
         the object's centre. Without a camera perturbation it is ``object_rel_xy``; under one it is
-        off by what the image cannot show (a 2-degree tilt: about 12 mm). Servoing it to zero is what
+        off by what the image cannot show (a tilt by about the camera's height times its tangent). Servoing it to zero is what
         a perfect goal-image method does (the ``pixel_oracle`` method, the pixel ceiling).
         """
         data, model = self.sim.data, self.sim.model
