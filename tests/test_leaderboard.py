@@ -24,6 +24,18 @@ def rows_of(method: str, error_mm: float, task: str, object_set: str = "known", 
              "final_error_m": error_mm / 1000, **extra} for i in range(n)]
 
 
+def write_results(folder, methods, positioning, grasping, stress, factors, levels) -> None:
+    """Tables II and III and a stress run's long table and sidecar in `folder`, as the benchmark and stress write them."""
+    display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
+    positioning_table(positioning, list(methods), display, ["mustard_bottle"],
+                      thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(folder / "table2_positioning.csv", index=False)
+    grasping_table(grasping, display, ["mustard_bottle"], ["soup_can"], methods=list(methods),
+                   thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(folder / "table3_grasping.csv", index=False)
+    (folder / "stress").mkdir()
+    long_table(stress, factors, levels, list(methods), 70.0).to_csv(folder / "stress" / "stress_long.csv", index=False)
+    (folder / "stress" / "stress.json").write_text(json.dumps({"git_commit": "abc1234", "git_dirty": False}))
+
+
 @pytest.fixture
 def results(tmp_path):
     positioning, grasping, stress = [], [], []
@@ -36,14 +48,7 @@ def results(tmp_path):
             for level in (1, 2, 3):
                 stress += [{**row, "factor": factor, "level": level, "trial_id": f"{factor}/{level}/{row['trial_id']}"}
                            for row in rows_of(method, error, "positioning")]
-    display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
-    positioning_table(positioning, list(METHODS), display, ["mustard_bottle"],
-                      thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table2_positioning.csv", index=False)
-    grasping_table(grasping, display, ["mustard_bottle"], ["soup_can"], methods=list(METHODS),
-                   thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table3_grasping.csv", index=False)
-    (tmp_path / "stress").mkdir()
-    long_table(stress, FACTORS, (0, 1, 2, 3), list(METHODS), 70.0).to_csv(tmp_path / "stress" / "stress_long.csv", index=False)
-    (tmp_path / "stress" / "stress.json").write_text(json.dumps({"git_commit": "abc1234", "git_dirty": False}))
+    write_results(tmp_path, METHODS, positioning, grasping, stress, FACTORS, (0, 1, 2, 3))
     return tmp_path
 
 
@@ -182,15 +187,8 @@ def test_factors_the_pixel_ceiling_fails_are_calibration_shown_apart_and_left_ou
             for level in (1, 2):
                 stress += [{**row, "factor": factor, "level": level, "trial_id": f"{factor}/{level}/{row['trial_id']}"}
                            for row in rows_of(method, error, "positioning")]
-    display = {"mustard_bottle": "Mustard bottle", "soup_can": "Soup can"}
-    positioning_table(positioning, list(errors), display, ["mustard_bottle"],
-                      thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table2_positioning.csv", index=False)
-    grasping_table(grasping, display, ["mustard_bottle"], ["soup_can"], methods=list(errors),
-                   thresholds_mm=TIGHT_THRESHOLDS_MM).to_csv(tmp_path / "table3_grasping.csv", index=False)
-    (tmp_path / "stress").mkdir()
-    long = long_table(stress, ("light_intensity", "camera_tilt"), (0, 1, 2), list(errors), 70.0)
-    long.to_csv(tmp_path / "stress" / "stress_long.csv", index=False)
-    (tmp_path / "stress" / "stress.json").write_text(json.dumps({"git_commit": "abc1234", "git_dirty": False}))
+    write_results(tmp_path, errors, positioning, grasping, stress, ("light_intensity", "camera_tilt"), (0, 1, 2))
+    long = pd.read_csv(tmp_path / "stress" / "stress_long.csv")
     assert calibration_factors(long) == ("camera_tilt",)
     board, _ = leaderboard_table(tmp_path)
     cnvae = board.set_index("method").loc["cnvae"]

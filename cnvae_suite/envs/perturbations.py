@@ -230,10 +230,7 @@ class Perturber:
             self._rng = episode_rng(spec.seed, env.rng)
             if spec.factor == "action_delay":
                 self._delayed = deque([np.zeros(env.action_dim)] * int(spec.magnitude))
-            elif spec.factor in _RESET_EFFECTS:
-                _RESET_EFFECTS[spec.factor](self, env, spec.magnitude, self._rng)
-                changed = True
-            elif factor_of(spec.factor).on_reset is not None:
+            elif factor_of(spec.factor).on_reset is not None:  # built-in and user factors alike
                 factor_of(spec.factor).on_reset(FactorScene(self, env), spec.magnitude, self._rng)
                 changed = True
         if changed:  # nothing at all happens to an unperturbed env
@@ -272,16 +269,9 @@ class Perturber:
         if spec is None or not spec.active or self._rng is None:
             return image
         factor = factor_of(spec.factor)
-        if factor.on_image is not None:
-            return np.asarray(factor.on_image(image, spec.magnitude, self._rng), dtype=np.uint8)
-        if factor.group != "image" or spec.factor not in FACTORS:
+        if factor.on_image is None:
             return image
-        if spec.factor == "image_noise":
-            noisy = image.astype(np.float32) + self._rng.normal(0.0, spec.magnitude, image.shape).astype(np.float32)
-            return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
-        if spec.factor == "image_blur":
-            return gaussian_blur(image, spec.magnitude)
-        return jpeg_roundtrip(image, int(spec.magnitude))
+        return np.asarray(factor.on_image(image, spec.magnitude, self._rng), dtype=np.uint8)
 
     def on_action(self, action: np.ndarray, policy_step: bool) -> np.ndarray:
         """The action the robot gets: drawn once per control step, reused for its physics substeps."""
@@ -598,6 +588,28 @@ _RESET_EFFECTS: dict[str, Callable[[Perturber, Any, float, np.random.Generator],
     "object_tilt": _apply_object_tilt, "object_hue": _apply_object_hue, "object_scale": _apply_object_scale,
     "distractor": _apply_distractor, "object_mass": _apply_object_mass, "object_friction": _apply_object_friction,
 }
+
+
+def _image_noise(image: np.ndarray, std: float, rng: np.random.Generator) -> np.ndarray:
+    noisy = image.astype(np.float32) + rng.normal(0.0, std, image.shape).astype(np.float32)
+    return np.clip(np.rint(noisy), 0, 255).astype(np.uint8)
+
+
+_IMAGE_EFFECTS: dict[str, Callable[[np.ndarray, float, np.random.Generator], np.ndarray]] = {
+    "image_noise": _image_noise,
+    "image_blur": lambda image, sigma, rng: gaussian_blur(image, sigma),
+    "image_jpeg": lambda image, quality, rng: jpeg_roundtrip(image, int(quality)),
+}
+
+
+def _scene_effect(effect: Callable[[Perturber, Any, float, np.random.Generator], None]):
+    """A built-in reset effect as a factor's on_reset hook (the hook a user factor brings)."""
+    return lambda scene, magnitude, rng: effect(scene._perturber, scene.env, magnitude, rng)
+
+
+# The built-in factors get their effects as the same hooks a user factor brings: one way to apply a factor.
+FACTORS.update({name: dataclasses.replace(FACTORS[name], on_reset=_scene_effect(effect)) for name, effect in _RESET_EFFECTS.items()})
+FACTORS.update({name: dataclasses.replace(FACTORS[name], on_image=effect) for name, effect in _IMAGE_EFFECTS.items()})
 
 
 # ---- the distractor ------------------------------------------------------------------------------------
