@@ -197,3 +197,30 @@ def test_factors_the_pixel_ceiling_fails_are_calibration_shown_apart_and_left_ou
     assert "not in the stress means): camera_tilt." in leaderboard_markdown(board)
     assert calibration_factors(long[long["method"] != "pixel_oracle"]) == ()  # no ceiling rows: none labelled
 
+
+
+def test_the_test_suite_is_the_headline_and_a_method_without_its_cells_ranks_after_those_with_them(results):
+    from cnvae_suite.bench.report.leaderboard import leaderboard_view
+
+    # the held-out suite reverses the dev-suite order: blob breaks on a grey table, the robust model holds
+    test_errors = {"blob": 40.0, "cnvae.robust": 3.0, "cnvae": 40.0, "oracle": 0.3}
+    stress = []
+    for method, error in test_errors.items():
+        stress += [{**row, "factor": "none", "level": 0} for row in rows_of(method, 0.5, "positioning")]
+        if method == "cnvae":
+            continue  # its test cells were never run
+        for level in (1, 2):
+            stress += [{**row, "factor": "table_grey", "level": level, "trial_id": f"table_grey/{level}/{row['trial_id']}"}
+                       for row in rows_of(method, error, "positioning")]
+    (results / "stress_test").mkdir()
+    long_table(stress, ("table_grey",), (0, 1, 2), list(test_errors), 70.0).to_csv(
+        results / "stress_test" / "stress_long.csv", index=False)
+    (results / "stress_test" / "stress.json").write_text(json.dumps({"git_commit": "def5678", "git_dirty": False}))
+    board, sources = leaderboard_table(results)
+    assert list(board["method"]) == ["cnvae.robust", "blob", "cnvae", "oracle"]
+    mine = board.set_index("method")
+    assert mine.loc["cnvae.robust", "test_L1_2_pct"] == 100.0 and mine.loc["blob", "test_L1_2_pct"] == 0.0
+    assert mine.loc["cnvae", "standing"] == "stress not run" and mine.loc["blob", "test_worst_factor_L1_2"] == "table_grey 0%"
+    assert sources["stress_test/stress.json"]["git_commit"] == "def5678"
+    view = leaderboard_view(board).set_index(board["method"])
+    assert view.loc["cnvae", "Test L1-2 (%)"] == "not run" and view.loc["blob", "Dev L1-2, all (%)"] == "100"

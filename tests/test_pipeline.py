@@ -337,7 +337,10 @@ def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smok
     stress = [*cli, "stress", "--run", str(run), "--methods", "oracle,cnvae", "--levels", "0,1", "--trials-per-object", "1",
               "--factors", "light_intensity,object_yaw,my_method:grey_table", "--workers", "2",
               "--results-dir", str(board / "stress"), "--no-progress"]
-    for command in (stress, [*cli, "leaderboard", "--results-dir", str(board)]):
+    test_suite = [*cli, "stress", "--run", str(run), "--suite", "test", "--methods", "oracle,cnvae", "--levels", "0,1",
+                  "--trials-per-object", "1", "--factors", "table_grey,camouflage", "--workers", "2",
+                  "--results-dir", str(board / "stress_test"), "--no-progress"]
+    for command in (stress, test_suite, [*cli, "leaderboard", "--results-dir", str(board)]):
         done = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
         assert done.returncode == 0, done.stderr[-3000:]
     score = [*cli, "score", "--run", str(run), "--method", "my_method:factory", "--name", "halfway", "--board", str(board),
@@ -358,6 +361,10 @@ def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smok
     sidecar = json.loads((out / "stress" / "stress.json").read_text())
     assert sidecar["factors"] == ["light_intensity", "my_method:grey_table"] and sidecar["levels"] == [0, 1]
     assert sidecar["trials_per_object"] == 1
+    # and the board's held-out test suite, the headline column
+    test_sidecar = json.loads((out / "stress_test" / "stress.json").read_text())
+    assert test_sidecar["factors"] == ["table_grey", "camouflage"] and test_sidecar["levels"] == [0, 1]
+    assert 0.0 <= mine["test_L1_2_pct"] <= 100.0 and shipped.set_index("method").loc["cnvae", "test_L1_2_pct"] >= 0
     assert "-> " in done.stdout and "halfway" in done.stdout and max(map(len, done.stdout.splitlines())) < 120
     trials = (out / "trials.jsonl").read_text()
     again = subprocess.run(score, capture_output=True, text=True, timeout=900, env=env)

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sys
 import textwrap
 
@@ -94,3 +95,66 @@ def test_user_factors_run_through_stress_and_a_bad_one_is_refused_before_anythin
     assert all(r["success"] for r in rows if r["method"] == "oracle")
     assert (out / "stress_my_factors__grey_table.png").exists() and (out / "stress_my_factors__vignette.png").exists()
     assert "| my_factors:grey_table | 0, 0.45, 0.3, 0.6, 0.15 | grey |" in (out / "summary.md").read_text()
+
+
+FACTOR_TOML = textwrap.dedent('''
+    [grey_table]
+    description = "the table grey, darker at each level"
+    table_rgb = [[0.6, 0.6, 0.6], [0.45, 0.45, 0.45], [0.3, 0.3, 0.3], [0.15, 0.15, 0.15]]
+
+    [stripes]
+    table_texture = "stripes.png"
+    contrast = [0.25, 0.5, 0.75, 1.0]
+
+    [broken]
+    table_rgb = [[0.6, 0.6]]
+''')
+
+
+@pytest.fixture
+def factor_file(tmp_path):
+    from PIL import Image
+
+    folder = tmp_path / "outside"
+    folder.mkdir()
+    stripes = np.zeros((32, 32, 3), np.uint8)
+    stripes[::4] = (200, 30, 30)
+    Image.fromarray(stripes).save(folder / "stripes.png")
+    (folder / "factors.toml").write_text(FACTOR_TOML)
+    return folder / "factors.toml"
+
+
+def test_table_factors_from_a_toml_file_colour_and_texture_the_table(factor_file):
+    grey = f"{factor_file}:grey_table"
+    assert factor_of(grey).group == "table" and factor_of(grey).description.startswith("the table grey")
+    env = make_env(default_env_meta(), object=OBJECT, perturbation={"factor": grey, "level": 2})
+    try:
+        env.reset()
+        model = env.sim.model._model
+        table = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_MATERIAL, TABLE_MATERIAL)
+        np.testing.assert_allclose(model.mat_rgba[table, :3], [0.45, 0.45, 0.45])
+    finally:
+        env.close()
+    stripes = f"{factor_file}:stripes"
+    assert factor_of(stripes).model == "table_texture" and factor_of(stripes).magnitudes == (0.0, 0.25, 0.5, 0.75, 1.0)
+    env = make_env(default_env_meta(), object=OBJECT, perturbation={"factor": stripes, "level": 4})
+    try:
+        clean_env = make_env(default_env_meta(), object=OBJECT)
+        env.rng, clean_env.rng = np.random.default_rng(2), np.random.default_rng(2)
+        image = env.reset()["robot0_eye_in_hand_image"].astype(int)
+        clean = clean_env.reset()["robot0_eye_in_hand_image"].astype(int)
+        assert np.abs(image - clean).mean() > 5  # red stripes over the green
+        clean_env.close()
+    finally:
+        env.close()
+
+
+@pytest.mark.parametrize("name, message", [
+    ("broken", "table_rgb = [[0.6, 0.6]] must be four [r, g, b] colours"),
+    ("missing", "has no table [missing]; it has: grey_table, stripes, broken"),
+])
+def test_a_bad_factor_file_entry_is_one_line_naming_it(factor_file, name, message):
+    from cnvae_suite.errors import CnvaeError
+
+    with pytest.raises(CnvaeError, match=re.escape(message)):
+        factor_of(f"{factor_file}:{name}")

@@ -5,7 +5,7 @@ import argparse
 
 from cnvae_suite.bench.experiments.options import RunOptions
 from cnvae_suite.cli.options import add_command, add_checkpoint_option, add_run_options, names_list, named_checkpoints, require_at_least_one
-from cnvae_suite.envs.perturbations import FACTORS
+from cnvae_suite.envs.perturbations import factor_of
 from cnvae_suite.errors import CnvaeError
 
 
@@ -15,8 +15,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--run", default=None, help="benchmark run folder, e.g. runs/paper (its manifest.json and models/)")
     parser.add_argument("--methods", type=names_list, default=None, metavar="M,M,...",
                         help="method references (default oracle,blob,regressor,regressor.aug,nvae,cnvae,nvae.robust,cnvae.robust)")
+    parser.add_argument("--suite", choices=("dev", "test"), default="dev",
+                        help="dev: the development suite (20 factors); test: the held-out test suite (14 factors no "
+                        "training recipe saw; default folder results/stress_test)")
     parser.add_argument("--factors", type=names_list, default=None, metavar="F,F,...",
-                        help="perturbation factors (default: all; see --list-factors)")
+                        help="perturbation factors (default: all of --suite; see --list-factors)")
     parser.add_argument("--levels", type=_levels, default=(0, 1, 2, 3, 4), metavar="L,L,...",
                         help="levels 0 (none) to 4 (hardest) (default 0,1,2,3,4)")
     parser.add_argument("--trials-per-object", type=int, default=None,
@@ -51,16 +54,19 @@ def run(args: argparse.Namespace) -> int:
     from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 
     if args.list_factors:
-        for name, factor in FACTORS.items():
+        from cnvae_suite.bench.experiments.stress import suite_factors
+
+        for name in suite_factors(args.suite):
+            factor = factor_of(name)
             levels = ", ".join(f"{m:g}" for m in factor.magnitudes)
-            print(f"{name:16s} levels 0..4: {levels} {factor.unit}; {factor.description}")
+            print(f"{name:22s} levels 0..4: {levels} {factor.unit}; {factor.description}")
         return 0
     if args.run is None:
         raise CnvaeError("--run is required, e.g. --run runs/paper")
     require_at_least_one(args, "workers", "max_steps")
     given = {"methods": args.methods, "trials_per_object": args.trials_per_object}  # None: StressOptions' default
     run_stress(StressOptions(
-        **RunOptions.fields_from_args(args), run=args.run, factors=args.factors, levels=args.levels, objects=args.objects,
+        **RunOptions.fields_from_args(args), run=args.run, suite=args.suite, factors=args.factors, levels=args.levels, objects=args.objects,
         checkpoints=named_checkpoints(args.checkpoint), max_steps=args.max_steps,
         **{name: value for name, value in given.items() if value is not None}))
     return 0

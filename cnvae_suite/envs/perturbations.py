@@ -15,9 +15,12 @@ offsets stay those of the unperturbed env). A trial that reseeds ``env.rng`` fro
 gets the same perturbation in any process and in any order. The level does not enter the seed:
 level 3 draws the same direction, sign or pattern as level 1, with a larger magnitude.
 
-Two factors change the model and need an env built with them (``model_key``): "distractor" adds a
-second object, "table_texture" gives the table a texture. Every other factor can be switched on a
-live env with :func:`set_perturbation`; it takes effect at the next reset.
+A factor whose ``model`` is not "base" needs an env built for it (:func:`model_key`): "distractor"
+adds a second object, "table_texture" gives the table a writable texture, "shadows" a shadow map and
+lights that cast. Every other factor can be switched on a live env with :func:`set_perturbation`;
+it takes effect at the next reset. :func:`factor_of` finds a name in this development suite, in the
+held-out test suite (envs/heldout_suite.py, imported only when a name asks for it) or as a user's
+``module:attribute``.
 
 A user's factor: a :class:`Factor` with an ``on_reset(scene, magnitude, rng)`` hook (changes to the
 scene through :class:`FactorScene`, undone at the next reset) and/or an ``on_image(image,
@@ -28,7 +31,6 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
-import io
 import json
 import numbers
 import xml.etree.ElementTree as ET
@@ -41,34 +43,29 @@ import mujoco
 import numpy as np
 
 from cnvae_suite import portable_linalg as pl
+from cnvae_suite.envs.factor_base import (  # noqa: F401  (re-exported: the names a factor and a test use)
+    EYE_IN_HAND_CAMERA,
+    GRASPING,
+    LEVELS,
+    MODELS,
+    POSITIONING,
+    SHADOW_MAP_PX,
+    TABLE_MATERIAL,
+    TABLE_TEXTURE,
+    TABLE_TEXTURE_PX,
+    TABLE_TEXTURE_REPEAT_PER_M,
+    USER_MODELS,
+    Factor,
+    gaussian_blur,
+    jpeg_roundtrip,
+    rotate_hue,
+    smooth_noise,
+)
 from cnvae_suite.errors import CnvaeError
 
-LEVELS = (0, 1, 2, 3, 4)
-POSITIONING, GRASPING = "PreGraspPositioning", "PreGraspGrasping"
-EYE_IN_HAND_CAMERA = "robot0_eye_in_hand"
-TABLE_MATERIAL = "table_green"
-TABLE_TEXTURE = "stress_table_texture"
-TABLE_TEXTURE_PX = 256
-TABLE_TEXTURE_REPEAT_PER_M = 2.0  # one texture tile per 0.5 m of table: about 2 mm per texel
 DISTRACTOR_NAME = "distractor"
 TILT_CLEARANCE_M = 0.0005  # a tilted object floats this far above the table (see _apply_object_tilt)
 TILT_DAMPING = (1e5, 1e5, 1e5, 1e4, 1e4, 1e4)  # free-joint damping that holds a tilted object still
-
-
-@dataclass(frozen=True)
-class Factor:
-    """One perturbation factor: what it changes, and by how much at levels 0..4."""
-
-    name: str
-    group: str  # lighting, table, camera, image, object_pose, object_appearance, distractor, dynamics, action
-    magnitudes: tuple[float, float, float, float, float]  # at levels 0..4 (level 0: no change)
-    unit: str
-    description: str
-    tasks: tuple[str, ...] = (POSITIONING, GRASPING)
-    edits_model: bool = False  # needs an env built with it (model_key)
-    # A user's factor brings its own effect (the built-in ones are applied by name below):
-    on_reset: Callable[["FactorScene", float, np.random.Generator], None] | None = None  # after the object is placed
-    on_image: Callable[[np.ndarray, float, np.random.Generator], np.ndarray] | None = None  # every eye-in-hand render
 
 
 FACTORS: dict[str, Factor] = {f.name: f for f in (
@@ -81,7 +78,7 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
     Factor("table_colour", "table", (0.0, 10.0, 20.0, 40.0, 70.0), "deg",
            "hue of the plain green table turned by this angle (sign drawn)"),
     Factor("table_texture", "table", (0.0, 0.15, 0.3, 0.5, 0.8), "contrast",
-           "procedural blotch texture on the table (pattern and second colour drawn)", edits_model=True),
+           "procedural blotch texture on the table (pattern and second colour drawn)", model="table_texture"),
     Factor("camera_offset", "camera", (0.0, 2.0, 5.0, 10.0, 20.0), "mm",
            "eye-in-hand camera mount shifted in its image plane (direction drawn)"),
     Factor("camera_tilt", "camera", (0.0, 1.0, 2.0, 4.0, 8.0), "deg",
@@ -104,7 +101,7 @@ FACTORS: dict[str, Factor] = {f.name: f for f in (
            "object larger or smaller (drawn) by this factor about its bottom centre; mass unchanged",
            tasks=(POSITIONING,)),
     Factor("distractor", "distractor", (0.0, 0.25, 0.5, 0.75, 1.0), "fraction in view",
-           "a second object beside the view, this fraction of it in the start image", edits_model=True),
+           "a second object beside the view, this fraction of it in the start image", model="distractor"),
     Factor("object_mass", "dynamics", (1.0, 1.5, 2.0, 3.0, 5.0), "x",
            "object mass and inertia times this factor"),
     Factor("object_friction", "dynamics", (1.0, 0.7, 0.5, 0.35, 0.2), "x",
@@ -165,12 +162,14 @@ def parse_perturbation(value: Any, env_name: str | None = None) -> Perturbation 
     return spec
 
 
+
+
 def model_key(perturbation: Any) -> str:
-    """Which model an env needs for this perturbation: "base", "distractor" or "table_texture"."""
+    """Which model an env needs for this perturbation (one of MODELS)."""
     spec = parse_perturbation(perturbation)
-    if spec is None or not spec.active or not factor_of(spec.factor).edits_model:
+    if spec is None or not spec.active:
         return "base"
-    return spec.factor
+    return factor_of(spec.factor).model
 
 
 def set_perturbation(env, perturbation: Any) -> None:
@@ -211,6 +210,8 @@ class Perturber:
             env.model.merge_objects([self.distractor])
         elif self.model_key == "table_texture":
             _add_table_texture(env.model)
+        elif self.model_key == "shadows":
+            _cast_shadows(env.model)
 
     # --- reset -----------------------------------------------------------------------------------
     def on_reset(self, env) -> None:
@@ -321,24 +322,70 @@ class FactorScene:
         self.model.mat_rgba[material, :3] = rgb
         self._perturber.last_values["table_rgba"] = self.model.mat_rgba[material].tolist()
 
+    def set_table_texture(self, pixels: np.ndarray) -> None:
+        """The table's texture ((TABLE_TEXTURE_PX, TABLE_TEXTURE_PX, 3) uint8, one tile per 0.5 m) until the
+        next reset; the factor's ``model`` must be "table_texture"."""
+        texture = mujoco.mj_name2id(self.model, mujoco.mjtObj.mjOBJ_TEXTURE, TABLE_TEXTURE)
+        pixels = np.asarray(pixels)
+        if texture < 0:
+            raise CnvaeError("this env's table has no texture; a factor that sets one needs model='table_texture'")
+        if pixels.shape != (TABLE_TEXTURE_PX, TABLE_TEXTURE_PX, 3) or pixels.dtype != np.uint8:
+            raise CnvaeError(f"table texture is {pixels.dtype} {pixels.shape}; expected uint8 "
+                             f"({TABLE_TEXTURE_PX}, {TABLE_TEXTURE_PX}, 3)")
+        _write_texture(self._perturber, self.env, texture, pixels)
+
+    def recolour(self, geom_names, colour: Callable[[np.ndarray], np.ndarray]) -> None:
+        """Pass the colours of these visual geoms (their textures, materials or own rgba; RGB in [0, 1],
+        (..., 3)) through ``colour`` until the next reset."""
+        recolour_geoms(self._perturber, self.env, geom_names, colour)
+
+    def mean_colour(self, geom_names) -> np.ndarray:
+        """The mean RGB in [0, 1] of these visual geoms' colours (texture pixels times material colour)."""
+        return mean_geom_colour(self.env, geom_names)
+
+    @property
+    def distractor(self):
+        """The second object (its SpecObject: ``visual_geoms``, ``joints``) where the factor's model is "distractor"."""
+        if self._perturber.distractor is None:
+            raise CnvaeError("this env has no distractor; a factor that moves one needs model='distractor'")
+        return self._perturber.distractor
+
+    def place_distractor(self, fraction: float, rng: np.random.Generator) -> None:
+        """Put the distractor on the far side of the view from the object, ``fraction`` of it in the start image."""
+        _apply_distractor(self._perturber, self.env, fraction, rng)
+
 
 _USER_FACTORS: dict[str, Factor] = {}
 
 
 def factor_of(name: str) -> Factor:
-    """The factor a perturbation names: a built-in one (:data:`FACTORS`) or a user's ``package.module:attribute``
-    (a :class:`Factor` with an ``on_reset`` or ``on_image`` hook and five magnitudes); a one-line CnvaeError otherwise."""
+    """The factor a perturbation names: one of the development suite (:data:`FACTORS`), of the held-out test suite
+    (envs/heldout_suite.py), a user's ``package.module:attribute`` (a :class:`Factor` with an ``on_reset`` or
+    ``on_image`` hook and five magnitudes) or a table factor of a TOML file, ``factors.toml:name``
+    (envs/factor_file.py); a one-line CnvaeError otherwise."""
     if name in FACTORS:
         return FACTORS[name]
     if name in _USER_FACTORS:
         return _USER_FACTORS[name]
-    if not isinstance(name, str) or ":" not in name:
-        raise CnvaeError(f"perturbation factor {name!r} is unknown; allowed: {', '.join(FACTOR_NAMES)}, "
-                         "or a factor of your own as package.module:attribute")
+    if isinstance(name, str) and ":" not in name:
+        from cnvae_suite.envs import heldout_suite  # the test suite, imported only when a name asks for it
+
+        if name in heldout_suite.FACTORS:
+            return heldout_suite.FACTORS[name]
+        raise CnvaeError(f"perturbation factor {name!r} is unknown; allowed: {', '.join(FACTOR_NAMES)} (development "
+                         f"suite), {', '.join(heldout_suite.FACTORS)} (test suite), "
+                         "or a factor of your own as package.module:attribute or factors.toml:name")
+    if not isinstance(name, str):
+        raise CnvaeError(f"perturbation factor {name!r} is unknown; give a factor name")
     import functools
     import importlib
 
     module_name, _, attribute = name.partition(":")
+    if module_name.endswith(".toml"):  # table factors from a file (envs/factor_file.py)
+        from cnvae_suite.envs.factor_file import load_factor
+
+        _USER_FACTORS[name] = load_factor(module_name, attribute)
+        return _USER_FACTORS[name]
     try:
         factor = functools.reduce(getattr, attribute.split("."), importlib.import_module(module_name))
     except (ImportError, AttributeError) as exc:
@@ -346,8 +393,9 @@ def factor_of(name: str) -> Factor:
     if not isinstance(factor, Factor) or (factor.on_reset is None and factor.on_image is None):
         raise CnvaeError(f"factor {name!r} is {type(factor).__name__}; expected a cnvae_suite.envs.perturbations.Factor "
                          "with an on_reset or on_image hook")
-    if len(factor.magnitudes) != len(LEVELS) or factor.edits_model:
-        raise CnvaeError(f"factor {name!r} needs {len(LEVELS)} magnitudes (levels 0-4) and edits_model False")
+    if len(factor.magnitudes) != len(LEVELS) or factor.model not in USER_MODELS:
+        raise CnvaeError(f"factor {name!r} needs {len(LEVELS)} magnitudes (levels 0-4) and a model of "
+                         f"{', '.join(USER_MODELS)} (it has {factor.model!r})")
     _USER_FACTORS[name] = factor
     return factor
 
@@ -410,7 +458,7 @@ def _apply_table_texture(p: Perturber, env, contrast: float, rng) -> None:
 
     model = env.sim.model._model
     texture = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_TEXTURE, TABLE_TEXTURE)
-    weight = contrast * _smooth_noise(rng, TABLE_TEXTURE_PX, cells=8)[..., None]
+    weight = contrast * smooth_noise(rng, TABLE_TEXTURE_PX, cells=8)[..., None]
     second = rng.uniform(0.0, 1.0, 3)
     rgb = (1.0 - weight) * np.asarray(TABLE_GREEN_RGBA[:3]) + weight * second
     _write_texture(p, env, texture, np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8))
@@ -498,30 +546,61 @@ def _collision_corners(env) -> np.ndarray:
 
 
 def _apply_object_hue(p: Perturber, env, angle_deg: float, rng) -> None:
-    model = env.sim.model._model
     angle = angle_deg if rng.random() < 0.5 else -angle_deg
-    materials, textures = set(), set()
-    for name in env.object_model.visual_geoms:
+    recolour_geoms(p, env, env.object_model.visual_geoms, lambda rgb: rotate_hue(rgb, angle))
+    p.last_values["object_hue_deg"] = angle
+
+
+def _geom_colours(model, geom_names) -> tuple[list[int], set[int], set[int]]:
+    """(geoms with their own rgba, their materials, those materials' RGB textures) of these visual geoms."""
+    plain, materials, textures = [], set(), set()
+    for name in geom_names:
         geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
         material = int(model.geom_matid[geom])
         if material < 0:
-            p.saved(model.geom_rgba, geom)
-            model.geom_rgba[geom, :3] = rotate_hue(model.geom_rgba[geom, :3], angle)
+            plain.append(geom)
             continue
         materials.add(material)
         texture = int(model.mat_texid[material, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)])
         if texture >= 0:
             textures.add(texture)
+    return plain, materials, textures
+
+
+def recolour_geoms(p: Perturber, env, geom_names, colour: Callable[[np.ndarray], np.ndarray]) -> None:
+    """Pass the RGB (in [0, 1]) of these geoms' own rgba, materials and textures through ``colour``; undone at reset."""
+    model = env.sim.model._model
+    plain, materials, textures = _geom_colours(model, geom_names)
+    for geom in plain:
+        p.saved(model.geom_rgba, geom)
+        model.geom_rgba[geom, :3] = np.clip(colour(model.geom_rgba[geom, :3]), 0.0, 1.0)
     for material in materials:
         p.saved(model.mat_rgba, material)
-        model.mat_rgba[material, :3] = rotate_hue(model.mat_rgba[material, :3], angle)
+        model.mat_rgba[material, :3] = np.clip(colour(model.mat_rgba[material, :3]), 0.0, 1.0)
     for texture in textures:
         pixels = _texture_view(model, texture)
-        rgb = rotate_hue(pixels[..., :3].astype(np.float32) / 255.0, angle)
+        rgb = np.clip(colour(pixels[..., :3].astype(np.float32) / 255.0), 0.0, 1.0)
         new = pixels.copy()
         new[..., :3] = np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
         _write_texture(p, env, texture, new)
-    p.last_values["object_hue_deg"] = angle
+
+
+def mean_geom_colour(env, geom_names) -> np.ndarray:
+    """Mean RGB in [0, 1] of these geoms as rendered unlit: texture pixels times material colour, or own rgba."""
+    model = env.sim.model._model
+    colours = []
+    for name in geom_names:
+        geom = mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, name)
+        material = int(model.geom_matid[geom])
+        if material < 0:
+            colours.append(np.asarray(model.geom_rgba[geom, :3], float))
+            continue
+        rgb = np.asarray(model.mat_rgba[material, :3], float)
+        texture = int(model.mat_texid[material, int(mujoco.mjtTextureRole.mjTEXROLE_RGB)])
+        if texture >= 0:
+            rgb = rgb * _texture_view(model, texture)[..., :3].reshape(-1, 3).mean(axis=0) / 255.0
+        colours.append(rgb)
+    return np.mean(colours, axis=0) if colours else np.full(3, 0.5)
 
 
 def _apply_object_scale(p: Perturber, env, gain: float, rng) -> None:
@@ -726,6 +805,20 @@ def _add_table_texture(task_model) -> None:
     raise CnvaeError(f"the task model has no material {TABLE_MATERIAL!r} to texture")
 
 
+def _cast_shadows(task_model) -> None:
+    """A shadow map, and every light casting shadows (the fast-rendering model has neither)."""
+    visual = task_model.root.find("visual")
+    quality = visual.find("quality") if visual is not None else None
+    if quality is None:
+        raise CnvaeError("the task model has no <visual><quality> to give a shadow map")
+    quality.set("shadowsize", str(SHADOW_MAP_PX))
+    lights = list(task_model.root.iter("light"))
+    if not lights:
+        raise CnvaeError("the task model has no light to cast shadows")
+    for light in lights:
+        light.set("castshadow", "true")
+
+
 def _texture_view(model, texture: int) -> np.ndarray:
     height, width, channels = int(model.tex_height[texture]), int(model.tex_width[texture]), int(model.tex_nchannel[texture])
     start = int(model.tex_adr[texture])
@@ -756,49 +849,6 @@ def _upload_mesh(env, mesh: int) -> None:
 
 
 # ---- image and colour operations -----------------------------------------------------------------------
-def gaussian_blur(image: np.ndarray, sigma_px: float) -> np.ndarray:
-    """Separable Gaussian blur of an (H, W, C) uint8 image, edges reflected."""
-    radius = max(1, int(np.ceil(3 * sigma_px)))
-    taps = np.exp(-0.5 * (np.arange(-radius, radius + 1) / sigma_px) ** 2)
-    taps /= taps.sum()
-    out = np.pad(image.astype(np.float32), ((radius, radius), (radius, radius), (0, 0)), mode="reflect")
-    out = sum(t * out[i:i + out.shape[0] - 2 * radius] for i, t in enumerate(taps))
-    out = sum(t * out[:, i:i + out.shape[1] - 2 * radius] for i, t in enumerate(taps))
-    return np.clip(np.rint(out), 0, 255).astype(np.uint8)
-
-
-def jpeg_roundtrip(image: np.ndarray, quality: int) -> np.ndarray:
-    """The image after JPEG encoding at ``quality`` (1-95) and decoding."""
-    from PIL import Image
-
-    buffer = io.BytesIO()
-    Image.fromarray(image).save(buffer, format="JPEG", quality=int(quality))
-    return np.asarray(Image.open(io.BytesIO(buffer.getvalue())).convert("RGB"), dtype=np.uint8)
-
-
-def rotate_hue(rgb: np.ndarray, angle_deg: float) -> np.ndarray:
-    """RGB in [0, 1] (..., 3) with its hue turned by ``angle_deg`` (the W3C hue-rotate matrix), clipped."""
-    c, s = np.cos(np.deg2rad(angle_deg)), np.sin(np.deg2rad(angle_deg))
-    matrix = np.array([
-        [0.213 + c * 0.787 - s * 0.213, 0.715 - c * 0.715 - s * 0.715, 0.072 - c * 0.072 + s * 0.928],
-        [0.213 - c * 0.213 + s * 0.143, 0.715 + c * 0.285 + s * 0.140, 0.072 - c * 0.072 - s * 0.283],
-        [0.213 - c * 0.213 - s * 0.787, 0.715 - c * 0.715 + s * 0.715, 0.072 + c * 0.928 + s * 0.072],
-    ])
-    return np.clip(pl.matmul(np.asarray(rgb, dtype=float), matrix.T), 0.0, 1.0)
-
-
-def _smooth_noise(rng: np.random.Generator, size_px: int, cells: int) -> np.ndarray:
-    """Tileable smooth noise (size, size) in [0, 1]: a random cells x cells grid, bicubic-smoothstep interpolated."""
-    grid = rng.random((cells, cells))
-    t = np.arange(size_px) * cells / size_px
-    i0, frac = np.floor(t).astype(int), t - np.floor(t)
-    w = frac * frac * (3 - 2 * frac)
-    i1 = (i0 + 1) % cells
-    rows = grid[i0] * (1 - w)[:, None] + grid[i1] * w[:, None]
-    noise = rows[:, i0] * (1 - w)[None, :] + rows[:, i1] * w[None, :]
-    return (noise - noise.min()) / max(noise.max() - noise.min(), 1e-9)
-
-
 # ---- small geometry ---------------------------------------------------------------------------------------
 def _quat_to_mat(quat_wxyz: np.ndarray) -> np.ndarray:
     matrix = np.zeros(9)

@@ -251,8 +251,8 @@ class PreGraspPositioning(ManipulationEnv):
             mujoco_robots=[robot.robot_model],
             mujoco_objects=[self.object_model],
         )
-        self.perturber.edit_model(self)  # a distractor object or a table texture, for those factors only
         configure_fast_rendering(self.model)
+        self.perturber.edit_model(self)  # a distractor, a table texture or shadows, for those factors only
         option = self.model.root.find("option")
         option.set("timestep", f"{self.model_timestep_s:g}")
 

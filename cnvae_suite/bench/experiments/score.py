@@ -32,6 +32,7 @@ from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
     RANK_RULE,
+    TEST_SUITE_FOLDER,
     calibration_factors,
     is_image_side,
     leaderboard_table,
@@ -42,6 +43,7 @@ from cnvae_suite.bench.report.leaderboard import (
 )
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary
+from cnvae_suite.envs.heldout_suite import FACTOR_NAMES as HELDOUT_NAMES
 from cnvae_suite.envs.perturbations import FACTOR_NAMES
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
@@ -71,13 +73,20 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
         **_shared(options), manifest=str(run_dir / "manifest.json"), method=options.method, name=method.name,
         checkpoint=options.checkpoint, trials_file=str(out / "trials.jsonl"), results_dir=str(out)))
     factors = tuple(f for f in stress_meta["factors"] if is_image_side(f))
-    run_stress(StressOptions(
-        **_shared(options), run=str(run_dir), methods=(options.method,), names={options.method: method.name},
-        checkpoints={method.name: options.checkpoint} if options.checkpoint else {}, factors=factors,
-        levels=tuple(stress_meta["levels"]), trials_per_object=int(stress_meta["trials_per_object"]),
-        objects=tuple(stress_meta["objects"]), seed=int(stress_meta["seed"]), results_dir=str(out / "stress")))
+    test_meta = board_stress(board_dir, TEST_SUITE_FOLDER) if (board_dir / TEST_SUITE_FOLDER).exists() else None
+    for folder, meta, suite_factors in (("stress", stress_meta, factors),
+                                        (TEST_SUITE_FOLDER, test_meta, tuple(test_meta["factors"]) if test_meta else ())):
+        if meta is None:
+            continue
+        run_stress(StressOptions(
+            **_shared(options), run=str(run_dir), methods=(options.method,), names={options.method: method.name},
+            checkpoints={method.name: options.checkpoint} if options.checkpoint else {}, factors=suite_factors,
+            levels=tuple(meta["levels"]), trials_per_object=int(meta["trials_per_object"]),
+            objects=tuple(meta["objects"]), seed=int(meta["seed"]), results_dir=str(out / folder)))
     board, sources = leaderboard_table(board_dir)
     calibration = calibration_factors(read_table_csv(board_dir / "stress" / "stress_long.csv"))  # the board's, for its row too
+    if test_meta is not None:
+        calibration += calibration_factors(read_table_csv(board_dir / TEST_SUITE_FOLDER / "stress_long.csv"))
     mine, _ = leaderboard_table(out, titles={method.name: title_of(method)}, privileged=[method.name] if method.privileged else [],
                                 calibration=calibration)
     if mine.empty:
@@ -87,7 +96,8 @@ def run_score(options: ScoreOptions) -> dict[str, Path]:
                                                    "checkpoint": options.checkpoint, "run": str(run_dir),
                                                    "board": str(board_dir), "board_sources": sources,
                                                    "stress": {k: stress_meta[k] for k in ("seed", "levels", "trials_per_object")},
-                                                   "factors": list(factors)})
+                                                   "factors": list(factors),
+                                                   "test_factors": list(test_meta["factors"]) if test_meta else []})
     paths = write_board(combined, out, sidecar)
     row = combined[combined["method"] == method.name].iloc[0]
     tier = combined[combined["tier"] == row["tier"]]
@@ -102,9 +112,10 @@ def title_of(method: Method) -> str:
     return method.title or method.name
 
 
-def board_stress(board_dir: Path) -> dict[str, Any]:
-    """The board's stress sidecar (seed, factors, levels, trials per object, objects); CnvaeError if it has none."""
-    path = board_dir / "stress" / "stress.json"
+def board_stress(board_dir: Path, folder: str = "stress") -> dict[str, Any]:
+    """The sidecar of the board's stress run in `folder` (seed, factors, levels, trials per object, objects);
+    CnvaeError if it has none."""
+    path = board_dir / folder / "stress.json"
     try:
         meta = json.loads(path.read_text())
     except (OSError, ValueError):
@@ -113,7 +124,7 @@ def board_stress(board_dir: Path) -> dict[str, Any]:
     missing = [k for k in ("seed", "factors", "levels", "trials_per_object", "objects") if k not in meta]
     if missing or meta.get("status") != "complete":
         raise CnvaeError(f"{path} is not a finished stress run's sidecar (missing {missing or 'status: complete'})")
-    unknown = [f for f in meta["factors"] if f not in FACTOR_NAMES and ":" not in str(f)]
+    unknown = [f for f in meta["factors"] if f not in FACTOR_NAMES + HELDOUT_NAMES and ":" not in str(f)]
     levels = meta["levels"] if isinstance(meta["levels"], list) else []
     if unknown or 0 not in levels or not any(isinstance(v, int) and 0 < v <= 4 for v in levels):
         raise CnvaeError(f"the board's stress run {path} cannot be reproduced here (factors {unknown or 'known'}, levels "
@@ -141,13 +152,15 @@ def check_same_run(run_dir: Path, board_dir: Path) -> None:
 
 def score_lines(board: pd.DataFrame, name: str) -> list[str]:
     """The ranked board, one short line per method, the scored one marked."""
-    header = f"{'':2}{'rank':>4} {'tier':<10} {'method':<24} {'clean <10mm':>12} {'L1-2 all%':>9} {'held-out%':>9} {'L3-4%':>7}  worst L1-2"
+    header = (f"{'':2}{'rank':>4} {'tier':<10} {'method':<24} {'clean <10mm':>12} {'test L1-2%':>10} {'dev L1-2%':>9} "
+              f"{'unseen%':>7} {'dev L3-4%':>9}  worst dev L1-2")
     lines = [header]
     for _, row in board.iterrows():
         mark = "->" if row["method"] == name else ""
         lines.append(f"{mark:2}{row['rank']:>4} {row['tier']:<10} {str(row['method'])[:24]:<24} {row['clean_below_10_mm']:>12} "
-                     f"{stress_text(row['stress_all_L1_2_pct']):>9} {stress_text(row['stress_heldout_L1_2_pct']):>9} "
-                     f"{stress_text(row['stress_L3_4_pct']):>7}  {row['worst_factor_L1_2']}"
+                     f"{stress_text(float(row.get('test_L1_2_pct', float('nan')))):>10} "
+                     f"{stress_text(row['stress_all_L1_2_pct']):>9} {stress_text(row['stress_heldout_L1_2_pct']):>7} "
+                     f"{stress_text(row['stress_L3_4_pct']):>9}  {row['worst_factor_L1_2']}"
                      + (f"  ({row['standing']})" if row.get("standing") else ""))
     return lines
 

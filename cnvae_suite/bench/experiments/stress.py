@@ -71,7 +71,20 @@ DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects (see the module 
 MANIFEST_KEYS = ("seed", "objects", "env_meta")
 
 
-PUBLISHED_RUN = "paper"  # a stress run of runs/paper writes to results/stress
+PUBLISHED_RUN = "paper"  # a stress run of runs/paper writes to results/stress (results/stress_test for the test suite)
+SUITES = ("dev", "test")  # the development suite (envs/perturbations.py) and the held-out test suite (envs/heldout_suite.py)
+SUITE_FOLDERS = {"dev": "stress", "test": "stress_test"}
+
+
+def suite_factors(suite: str) -> tuple[str, ...]:
+    """Every factor of a suite: "dev" (the development suite) or "test" (the held-out one); one-line error otherwise."""
+    if suite == "dev":
+        return FACTOR_NAMES
+    if suite == "test":
+        from cnvae_suite.envs import heldout_suite  # imported by the stress command only, never by training
+
+        return heldout_suite.FACTOR_NAMES
+    raise CnvaeError(f"suite {suite!r} is unknown; allowed: {', '.join(SUITES)}")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -80,7 +93,8 @@ class StressOptions(RunOptions):
 
     run: str  # the benchmark run folder, e.g. runs/paper
     methods: tuple[str, ...] = DEFAULT_METHODS  # method references (bench.methods.resolve_method)
-    factors: tuple[str, ...] | None = None  # None: every factor of envs.perturbations
+    suite: str = "dev"  # which suite's factors run when `factors` is None, and its default results folder
+    factors: tuple[str, ...] | None = None  # None: every factor of the suite
     levels: tuple[int, ...] = (0, 1, 2, 3, 4)
     trials_per_object: int = DEFAULT_TRIALS_PER_OBJECT  # per object and task
     objects: tuple[str, ...] | None = None  # None: the run's positioning objects
@@ -165,12 +179,9 @@ def run_stress_trial(spec) -> dict:
 # ---- the run -------------------------------------------------------------------------------------------
 def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, ...]]:
     """(factors, levels) after validation; one-line CnvaeError for anything else."""
-    factors = tuple(options.factors or FACTOR_NAMES)
-    unknown = [f for f in factors if f not in FACTOR_NAMES and ":" not in f]
-    if unknown:
-        raise CnvaeError(f"unknown factors {unknown}; allowed: {', '.join(FACTOR_NAMES)}, or package.module:factor")
+    factors = tuple(options.factors or suite_factors(options.suite))
     for factor in factors:
-        factor_of(factor)  # a user factor is imported now: a one-line error before anything is written
+        factor_of(factor)  # unknown names and a user factor's import: a one-line error before anything is written
     if any(level not in LEVELS for level in options.levels):
         raise CnvaeError(f"levels {list(options.levels)} are not allowed; allowed: 0, 1, 2, 3, 4")
     if not any(level > 0 for level in options.levels):
@@ -193,14 +204,14 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
     """Run every missing trial of every method and cell (resumable), then write the outputs; returns their paths."""
     factors, levels = check_options(options)
     run_dir = Path(options.run)
-    results_dir = results_folder(options, run_dir, run_dir.name == PUBLISHED_RUN, "stress")
+    results_dir = results_folder(options, run_dir, run_dir.name == PUBLISHED_RUN, SUITE_FOLDERS[options.suite])
     env_meta, run_max_steps, run_objects = read_run(run_dir)
     objects = list(options.objects or run_objects)
     max_steps = options.max_steps or run_max_steps
     methods = [resolve_method(ref, options.names.get(ref)) for ref in options.methods]
     artifacts = {m.name: _artifact(m, run_dir, options.checkpoints) for m in methods}
     guard_results(results_dir, output_names(factors), options.overwrite)
-    sidecar_extra = {"run": str(run_dir), "seed": options.seed, "methods": [m.name for m in methods],
+    sidecar_extra = {"run": str(run_dir), "suite": options.suite, "seed": options.seed, "methods": [m.name for m in methods],
                      "checkpoints": artifacts, "factors": list(factors), "levels": list(levels), "objects": objects,
                      "trials_per_object": options.trials_per_object, "max_steps": max_steps, "workers": options.workers}
     sidecar_path = results_dir / SIDECAR

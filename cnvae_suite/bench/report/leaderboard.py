@@ -27,7 +27,7 @@ from cnvae_suite.bench.engine.methods import registered_methods, registered_priv
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.stats import wilson_interval
 from cnvae_suite.bench.report.tables import ERROR_MM, SUCCESSES, write_table
-from cnvae_suite.envs.perturbations import FACTORS, factor_of
+from cnvae_suite.envs.perturbations import factor_of
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_png_atomic
 from cnvae_suite.world_model.augment import SEEN_FACTORS
@@ -36,7 +36,6 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402  (after the headless backend is chosen)
 
 IMAGE_SIDE_GROUPS = ("lighting", "table", "camera", "image", "object_appearance", "distractor")
-IMAGE_SIDE_FACTORS = tuple(name for name, factor in FACTORS.items() if factor.group in IMAGE_SIDE_GROUPS)
 
 
 def is_image_side(name: str) -> bool:
@@ -50,11 +49,16 @@ BOARD_FILES = tuple(f"{STEM}.{ext}" for ext in ("csv", "md", "json", "png"))
 # The ranking rule (:func:`ranked`). A method must first position: below CLEAN_GATE_PCT clean success
 # within the task's threshold it ranks after every method above it, however its stress cells came out
 # (a method that never moves fails no perturbation, since it does nothing a perturbation can spoil).
-# Then a method whose stress cells ran ranks before one whose did not ("not run"). Then every
-# image-side factor (the held-out set differs between methods: a robust model's is smaller), the
-# held-out ones and clean success within 10 mm, higher first; ties by the clean mean error, lower first.
+# Then a method whose stress cells ran ranks before one whose did not ("not run"). Then the test suite,
+# every image-side factor of the development suite, the ones of those its training did not randomize (a
+# robust model's set is smaller) and clean success within 10 mm, higher first; ties by the clean mean
+# error, lower first.
 CLEAN_GATE_PCT = 90.0
-SORTED_BY = ["stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
+# The headline is the held-out test suite (stress_test/, envs/heldout_suite.py); a board without one ranks by
+# the development suite (stress/) alone.
+TEST_SUITE_FOLDER = "stress_test"
+HEADLINE = "test_L1_2_pct"
+SORTED_BY = [HEADLINE, "stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_below_10_mm_pct"]
 # The pixel ceiling: where it fails, a factor is one of calibration, shown apart and left out of the headline.
 PIXEL_CEILING = "pixel_oracle"
 PIXEL_CEILING_HOLDS = 0.95
@@ -62,14 +66,17 @@ TIERS = ("image", "privileged")  # a method that reads the object's true state r
 RANK_RULE = (f"Ranked within each tier (image methods, then privileged ones that read the object's true state, the "
              f"oracle's tier): methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
              "first, then the rest; within each, methods whose stress cells ran before those whose did not ('not run'); "
-             "then by the image-side stress mean at levels 1-2, its held-out part and clean success within 10 mm "
+             "then by the held-out test suite's mean at levels 1-2 (the headline), the development suite's image-side "
+             "mean at levels 1-2, its part the method's training did not randomize, and clean success within 10 mm "
              "(higher first); ties by the clean mean error (lower first).")
 NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95% Wilson CI]; 'Error over data "
         "seeds': the mean error's mean ± std over data seeds (each one's first training seed); grasps: Table III "
         "(strict rule) with the 2F-140 (known / unseen) and the 2F-85 (its objects). "
-        "Stress: mean success within 10 mm over the image-side factors (lighting, table, camera, image, object "
-        "appearance, distractors) at levels 1-2 and 3-4; 'seen' are the factors the method's training "
-        "randomized, 'held-out' the rest. " + RANK_RULE)
+        "Test suite (the headline): mean success within 10 mm over the 14 held-out factors (envs/heldout_suite.py, "
+        "designed apart from every training recipe; levels set by image distance) at levels 1-2 and 3-4. "
+        "Dev suite: the same over the development suite's image-side factors (lighting, table, camera, image, object "
+        "appearance, distractors); 'seen' are the factors the method's training randomized, 'unseen' the rest. "
+        + RANK_RULE)
 
 
 def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None, privileged: Iterable[str] = (),
@@ -85,15 +92,21 @@ def leaderboard_table(results_dir: Path, titles: Mapping[str, str] | None = None
     table3 = read_table_csv(results_dir / "table3_grasping.csv")
     table3_2f85 = read_table_csv(results_dir / "table3_grasping_2f85.csv") if (results_dir / "table3_grasping_2f85.csv").exists() else None
     stress = read_table_csv(results_dir / "stress" / "stress_long.csv")
+    test_path = results_dir / TEST_SUITE_FOLDER / "stress_long.csv"
+    test = read_table_csv(test_path) if test_path.exists() else None
     if titles is None:
         titles = {method: registered_title(method) for method in registered_methods()}
-    calibration = calibration_factors(stress) if calibration is None else tuple(calibration)
+    if calibration is None:
+        calibration = calibration_factors(stress) + (calibration_factors(test) if test is not None else ())
+    calibration = tuple(calibration)
     lines = [{**_row(method, title, table2, table3, table3_2f85, stress, calibration),
+              **_test_row(method, test, calibration),
               "tier": TIERS[1] if method in set(privileged) or registered_privileged(method) else TIERS[0]}
              for method, title in titles.items() if f"{title}: {SUCCESSES}" in table2]
     board = ranked(pd.DataFrame(lines))
     read = ("table2_positioning.json", "table3_grasping.json", *(("table3_grasping_2f85.json",) if table3_2f85 is not None
-                                                                  else ()), "stress/stress.json")
+                                                                  else ()), "stress/stress.json",
+            *((f"{TEST_SUITE_FOLDER}/stress.json",) if test is not None else ()))
     sources = {name: source_commit(results_dir / name) for name in read}
     return board, sources
 
@@ -107,9 +120,11 @@ def ranked(board: pd.DataFrame) -> pd.DataFrame:
     if board.empty:
         return board.assign(rank=pd.Series(dtype=int), standing=pd.Series(dtype=str))
     passed = board["clean_below_70_mm"].map(_percent_of_count) >= CLEAN_GATE_PCT
-    ran = board["stress_all_L1_2_pct"].notna()
+    has_test = HEADLINE in board and board[HEADLINE].notna().any()
+    ran = board[HEADLINE].notna() if has_test else board["stress_all_L1_2_pct"].notna()
     keys = pd.DataFrame({"image": (board["tier"] == TIERS[0]).astype(int), "passed": passed.astype(int), "ran": ran.astype(int),
-                         **{column: board[column].fillna(-1.0) for column in SORTED_BY},
+                         **{column: (board[column] if column in board else pd.Series(math.nan, index=board.index))
+                            .astype(float).fillna(-1.0) for column in SORTED_BY},
                          "error": -pd.to_numeric(board["clean_error_mm"], errors="coerce").fillna(float("inf"))})
     order = keys.sort_values(list(keys.columns), ascending=False, kind="stable").index
     standing = [", ".join(why for why, failed in ((f"clean < {CLEAN_GATE_PCT:.0f}% within 70 mm", not p), ("stress not run", not r))
@@ -144,11 +159,12 @@ def write_board(board: pd.DataFrame, out_dir: Path, sidecar: dict[str, Any]) -> 
 
 
 def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
-    """Per method with stress rows: clean success within 10 mm beside the stress means (L1-2 all, held-out and seen; L3-4)."""
+    """Per method with stress rows: clean success within 10 mm beside the stress means (test L1-2; dev L1-2 all and
+    unseen; dev L3-4)."""
     shown = board[board["stress_trials"] > 0] if "stress_trials" in board else board.iloc[:0]
-    bars = (("clean < 10 mm", shown["clean_below_10_mm_pct"]), ("stress L1-2, all", shown["stress_all_L1_2_pct"]),
-            ("stress L1-2, held-out", shown["stress_heldout_L1_2_pct"]),
-            ("stress L1-2, seen", shown["stress_seen_L1_2_pct"]), ("stress L3-4", shown["stress_L3_4_pct"]))
+    bars = (("clean < 10 mm", shown["clean_below_10_mm_pct"]), ("test L1-2", _column(shown, HEADLINE)),
+            ("dev L1-2, all", shown["stress_all_L1_2_pct"]), ("dev L1-2, unseen", shown["stress_heldout_L1_2_pct"]),
+            ("dev L3-4", shown["stress_L3_4_pct"]))
     fig, ax = plt.subplots(figsize=(max(6.0, 1.4 * len(shown) + 2), 3.8))
     positions = np.arange(len(shown))
     for offset, (label, values) in enumerate(bars):
@@ -157,7 +173,7 @@ def leaderboard_plot(board: pd.DataFrame, path: Path) -> Path:
     ax.set_ylabel("success within 10 mm (%)")
     ax.set_ylim(0, 125)  # room above the bars for the legend
     ax.legend(fontsize=7, ncol=5, loc="upper center")
-    ax.set_title("Leaderboard: clean positioning and the image-side stress factors", fontsize=10)
+    ax.set_title("Leaderboard: clean positioning, the held-out test suite and the development suite", fontsize=10)
     fig.tight_layout()
     write_png_atomic(fig, path, dpi=100)
     return Path(path)
@@ -182,14 +198,22 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Grasps known / unseen": [f"{k} / {u}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
         "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
         "Standing": board["standing"] if "standing" in board else "",
-        "Stress L1-2, all (%)": board["stress_all_L1_2_pct"].map(stress_text),
-        "Stress L1-2, held-out (%)": board["stress_heldout_L1_2_pct"].map(stress_text),
-        "Stress L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(stress_text),
-        "Stress L3-4, all (%)": board["stress_L3_4_pct"].map(stress_text),
+        "Test L1-2 (%)": _column(board, HEADLINE).map(stress_text),
+        "Test L3-4 (%)": _column(board, "test_L3_4_pct").map(stress_text),
+        "Test worst, L1-2": board["test_worst_factor_L1_2"] if "test_worst_factor_L1_2" in board else "-",
+        "Dev L1-2, all (%)": board["stress_all_L1_2_pct"].map(stress_text),
+        "Dev L1-2, unseen (%)": board["stress_heldout_L1_2_pct"].map(stress_text),
+        "Dev L1-2, seen (%)": board["stress_seen_L1_2_pct"].map(stress_text),
+        "Dev L3-4, all (%)": board["stress_L3_4_pct"].map(stress_text),
         "Calibration L1-2 (%)": board["stress_calibration_L1_2_pct"].map(stress_text)
         if "stress_calibration_L1_2_pct" in board else "not run",
-        "Worst factor, L1-2": board["worst_factor_L1_2"],
+        "Dev worst, L1-2": board["worst_factor_L1_2"],
     })
+
+
+def _column(board: pd.DataFrame, name: str) -> pd.Series:
+    """A numeric column of the board, NaN where a board made without it lacks it."""
+    return board[name].astype(float) if name in board else pd.Series(math.nan, index=board.index)
 
 
 def calibration_factors(stress: pd.DataFrame) -> tuple[str, ...]:
@@ -233,6 +257,19 @@ def _row(method: str, title: str, table2: pd.DataFrame, table3: pd.DataFrame, ta
         "calibration_factors": ", ".join(calibration) or "-",
         "stress_trials": int(image_side["n"].sum()) if len(image_side) else 0,
     }
+
+
+def _test_row(method: str, test: pd.DataFrame | None, calibration: tuple[str, ...]) -> dict[str, Any]:
+    """The test-suite columns of a method's row (NaN, shown "not run", where the board or the method has none)."""
+    if test is None:
+        mine = pd.DataFrame(columns=["factor", "level", "rate_10mm", "n"])
+    else:
+        mine = test[(test["method"] == method) & ~test["factor"].isin(calibration)]
+    low = mine[mine["level"].isin([1, 2])]
+    by_factor = low.groupby("factor")["rate_10mm"].mean()
+    return {"test_L1_2_pct": _mean_pct(low), "test_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
+            "test_worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
+            "test_trials": int(mine["n"].sum()) if len(mine) else 0}
 
 
 def _data_seed_spread(total: pd.Series, column: str) -> str:

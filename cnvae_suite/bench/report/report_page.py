@@ -16,7 +16,7 @@ from typing import Any
 
 import pandas as pd
 
-from cnvae_suite.bench.report.leaderboard import IMAGE_SIDE_FACTORS, NOTE, leaderboard_table, leaderboard_view
+from cnvae_suite.bench.report.leaderboard import NOTE, is_image_side, leaderboard_table, leaderboard_view
 from cnvae_suite.bench.report.results_doc import GROUPS, ResultSet, provenance, read_sidecar
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_text_atomic
@@ -56,9 +56,11 @@ def render_report(results_dir: Path) -> str:
         raise CnvaeError(f"results folder {results_dir} does not exist; run a benchmark first or pass --results-dir")
     board, _ = leaderboard_table(results_dir)
     sections = [("leaderboard", "Leaderboard", _leaderboard(results_dir, board))]
-    stress_csv = results_dir / "stress" / "stress_long.csv"
-    if stress_csv.is_file():
-        sections.append(("stress-map", "Stress heat map", _heat_map(pd.read_csv(stress_csv))))
+    for folder, anchor, title in (("stress_test", "test-map", "Test-suite heat map"),
+                                  ("stress", "stress-map", "Development-suite heat map")):
+        stress_csv = results_dir / folder / "stress_long.csv"
+        if stress_csv.is_file():
+            sections.append((anchor, title, _heat_map(pd.read_csv(stress_csv))))
     for heading, sets in GROUPS:
         shown = [spec for spec in sets if spec.sidecar != "leaderboard.json"]  # the first section shows it
         parts = [text for text in (_result_set(results_dir, spec) for spec in shown) if text]
@@ -96,11 +98,11 @@ def _leaderboard(results_dir: Path, board: pd.DataFrame) -> str:
 
 def _heat_map(long: pd.DataFrame) -> str:
     """Per level 1-4: method x image-side factor, success within 10 mm, coloured from red (0%) to green (100%)."""
-    long = long[long["factor"].isin(IMAGE_SIDE_FACTORS) & (long["level"] > 0)]
+    long = long[long["factor"].map(is_image_side) & (long["level"] > 0)]
     if long.empty:
         return "<p>No image-side factor in the stress run.</p>"
     methods = list(dict.fromkeys(long["method"]))
-    factors = [f for f in IMAGE_SIDE_FACTORS if f in set(long["factor"])]
+    factors = list(dict.fromkeys(long["factor"]))
     parts = ["<p>Success within 10 mm (%) per method and image-side factor; level 0 is 100% for most methods "
              "(see the stress summary below).</p>"]
     for level in sorted(set(long["level"])):
