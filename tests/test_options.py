@@ -77,3 +77,30 @@ def test_an_unknown_profile_names_the_allowed_ones():
 
 def test_every_task_of_the_factory_has_a_gymnasium_id_and_trial_hooks():
     assert set(GYMNASIUM_IDS) == set(ENV_NAMES) == set(TASK_HOOKS)
+
+
+@pytest.mark.parametrize("argv, names", [
+    (["benchmark", "--executor", "nonsense"], ["--executor", "nonsense", "cnvae-suite benchmark --help"]),
+    (["benchmark", "--train-seeds", "a,b"], ["--train-seeds", "a,b"]),
+    (["train", "--model", "foo"], ["--model", "'foo'"]),
+    (["stress", "--nope"], ["cnvae-suite stress: error: unrecognized arguments: --nope"]),
+])
+def test_a_bad_argument_is_one_line_naming_it(argv, names, capsys):
+    from cnvae_suite.cli import main
+
+    with pytest.raises(SystemExit) as stop:
+        main(argv)
+    err = capsys.readouterr().err.strip()
+    assert stop.value.code == 2 and len(err.splitlines()) == 1 and "usage:" not in err
+    assert all(name in err for name in names), err
+
+
+@pytest.mark.parametrize("argv", [["leaderboard", "--results-dir", "{file}"], ["report", "--results-dir", "{file}"]])
+def test_a_folder_option_naming_a_file_is_one_line(argv, tmp_path, capsys):
+    from cnvae_suite.cli import main
+
+    path = tmp_path / "a_file"
+    path.write_text("not a folder")
+    assert main([arg.format(file=path) for arg in argv]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and f"cannot use {path}" in err and path.read_text() == "not a folder"

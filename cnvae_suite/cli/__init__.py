@@ -29,9 +29,26 @@ SUBCOMMAND_MODULES = (
 )
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse, but a bad argument is one line naming it and where the help is, not the usage block."""
+
+    def error(self, message: str, prog: str | None = None):
+        prog = prog or self.prog
+        print(f"{prog}: error: {message} (see {prog} --help)", file=sys.stderr)
+        raise SystemExit(2)
+
+    def parse_args(self, args=None, namespace=None):
+        """As argparse's, but an unknown flag is reported against the subcommand it was given to."""
+        parsed, extra = self.parse_known_args(args, namespace)
+        if extra:
+            command = getattr(parsed, "command", None)
+            self.error(f"unrecognized arguments: {' '.join(extra)}", f"{self.prog} {command}" if command else None)
+        return parsed
+
+
 def build_parser() -> argparse.ArgumentParser:
-    """The top-level parser with every available subcommand."""
-    parser = argparse.ArgumentParser(
+    """The top-level parser with every available subcommand (each one an OneLineParser too)."""
+    parser = OneLineParser(
         prog="cnvae-suite",
         description="Conditional NewtonianVAE pre-grasp positioning benchmark for robosuite.",
     )
@@ -61,6 +78,11 @@ def main(argv: list[str] | None = None) -> int:
         result = args.func(args)
     except CnvaeError as exc:
         print(f"cnvae-suite: error: {exc}", file=sys.stderr)
+        return 2
+    except (FileExistsError, NotADirectoryError, IsADirectoryError, PermissionError) as exc:
+        # A folder option naming a file (or the reverse), or a folder not ours to write: the path, in one line.
+        print(f"cnvae-suite: error: cannot use {exc.filename}: {exc.strerror.lower()}; give a folder path that is "
+              "not a file (or a file path that is not a folder) and that you may write", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("cnvae-suite: interrupted; rerun the same command to resume", file=sys.stderr)
