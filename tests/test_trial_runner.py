@@ -58,7 +58,7 @@ def frozen_manifest(tmp_path_factory):
     return path
 
 
-def test_a_method_from_outside_the_package_runs_on_the_manifest_and_joins_the_tables(frozen_manifest):
+def test_a_method_from_outside_the_package_runs_on_the_manifest_and_joins_the_tables(frozen_manifest, capsys):
     assert main(["evaluate", "trials", "--manifest", str(frozen_manifest), "--method", "oracle",
                  "--workers", "1", "--no-progress"]) == 0
     # Two workers: the spawned processes import the user's module by name, as any method is found.
@@ -74,10 +74,12 @@ def test_a_method_from_outside_the_package_runs_on_the_manifest_and_joins_the_ta
     oracle = [r["final_error_m"] for r in rows if r["method"] == "oracle" and r["task"] == "positioning"]
     assert len(noisy) == len(oracle) == 2
     assert min(noisy) > max(oracle)  # the noise shows: it stops off, the oracle within 0.5 mm
-    # Rerunning resumes: nothing left to run, the same rows.
+    # Rerunning resumes: nothing left to run, the same rows, and it says so.
+    capsys.readouterr()
     assert main(["evaluate", "trials", "--manifest", str(frozen_manifest), "--method", "user_methods:noisy_oracle",
                  "--name", "noisy", "--workers", "1", "--no-progress"]) == 0
     assert TrialStore(frozen_manifest.with_name("trials.jsonl")).rows() == rows
+    assert "[trials] noisy: 3 trials, 0 to run (the rest done)" in capsys.readouterr().out
 
 
 def test_an_unknown_method_is_a_one_line_error(frozen_manifest, capsys):

@@ -238,7 +238,10 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
     store = TrialStore(store_path)
     check_rows_match_model(method, checkpoint, store)  # rows of a model retrained in place are not resumed onto
     reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
-    print(f"[trials] {method}{label}: {len(manifest)} trials{reused}")
+    done = store.done_keys()
+    to_run = sum((method, spec.trial_id) not in done for spec in manifest)
+    resumed = "" if to_run == len(manifest) else f", {to_run} to run (the rest done)"
+    print(f"[trials] {method}{label}: {len(manifest)} trials{resumed}{reused}")
     return run_trials(method, manifest, trial_fn, store, workers=options.workers,
                       executor=options.executor, ray_address=options.ray_address, worker_init=worker_init,
                       init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool)
