@@ -8,11 +8,17 @@ and runs numpy's BLAS and OpenMP (so torch) on one thread in this process and it
 The pipeline's stages, each a subpackage that imports only from the stages before it:
 objects -> envs -> data -> world_model -> policies -> bench -> cli.
 """
-from cnvae_suite.runtime import configure_headless_rendering, load_triton_before_rendering, pin_numeric_threads
+from cnvae_suite.runtime import (
+    configure_headless_rendering,
+    load_triton_before_rendering,
+    pin_numeric_threads,
+    route_mujoco_warnings,
+)
 
 pin_numeric_threads()  # before numpy or torch start their thread pools: numbers independent of the machine
 configure_headless_rendering()
 load_triton_before_rendering()  # before the first EGL render: torch's CUDA build segfaulted otherwise
+route_mujoco_warnings()  # to stderr, one line each: stdout stays the command's own
 
 from cnvae_suite.envs import PreGraspGrasping, PreGraspPositioning  # noqa: E402  (registers the tasks, PLANAR_XY)
 from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF  # noqa: E402  (registers PreGrasp4DoF, POSE_4DOF)

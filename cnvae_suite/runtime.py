@@ -72,6 +72,14 @@ def load_triton_before_rendering() -> None:
         pass
 
 
+def route_mujoco_warnings() -> None:
+    """MuJoCo's warnings (e.g. "Nan, Inf or huge value in QACC", an unstable step in a scripted grasp) to stderr as
+    one ``[mujoco]`` line each, instead of stdout and a MUJOCO_LOG.TXT in the working directory."""
+    import mujoco
+
+    mujoco.set_mju_user_warning(lambda message: print(f"[mujoco] {message.strip()}", file=sys.stderr))
+
+
 def pin_numeric_threads() -> None:
     """Run BLAS and OpenMP on NUMERIC_THREADS threads in this process and every process it starts.
 
