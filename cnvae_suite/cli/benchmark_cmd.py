@@ -11,7 +11,7 @@ from cnvae_suite.objects.assets import fetch_assets, resolve_ycb_root
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     parser = add_command(subparsers, "benchmark", run)
-    parser.add_argument("--profile", default="quick", help="quick (a smoke run of a few minutes) or paper (the paper's sizes)")
+    parser.add_argument("--profile", default="quick", help="smoke (every stage wired in about a minute; numbers mean nothing), quick (a few minutes; the default) or paper (the paper's sizes)")
     parser.add_argument("--train-seeds", type=seed_list, default=(), metavar="K,K,...",
                         help="train NVAE/CNVAE once per seed and run the same trials with each; tables report the mean "
                         "and spread over seeds (default: --seed alone; seed --seed keeps the single-seed paths)")
