@@ -27,7 +27,7 @@ def test_the_page_has_the_leaderboard_the_heat_map_and_every_picture(page, resul
     board = text[text.index('id="leaderboard-table"'):]
     board = board[:board.index("</table>")]
     assert board.count("<tr") == 1 + len(METHODS)  # the header and a row per method
-    assert "Stress heat map" in text and "hsl(" in text and "camera_tilt" in text
+    assert "Development-suite heat map" in text and "hsl(" in text and "camera_tilt" in text
     sources = re.findall(r'<img src="([^"]+)"', text)
     assert "leaderboard.png" in sources and all((results / src).is_file() for src in sources)
     (results / "stress" / "stress_long.csv").unlink()
