@@ -28,7 +28,7 @@ def test_the_page_has_the_leaderboard_the_heat_map_and_every_picture(page, resul
     board = board[:board.index("</table>")]
     assert board.count("<tr") == 1 + len(METHODS)  # the header and a row per method
     assert "Development-suite heat map" in text and "hsl(" in text and "camera_tilt" in text
-    sources = re.findall(r'<img src="([^"]+)"', text)
+    sources = re.findall(r'<img [^>]*src="([^"]+)"', text)
     assert "leaderboard.png" in sources and all((results / src).is_file() for src in sources)
     (results / "stress" / "stress_long.csv").unlink()
     with pytest.raises(CnvaeError, match="stress_long.csv, which does not exist"):
@@ -38,12 +38,16 @@ def test_the_page_has_the_leaderboard_the_heat_map_and_every_picture(page, resul
 @pytest.mark.skipif(CHROMIUM is None, reason="no headless Chromium (.ci/run installs Debian's chromium)")
 def test_the_page_loads_in_a_browser_with_no_console_error_and_every_image_resolves(page, tmp_path):
     flags = [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--enable-logging=stderr", "--v=0",
-             "--virtual-time-budget=5000", "--window-size=1200,1600", "--hide-scrollbars"]
+             "--virtual-time-budget=5000", "--window-size=1280,2000", "--hide-scrollbars"]
     dom = subprocess.run([*flags, "--dump-dom", page.as_uri()], capture_output=True, text=True, timeout=120)
     assert dom.returncode == 0, dom.stderr[-2000:]
     assert not [line for line in dom.stderr.splitlines() if ":CONSOLE" in line], dom.stderr[-2000:]
     found = re.search(r'data-images="([^"]*)"', dom.stdout)
     assert found and re.fullmatch(r"ok [1-9]\d*", found.group(1)), found and found.group(1)
+    # at 1280 px every ranking column is in view, and every figure shown is at least 200 px wide
+    assert re.search(r'data-leaderboard-overflow="0"', dom.stdout), re.findall(r'data-leaderboard-overflow="[^"]*"', dom.stdout)
+    widths = re.search(r'data-figure-min-width="(\d+)"', dom.stdout)
+    assert widths and int(widths.group(1)) >= 200, widths and widths.group(0)
     assert dom.stdout.count("<tr") >= 1 + len(METHODS)
     shot = tmp_path / "page.png"
     done = subprocess.run([*flags, f"--screenshot={shot}", page.as_uri()], capture_output=True, text=True, timeout=120)

@@ -211,6 +211,34 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
     })
 
 
+COMPACT_LEGEND = ("Clean: success within 10 mm on the known objects [95% Wilson CI] and the mean final error; grasps: "
+                  "Table III with the 2F-140, known / unseen objects. Test: the held-out test suite, mean success within "
+                  "10 mm at levels 1-2 (the headline) and 3-4. Dev: the development suite's image-side factors at levels "
+                  "1-2 (all; those the method's training did not randomize) and 3-4. Calib.: the calibration factors "
+                  "(where the pixel ceiling fails), apart from the means.")
+
+
+def compact_view(board: pd.DataFrame) -> pd.DataFrame:
+    """The ranking columns only, with short headers (the report page's first table; COMPACT_LEGEND explains them)."""
+    def pct(counts: str) -> str:
+        done, total = count_of(counts) if "/" in str(counts) else (0, 0)
+        return f"{100 * done / total:.0f}" if total else "-"
+
+    return pd.DataFrame({
+        "#": board["rank"], "Tier": board["tier"] if "tier" in board else TIERS[0], "Method": board["method"],
+        "Clean <10 mm %": [f"{pct(c)} [{ci.replace('%', '')}]" for c, ci in zip(board["clean_below_10_mm"],
+                                                                             board["clean_below_10_mm_ci"])],
+        "Error mm": board["clean_error_mm"],
+        "Grasp % known / unseen": [f"{pct(k)} / {pct(u)}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
+        "Test L1-2": _column(board, HEADLINE).map(stress_text), "Test L3-4": _column(board, "test_L3_4_pct").map(stress_text),
+        "Dev L1-2": board["stress_all_L1_2_pct"].map(stress_text),
+        "Dev unseen": board["stress_heldout_L1_2_pct"].map(stress_text),
+        "Dev L3-4": board["stress_L3_4_pct"].map(stress_text),
+        "Calib.": _column(board, "stress_calibration_L1_2_pct").map(stress_text),
+        "Standing": board["standing"] if "standing" in board else "",
+    })
+
+
 def _column(board: pd.DataFrame, name: str) -> pd.Series:
     """A numeric column of the board, NaN where a board made without it lacks it."""
     return board[name].astype(float) if name in board else pd.Series(math.nan, index=board.index)
