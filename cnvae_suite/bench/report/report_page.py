@@ -51,6 +51,8 @@ img { max-width: 100%; margin: 0.3em 0.6em 0.3em 0; border: 1px solid #eee; }
 #leaderboard-table td:nth-child(2), #leaderboard-table td:nth-child(3) { text-align: left; }
 .lead { max-width: 60em; line-height: 1.4; } .legend { color: #444; font-size: 0.85em; max-width: 80em; }
 details { margin: 0.4em 0 0.8em; } summary { cursor: pointer; color: #225; }
+table.heat { font-size: 0.72em; } table.heat th { white-space: normal; vertical-align: bottom; }
+table.heat td, table.heat th { padding: 0.15em 0.25em; }
 """
 CHECK_IMAGES = """
 window.addEventListener("load", function () {
@@ -145,7 +147,7 @@ def _heat_map(long: pd.DataFrame) -> str:
              "(see the stress summary below).</p>"]
     for level in sorted(set(long["level"])):
         cells = long[long["level"] == level].set_index(["method", "factor"])["rate_10mm"]
-        head = "".join(f"<th>{html.escape(f)}</th>" for f in factors)
+        head = "".join(f"<th>{html.escape(f).replace('_', '_<wbr>')}</th>" for f in factors)
         rows = []
         for method in methods:
             tds = []
@@ -156,7 +158,7 @@ def _heat_map(long: pd.DataFrame) -> str:
                 else:
                     tds.append(f'<td style="background: hsl({120 * float(rate):.0f}, 70%, 80%)">{100 * float(rate):.0f}</td>')
             rows.append(f"<tr><td>{html.escape(method)}</td>{''.join(tds)}</tr>")
-        parts.append(f"<h3>Level {level}</h3><div class=\"scroll\"><table><tr><th>method</th>{head}</tr>"
+        parts.append(f"<h3>Level {level}</h3><div class=\"scroll\"><table class=\"heat\"><tr><th>method</th>{head}</tr>"
                      f"{''.join(rows)}</table></div>")
     return "\n".join(parts)
 
