@@ -62,6 +62,7 @@ SORTED_BY = [HEADLINE, "stress_all_L1_2_pct", "stress_heldout_L1_2_pct", "clean_
 # The pixel ceiling: where it fails, a factor is one of calibration, shown apart and left out of the headline.
 PIXEL_CEILING = "pixel_oracle"
 PIXEL_CEILING_HOLDS = 0.95
+AIM_RATE = 0.9  # a test factor a method holds: at least this share within 10 mm at levels 1-2 (the benchmark's aim)
 TIERS = ("image", "privileged")  # a method that reads the object's true state ranks in its own tier, after the image methods
 RANK_RULE = (f"Ranked within each tier (image methods, then privileged ones that read the object's true state, the "
              f"oracle's tier): methods with at least {CLEAN_GATE_PCT:.0f}% clean success within the task's threshold (70 mm) "
@@ -73,7 +74,8 @@ NOTE = ("Clean: Table II, known objects, every training and data seed pooled [95
         "seeds': the mean error's mean ± std over data seeds (each one's first training seed); grasps: Table III "
         "(strict rule) with the 2F-140 (known / unseen) and the 2F-85 (its objects). "
         "Test suite (the headline): mean success within 10 mm over the 14 held-out factors (envs/heldout_suite.py, "
-        "designed apart from every training recipe; levels set by image distance) at levels 1-2 and 3-4. "
+        "designed apart from every training recipe; levels set by image distance) at levels 1-2 and 3-4, and how many "
+        "of its factors the method holds (at least 90% within 10 mm at levels 1-2, the benchmark's aim). "
         "Dev suite: the same over the development suite's image-side factors (lighting, table, camera, image, object "
         "appearance, distractors); 'seen' are the factors the method's training randomized, 'unseen' the rest. "
         + RANK_RULE)
@@ -199,6 +201,7 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
         "Standing": board["standing"] if "standing" in board else "",
         "Test L1-2 (%)": _column(board, HEADLINE).map(stress_text),
+        "Test factors held": board["test_factors_held"] if "test_factors_held" in board else "-",
         "Test L3-4 (%)": _column(board, "test_L3_4_pct").map(stress_text),
         "Test worst, L1-2": board["test_worst_factor_L1_2"] if "test_worst_factor_L1_2" in board else "-",
         "Dev L1-2, all (%)": board["stress_all_L1_2_pct"].map(stress_text),
@@ -213,7 +216,7 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
 
 COMPACT_LEGEND = ("Clean: success within 10 mm on the known objects [95% Wilson CI] and the mean final error; grasps: "
                   "Table III with the 2F-140, known / unseen objects. Test: the held-out test suite, mean success within "
-                  "10 mm at levels 1-2 (the headline) and 3-4. Dev: the development suite's image-side factors at levels "
+                  "10 mm at levels 1-2 (the headline) and 3-4; held: its factors at 90% or more at levels 1-2. Dev: the development suite's image-side factors at levels "
                   "1-2 (all; those the method's training did not randomize) and 3-4. Calib.: the calibration factors "
                   "(where the pixel ceiling fails), apart from the means.")
 
@@ -230,7 +233,9 @@ def compact_view(board: pd.DataFrame) -> pd.DataFrame:
                                                                              board["clean_below_10_mm_ci"])],
         "Error mm": board["clean_error_mm"],
         "Grasp % known / unseen": [f"{pct(k)} / {pct(u)}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
-        "Test L1-2": _column(board, HEADLINE).map(stress_text), "Test L3-4": _column(board, "test_L3_4_pct").map(stress_text),
+        "Test L1-2": _column(board, HEADLINE).map(stress_text),
+        "Test held": board["test_factors_held"] if "test_factors_held" in board else "-",
+        "Test L3-4": _column(board, "test_L3_4_pct").map(stress_text),
         "Dev L1-2": board["stress_all_L1_2_pct"].map(stress_text),
         "Dev unseen": board["stress_heldout_L1_2_pct"].map(stress_text),
         "Dev L3-4": board["stress_L3_4_pct"].map(stress_text),
@@ -295,8 +300,10 @@ def _test_row(method: str, test: pd.DataFrame | None, calibration: tuple[str, ..
         mine = test[(test["method"] == method) & ~test["factor"].isin(calibration)]
     low = mine[mine["level"].isin([1, 2])]
     by_factor = low.groupby("factor")["rate_10mm"].mean()
+    held = int((by_factor >= AIM_RATE).sum())
     return {"test_L1_2_pct": _mean_pct(low), "test_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
             "test_worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
+            "test_factors_held": f"{held}/{len(by_factor)}" if len(by_factor) else "-",
             "test_trials": int(mine["n"].sum()) if len(mine) else 0}
 
 
