@@ -8,6 +8,7 @@ fixed set of starts (objects x start offsets, perturbation seed 0).
 
     python benchmarks/heldout_levels.py --calibrate          # the magnitudes that reach TARGET_DISTANCE
     python benchmarks/heldout_levels.py --out results/heldout_levels.json   # distance per level, as shipped
+    python benchmarks/heldout_levels.py --frames results/stress_test/frames.png [--suite dev]  # what the camera sees
 
 ``--calibrate`` measures each factor's distance over a grid of its strength (heldout_suite.S_RANGE),
 interpolates the strength for each level's target and prints the MAGNITUDES table to paste into the module. Without it, the shipped magnitudes are
@@ -26,9 +27,10 @@ from tqdm import tqdm
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.envs import heldout_suite as hs
 from cnvae_suite.envs.factory import default_env_meta, make_env
-from cnvae_suite.envs.perturbations import model_key, set_perturbation
+from cnvae_suite.bench.report.leaderboard import IMAGE_SIDE_GROUPS
+from cnvae_suite.envs.perturbations import factor_of, model_key, set_perturbation
 from cnvae_suite.envs.pregrasp_positioning import eye_in_hand_image
-from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
+from cnvae_suite.io_utils import atomic_path, write_json_atomic, write_text_atomic
 
 OBJECTS = ("mustard_bottle", "cracker_box", "tomato_soup_can", "power_drill")
 OFFSETS_M = ((0.08, 0.02), (-0.05, -0.07))
@@ -130,6 +132,30 @@ def measure(frames: Frames, factors) -> dict[str, list[float]]:
             for f in tqdm(factors, desc="measure")}
 
 
+def frames_sheet(frames: Frames, factors, path: Path, start: int = 0) -> Path:
+    """A labelled contact sheet: one row per factor, the clean start frame then levels 1-4 (one start, seed 0)."""
+    from PIL import Image, ImageDraw
+
+    obj, offset = frames.starts()[start]
+    tile, label_w, head = 128, 170, 18
+    sheet = Image.new("RGB", (label_w + 5 * tile, head + tile * len(factors)), "white")
+    draw = ImageDraw.Draw(sheet)
+    for column, text in enumerate(["clean", "level 1", "level 2", "level 3", "level 4"]):
+        draw.text((label_w + column * tile + 4, 3), text, fill="black")
+    for row, factor in enumerate(tqdm(factors, desc="frames")):
+        top = head + row * tile
+        draw.text((4, top + tile // 2 - 6), factor, fill="black")
+        for level in range(5):
+            spec = None if level == 0 else {"factor": factor, "level": level, "seed": 0}
+            image = frames.clean[start] if level == 0 else frames.frame(obj, offset, start, spec)
+            picture = Image.fromarray(np.clip(image, 0, 255).astype(np.uint8)).resize((tile, tile), Image.NEAREST)
+            sheet.paste(picture, (label_w + level * tile, top))
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(path) as tmp:
+        sheet.save(tmp, format="PNG")
+    return path
+
+
 def markdown(distances: dict[str, list[float]]) -> str:
     lines = ["| factor | unit | magnitude L1-L4 | image distance L1-L4 (grey levels) |", "|---|---|---|---|",
              f"| target | | | {' / '.join(f'{t:g}' for t in hs.TARGET_DISTANCE[1:])} |"]
@@ -145,7 +171,20 @@ def main(argv=None) -> int:
     parser.add_argument("--calibrate", action="store_true", help="find the magnitudes instead of measuring them")
     parser.add_argument("--factors", default=",".join(hs.FACTOR_NAMES), help="comma-separated test-suite factors")
     parser.add_argument("--out", type=Path, help="JSON of the measured distances (a .md table beside it)")
+    parser.add_argument("--frames", type=Path, help="write a contact sheet of every factor's levels (PNG) instead")
+    parser.add_argument("--suite", choices=("dev", "test"), default="test", help="the suite --frames shows")
     args = parser.parse_args(argv)
+    if args.frames is not None:
+        from cnvae_suite.envs.perturbations import FACTOR_NAMES
+
+        frames = Frames()
+        try:
+            shown = [f for f in (FACTOR_NAMES if args.suite == "dev" else hs.FACTOR_NAMES)
+                     if factor_of(f).group in IMAGE_SIDE_GROUPS]
+            print(frames_sheet(frames, shown, args.frames))
+        finally:
+            frames.close()
+        return 0
     factors = [f for f in args.factors.split(",") if f]
     unknown = [f for f in factors if f not in hs.FACTORS]
     if unknown:
