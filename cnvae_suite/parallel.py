@@ -158,7 +158,7 @@ def import_ray() -> ModuleType:
 
 
 def ensure_ray(n_workers: int, address: str | None = None) -> ModuleType:
-    """Ray, initialised: as it is if already, else at `address` (or $RAY_ADDRESS), else locally.
+    """Ray, initialised: as it is if already, else at `address` (or $RAY_ADDRESS), else a new local instance.
 
     A local instance gets num_cpus=n_workers and no dashboard; it lives until this process exits.
     """
@@ -167,8 +167,8 @@ def ensure_ray(n_workers: int, address: str | None = None) -> ModuleType:
         address = address or os.environ.get("RAY_ADDRESS") or None
         if address:
             ray.init(address=address)
-        else:
-            ray.init(num_cpus=n_workers, include_dashboard=False)
+        else:  # "local": a new instance of our own, never a cluster a stale `ray start` left a file of
+            ray.init(address="local", num_cpus=n_workers, include_dashboard=False)
     return ray
 
 
