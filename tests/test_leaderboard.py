@@ -222,6 +222,7 @@ def test_the_test_suite_is_the_headline_and_a_method_without_its_cells_ranks_aft
     assert mine.loc["cnvae.robust", "test_L1_2_pct"] == 100.0 and mine.loc["blob", "test_L1_2_pct"] == 0.0
     assert mine.loc["cnvae", "standing"] == "stress not run" and mine.loc["blob", "test_worst_factor_L1_2"] == "table_grey 0%"
     assert mine.loc["cnvae.robust", "test_factors_held"] == "1/1" and mine.loc["blob", "test_factors_held"] == "0/1"
+    assert mine.loc["cnvae.robust", "test_L1_2_ci"] == "67.6-100.0%"  # 4 of 4 trials at each level: 8/8 pooled
     assert sources["stress_test/stress.json"]["git_commit"] == "def5678"
     view = leaderboard_view(board).set_index(board["method"])
     assert view.loc["cnvae", "Test L1-2 (%)"] == "not run" and view.loc["blob", "Dev L1-2, all (%)"] == "100"

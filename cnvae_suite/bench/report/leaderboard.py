@@ -201,6 +201,7 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
         "Grasps 2F-85": board["grasp_2f85"] if "grasp_2f85" in board else "-",
         "Standing": board["standing"] if "standing" in board else "",
         "Test L1-2 (%)": _column(board, HEADLINE).map(stress_text),
+        "Test L1-2 pooled [95% CI]": board["test_L1_2_ci"] if "test_L1_2_ci" in board else "-",
         "Test factors held": board["test_factors_held"] if "test_factors_held" in board else "-",
         "Test L3-4 (%)": _column(board, "test_L3_4_pct").map(stress_text),
         "Test worst, L1-2": board["test_worst_factor_L1_2"] if "test_worst_factor_L1_2" in board else "-",
@@ -216,7 +217,8 @@ def leaderboard_view(board: pd.DataFrame) -> pd.DataFrame:
 
 COMPACT_LEGEND = ("Clean: success within 10 mm on the known objects [95% Wilson CI] and the mean final error; grasps: "
                   "Table III with the 2F-140, known / unseen objects. Test: the held-out test suite, mean success within "
-                  "10 mm at levels 1-2 (the headline) and 3-4; held: its factors at 90% or more at levels 1-2. Dev: the development suite's image-side factors at levels "
+                  "10 mm at levels 1-2 (the headline; [95% Wilson CI of the pooled trials]) and 3-4; held: its factors at 90% or "
+                  "more at levels 1-2. Dev: the development suite's image-side factors at levels "
                   "1-2 (all; those the method's training did not randomize) and 3-4. Calib.: the calibration factors "
                   "(where the pixel ceiling fails), apart from the means.")
 
@@ -233,7 +235,9 @@ def compact_view(board: pd.DataFrame) -> pd.DataFrame:
                                                                              board["clean_below_10_mm_ci"])],
         "Error mm": board["clean_error_mm"],
         "Grasp % known / unseen": [f"{pct(k)} / {pct(u)}" for k, u in zip(board["grasp_known"], board["grasp_unseen"])],
-        "Test L1-2": _column(board, HEADLINE).map(stress_text),
+        "Test L1-2": [text if text == "not run" or ci in ("-", None) else f"{text} [{str(ci).replace('%', '')}]"
+                      for text, ci in zip(_column(board, HEADLINE).map(stress_text),
+                                          board["test_L1_2_ci"] if "test_L1_2_ci" in board else ["-"] * len(board))],
         "Test held": board["test_factors_held"] if "test_factors_held" in board else "-",
         "Test L3-4": _column(board, "test_L3_4_pct").map(stress_text),
         "Dev L1-2": board["stress_all_L1_2_pct"].map(stress_text),
@@ -301,7 +305,9 @@ def _test_row(method: str, test: pd.DataFrame | None, calibration: tuple[str, ..
     low = mine[mine["level"].isin([1, 2])]
     by_factor = low.groupby("factor")["rate_10mm"].mean()
     held = int((by_factor >= AIM_RATE).sum())
-    return {"test_L1_2_pct": _mean_pct(low), "test_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
+    pooled = (int(low["successes_10mm"].sum()), int(low["n"].sum())) if "successes_10mm" in low and len(low) else (0, 0)
+    return {"test_L1_2_pct": _mean_pct(low),
+            "test_L1_2_ci": wilson_range_text(*pooled) if pooled[1] else "-", "test_L3_4_pct": _mean_pct(mine[mine["level"].isin([3, 4])]),
             "test_worst_factor_L1_2": f"{by_factor.idxmin()} {100 * by_factor.min():.0f}%" if len(by_factor) else "-",
             "test_factors_held": f"{held}/{len(by_factor)}" if len(by_factor) else "-",
             "test_trials": int(mine["n"].sum()) if len(mine) else 0}
