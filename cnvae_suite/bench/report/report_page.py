@@ -49,6 +49,7 @@ img { max-width: 100%; margin: 0.3em 0.6em 0.3em 0; border: 1px solid #eee; }
 .pictures img { max-width: 46%; min-width: 240px; } nav a { margin-right: 0.8em; }
 #leaderboard-table { font-size: 0.85em; } #leaderboard-table th { white-space: normal; vertical-align: bottom; }
 #leaderboard-table td:nth-child(2), #leaderboard-table td:nth-child(3) { text-align: left; }
+#leaderboard-table td:last-child { white-space: normal; text-align: left; max-width: 12em; }
 .lead { max-width: 60em; line-height: 1.4; } .legend { color: #444; font-size: 0.85em; max-width: 80em; }
 details { margin: 0.4em 0 0.8em; } summary { cursor: pointer; color: #225; }
 table.heat { font-size: 0.72em; } table.heat th { white-space: normal; vertical-align: bottom; }
