@@ -67,7 +67,7 @@ def level_magnitudes(grid: np.ndarray, curve: np.ndarray, targets) -> list[float
     above = [i for i, t in enumerate(targets) if t >= curve[-1]]
     below = [i for i, t in enumerate(targets) if t <= curve[0]]
     reached = [v for v in values if v is not None]
-    top_start = max(reached) if reached else (low if not below else low)
+    top_start = max(reached) if reached else low
     for k, i in enumerate(above):
         values[i] = top_start + (high - top_start) * (k + 1) / len(above)
     bottom_end = min(reached) if reached else (values[above[0]] if above else high)

@@ -73,7 +73,8 @@ def _table_palette(scene: fb.Scene, s: float, rng: np.random.Generator) -> None:
 
 
 def _texture(weight: np.ndarray, second: np.ndarray, contrast: float) -> np.ndarray:
-    """Table texture pixels: the green blended toward ``second`` by ``contrast * weight`` (weight in [0, 1])."""
+    """Table texture pixels: the green blended toward ``second`` (one RGB, or one per texel) by ``contrast * weight``
+    (weight in [0, 1])."""
     w = (contrast * weight)[..., None]
     rgb = (1.0 - w) * GREEN + w * np.asarray(second, float)
     return np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8)
@@ -94,8 +95,7 @@ def _table_wood(scene: fb.Scene, s: float, rng: np.random.Generator) -> None:
     grain = 0.5 + 0.5 * np.sin(2 * np.pi * (rings * radius + 1.5 * wobble))
     light, dark = np.array([0.72, 0.52, 0.32]), np.array([0.42, 0.26, 0.14])
     wood = light * (1 - grain[..., None]) + dark * grain[..., None]
-    rgb = (1.0 - _floored(s)) * GREEN + _floored(s) * wood
-    scene.set_table_texture(np.clip(np.rint(rgb * 255), 0, 255).astype(np.uint8))
+    scene.set_table_texture(_texture(np.ones(grain.shape), wood, _floored(s)))
 
 
 def _table_checker(scene: fb.Scene, s: float, rng: np.random.Generator) -> None:

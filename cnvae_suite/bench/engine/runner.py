@@ -48,8 +48,11 @@ def run_trials(
     executor: str = "process",
     ray_address: str | None = None,
     pool: "TrialPool | None" = None,
+    announce: str | None = None,
 ) -> list[dict[str, Any]]:
     """Run the trials of `manifest` not yet in `store` for `method`; return all its rows in manifest order.
+
+    announce: printed first as "<announce>: N trials", with how many are left to run when some are done.
 
     trial_fn(spec) -> dict of result fields (e.g. success, final_error_m); a picklable top-level
     function. Each stored row is {"method", the spec's fields, **result}. worker_init(*init_args)
@@ -73,6 +76,9 @@ def run_trials(
     check_store_matches_manifest(method, specs, store)
     done = store.done_keys()
     pending = [spec for spec in specs if (method, spec.trial_id) not in done]
+    if announce is not None:
+        resumed = "" if len(pending) == len(specs) else f", {len(pending)} to run (the rest done)"
+        print(f"{announce}: {len(specs)} trials{resumed}")
     bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"{method} trials", unit="trial", disable=not progress)
     try:
         if pending and pool is not None:

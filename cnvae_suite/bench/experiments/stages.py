@@ -237,14 +237,12 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
                              reuse_results=reuse_results, device=resolve_device(options.device))
     store = TrialStore(store_path)
     check_rows_match_model(method, checkpoint, store)  # rows of a model retrained in place are not resumed onto
-    reused = " (the rows it would repeat are reused where its condition is the trial's)" if reuse_results else ""
-    done = store.done_keys()
-    to_run = sum((method, spec.trial_id) not in done for spec in manifest)
-    resumed = "" if to_run == len(manifest) else f", {to_run} to run (the rest done)"
-    print(f"[trials] {method}{label}: {len(manifest)} trials{resumed}{reused}")
+    if reuse_results:
+        print(f"[trials] {method} reuses the rows it would repeat where its condition is the trial's")
     return run_trials(method, manifest, trial_fn, store, workers=options.workers,
                       executor=options.executor, ray_address=options.ray_address, worker_init=worker_init,
-                      init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool)
+                      init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool,
+                      announce=f"[trials] {method}{label}")
 
 
 def first_seed_rows(rows: Sequence[dict], first_seed: int) -> list[dict]:
