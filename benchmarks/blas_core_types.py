@@ -40,7 +40,7 @@ def taken_kernel(core_type: str) -> str | None:
 def collect(core_type: str, out: Path, objects: str, episodes: int) -> None:
     """``cnvae-suite collect`` into ``out`` with numpy's OpenBLAS on ``core_type``."""
     env = {**os.environ, "OPENBLAS_CORETYPE": core_type, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    command = [sys.executable, "-m", "cnvae_suite", "collect", "--out", str(out), "--objects", objects,
+    command = [sys.executable, "-m", "cnvae_suite", "collect", "--data-out", str(out), "--objects", objects,
                "--episodes", str(episodes), "--workers", "1", "--no-progress", "--overwrite"]
     subprocess.run(command, env=env, check=True, stdout=subprocess.DEVNULL)
 

@@ -4,29 +4,24 @@ Usage: python benchmarks/env_step_speed.py [--steps 200] [--repeats 5] [--object
            [--whole-process] [--no-breakdown] [--no-collection] [--supersample 1|2|3|4]
 Prints, for both envs, what a user pays per step (wall and CPU ms), their ratio, first-step and
 reset costs, a per-part breakdown (physics, control, render, observables, task, Python), and the
-random-walk collection rate in frames/s. Takes about 3 minutes (6 with --whole-process).
+random-walk collection rate in frames/s. Takes minutes (more with --whole-process).
 With --vector [--num-envs 2]: only the gymnasium AsyncVectorEnv throughput in frames/s.
 
 What a user pays per step: each env runs in fresh processes, as a user's script or a worker runs
 it; processes alternate (stock, ours, ours, stock, ...) and each figure is the median over
 ``--repeats`` processes, the ratio also per adjacent stock/ours pair. Both envs are seeded (the
 stock Lift used to start unseeded, a different start in every process) and get the same uniform
-random actions; those move stock's camera off its start view, which costs more to render (132-140
-ms a step with zero actions against 113-114 ms with random ones, same load): the ratio is not
-flattered. The first step (numba, GL set-up) and resets are timed apart. ``--whole-process`` follows
+random actions; those move stock's camera off its start view, which costs more to render than the
+views it moves to, so stock's steps get cheaper, not dearer: the ratio is not flattered. The first step (numba, GL set-up) and resets are timed apart. ``--whole-process`` follows
 every timed process with one that makes, resets and closes the same env without stepping, and
 prints (T(steps) - T(0)) / steps from those pairs.
 
-Why an earlier version said 4.9x while whole-process timing of 200 steps said 7.6x: nothing outside
-env.step scales with the steps. On the code of that time, ours after stock in one process took
-17.4, 15.7, 19.2 ms a step against 19.3, 19.1, 17.2 ms alone; garbage collection took under 0.1 ms
-per 200 steps; the first step (44-71 ms once) was warmed up in the script and cancels in the
-difference. The gap was run-to-run spread on a 2-core machine shared with other jobs: the same
-code's wall time per step differs between processes a minute apart by up to 40% (stock 86-132 ms
-within one run of this script), and the old script timed one stock and one ours run, in one
-process, against whole-process medians taken at another time. The whole-process difference is also
-coarse for a fast env: start-up (imports, model compile, GL context: 2-4 s) varies by a few tenths
-of a second between processes, which over 200 steps of 7 ms is 1-2 ms a step; it prints that spread.
+Why fresh, alternating processes: nothing outside env.step scales with the steps, but on a machine
+shared with other jobs the same code's wall time per step differs between processes a minute apart,
+so one stock and one ours run in one process, set against medians taken at another time, says
+little. The whole-process difference is also coarse for a fast env: start-up (imports, model
+compile, GL context) varies between processes by a share of a step's cost over the run; it prints
+that spread. What an earlier version of this script got wrong, with its figures: docs/history.md.
 """
 from __future__ import annotations
 
@@ -260,7 +255,7 @@ def report(args: argparse.Namespace, runs: dict[str, list[dict[str, Any]]]) -> N
 
 
 def report_breakdown(args: argparse.Namespace) -> None:
-    """One more process of each kind that times the parts of env.step (timers cost about 0.1 ms a step)."""
+    """One more process of each kind that times the parts of env.step (its timers add a little to each step)."""
     print(f"per step, ms ({args.breakdown_steps} steps, one process each):"
           + " " * 6 + " ".join(f"{p:>11s}" for p in PARTS) + "        total")
     for kind in KINDS:

@@ -3,8 +3,8 @@
 Usage: python benchmarks/pipeline_speed.py [--repeats 2] [--steps 200] [--out FILE.json] -- COMMAND ...
 e.g.   python benchmarks/pipeline_speed.py -- cnvae-suite benchmark --profile quick --runs-dir /tmp/speed
 
-This machine's absolute speed swings 2x between hours (stock Lift 82 ms a step one day, 165 ms two
-days later), so a wall time alone says more about the hour than about the code. The script times
+A shared machine's absolute speed swings between hours (docs/history.md), so a wall time alone
+says more about the hour than about the code. The script times
 stock Lift (UR5e, 64x64 eye-in-hand camera, seeded random actions; ``env_step_speed.py``'s worker,
 each in a fresh process) ``--repeats`` times before the command and as often after it, then runs
 nothing else while the command runs, and reports the command's cost in stock-Lift steps:

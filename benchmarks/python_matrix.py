@@ -4,8 +4,8 @@ Usage: python benchmarks/python_matrix.py [--pythons ~/.pyenv/versions/3.11.7/bi
            [--work /tmp/python_matrix] [--out matrix.json] [--keep]
 
 The wheel is built once from a copy of the sources; for each interpreter: a fresh virtual environment
-in WORK, ``pip install WHEEL[test]`` (pip picks the torch build: on this machine the CPU build from disk for 3.11, the registry's CUDA build for
-3.12 and 3.13, several GB each), then from a folder outside the checkout the smoke benchmark and
+in WORK, ``pip install WHEEL[test]`` (pip picks the torch build: a CPU build where one is on disk for that Python, else the registry's
+default, the CUDA build, several GB each), then from a folder outside the checkout the smoke benchmark and
 the tests that cover what differs between Pythons and torch builds (the EGL-then-optimizers crash,
 precision and device, packaging, BLAS-free algebra, shaped reward). Prints one line per Python
 (torch build, seconds per part, pass/fail) and writes them as JSON. Not part of CI: the installs

@@ -1,4 +1,4 @@
-"""Training throughput and time-to-correlation of the world model on this machine.
+"""Training throughput and time-to-correlation of the world model on the machine it runs on.
 
     python benchmarks/train_throughput.py                      # throughput at the default config
     python benchmarks/train_throughput.py --sweep              # decoder / batch / precision alternatives
@@ -14,41 +14,9 @@ tests/synthetic_data.py) unless --data is given, evaluates the held-out |corr| a
 and reports the training time until the smaller of the two axes reaches each threshold.
 Config fields can be overridden with --set name=value (repeatable).
 
-Measured on the 2-core Xeon (AMX/AVX512-BF16) shared with other jobs, so +-30 % run to run.
-Decoder alternatives, bf16 autocast, batch 8, 10-object synthetic set, fixed transition, dt 0.5,
-no x_0 prior (epochs to held-out min-axis |corr| >= 0.99; training seconds in brackets):
-
-    decoder (s = decoder_downsample)   MMAC/img  transitions/s   to 0.99          after 20-30 ep
-    s=1  reference 64x64 broadcast, 64ch   191        156        not run (24 s/epoch)
-    s=2  32x32 broadcast, 64ch              49        499        not run
-    s=2  32x32 broadcast, 32ch              15      1,430        8 ep (21 s)      0.995
-    s=4  16x16 broadcast, 64ch (default)    21.5    1,140-1,260  4-5 ep (14-22 s) 0.995-0.996
-    s=4  16x16 broadcast, 32ch               6.3    1,490        11-16 ep (33-39 s) 0.992
-    s=8  8x8 broadcast, 64ch                 7.9    1,370        25 ep (77 s)     0.990
-    s=16 4x4 (= linear + deconv), 64ch       3.6    1,400        30 ep (101 s)    0.991
-
-Other choices on synthetic data (s = 8 unless stated): transition "learned" never passed 0.72 in
-30 epochs (s = 4: 0.99 after 18 epochs vs 5 for "fixed"); lr 3e-4 reached 0.95 after 12 epochs vs
-5 at 1e-3; fp32 runs at ~0.6x the bf16 speed with the same curve; batch 16 no better than 8 per
-second; dt 0.25 / 0.5 / 1 / 2 (s = 4): 0.99 after 7 / 5 / 6 / 6 epochs, and dt >= 1 starts much
-faster on small data (two objects: 0.95 after 15 / 8 / 6 epochs at dt 0.5 / 1 / 2);
-channels-last weights +15-20 %. One thread vs two while another process loads the CPU: 770 vs
-51 transitions/s.
-
-Simulated UR5e data (`cnvae-suite collect`, paper profile: 10 YCB objects x 30 x 15), CNVAE,
-s = 4, 30 epochs, held-out min-axis |corr|: fixed 0.905, damped 0.927, learned 0.861 without a
-prior on x_0; with N(0, 1) fixed 0.917, damped 0.943; with N(0, 0.3^2) fixed 0.961, damped 0.983
-(the default; 0.1: 0.980, slower start). The robot's displacement keeps ~0.76 of the previous
-step's velocity (OSC lag, correlated actions), which only the damped form models.
-
-Defaults (s = 4, 64 ch, damped, dt 1, x_0 prior 0.3, lr 1e-3, batch 8, bf16, 40 epochs):
-synthetic 10 objects: 0.99 after 5 epochs (22 s), 0.9965 after 20; 40 epochs take ~131 s of
-training (137 s wall) on a quiet machine. `--pipeline` on the simulated data (two objects: mustard bottle, tomato soup can):
-Table I |corr| x / y: NVAE 10 objects 0.838 / 0.985, CNVAE 10 objects 0.985 / 0.982; NVAE two
-objects 0.982 / 0.986, CNVAE two objects 0.979 / 0.990; the four trainings took 528 s while
-other jobs shared the CPU (CNVAE 10 objects 215 s; 137 s on a quiet machine). On synthetic data
-the NVAE (fixed transition, no x_0 prior) peaks at 0.99 (epoch 4) and then entangles object
-identity: 0.47 after 40 epochs.
+The decoder default (s = 4, 64 channels), the damped transition, the x_0 prior, dt, the learning
+rate, bf16 and channels-last were chosen with this script; what it measured, and at which commit:
+docs/history.md ("Lab notes moved out of the code").
 """
 from __future__ import annotations
 
@@ -67,8 +35,8 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cnvae_suite.world_model.config import TrainConfig, build_model # noqa: E402
-from cnvae_suite.world_model.model import preprocess_images # noqa: E402
+from cnvae_suite.world_model.config import TrainConfig, build_model
+from cnvae_suite.world_model.model import preprocess_images
 from cnvae_suite.world_model.training import train
 
 

@@ -6,7 +6,7 @@ e.g.   python benchmarks/trial_speed.py --run-dir runs/quick
 
 RUN is a finished `cnvae-suite benchmark` run folder (its manifest.json and models/). Each method runs
 the first ``--trials`` trials of each task of that manifest in this one process, one torch thread, as
-one trial worker runs them (engine.trial.init_worker / run_trial, envs kept between trials), after
+one trial worker runs them (engine.worker.TrialWorker, envs kept between trials), after
 one untimed trial per object that builds its env (a worker builds each env once per run). A trial is
 split into reset, the policy (its factory and every call), env.step (physics, control and the
 image: the render is timed apart) and the scripted grasp. Trials per core-second is trials / CPU
@@ -31,9 +31,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from env_step_speed import PartTimers  # noqa: E402  (wall and CPU time of wrapped methods)
 from pipeline_speed import yardstick  # noqa: E402
 
-from cnvae_suite.bench.engine import trial as trial_engine  # noqa: E402
 from cnvae_suite.bench.engine.manifest import load_manifest, load_manifest_meta  # noqa: E402
 from cnvae_suite.bench.engine.methods import method_model, registered_methods  # noqa: E402
+from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, TrialSettings  # noqa: E402
+from cnvae_suite.bench.engine.worker import TrialWorker  # noqa: E402
 from cnvae_suite.bench.experiments.stages import artifact_dir, baseline_artifact  # noqa: E402
 from cnvae_suite.bench.report.provenance import run_metadata  # noqa: E402
 from cnvae_suite.io_utils import write_json_atomic  # noqa: E402
@@ -56,42 +57,48 @@ def time_method(run_dir: Path, method: str, tasks: list[str], trials: int) -> di
     """One method's timed trials: per task, trials per CPU second, ms per trial and per part."""
     manifest_path = run_dir / "manifest.json"
     specs, meta = load_manifest(manifest_path), load_manifest_meta(manifest_path)
-    settings = trial_engine.TrialSettings(method=method, method_ref=method, env_meta=meta["env_meta"],
-                                          checkpoint=method_artifact(run_dir, method),
-                                          max_steps=meta.get("max_steps", trial_engine.DEFAULT_MAX_STEPS),
-                                          ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
-    trial_engine.init_worker(trial_engine.settings_dict(settings))
-    out: dict[str, Any] = {}
-    for task in tasks:
-        chosen = [spec for spec in specs if spec.task == task][:trials]
-        if not chosen:
-            sys.exit(f"trial_speed.py: the manifest has no {task!r} trials; it has {sorted({s.task for s in specs})}")
-        for object_name in dict.fromkeys(spec.object_name for spec in chosen):  # build each env untimed
-            trial_engine.run_trial(next(spec for spec in chosen if spec.object_name == object_name))
-        timers = PartTimers()
-        timers.seconds.update({part: 0.0 for part in PARTS})  # a part no env or policy has stays 0
-        for env in trial_engine._CACHE["envs"].values():
-            for attribute, part in (("reset", "reset"), ("step", "step"), ("render_eye_in_hand", "render"),
-                                    ("grasp", "grasp")):
-                if hasattr(env, attribute):
-                    timers.wrap(env, attribute, part)
-        # the worker's cache (engine.trial._CACHE) holds its envs and method: timed here, restored below
-        trial_engine._CACHE["method"] = _TimedMethod(trial_engine._CACHE["method"], timers)
+    settings = TrialSettings(method=method, method_ref=method, env_meta=meta["env_meta"],
+                             checkpoint=method_artifact(run_dir, method),
+                             max_steps=meta.get("max_steps", DEFAULT_MAX_STEPS), ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
+    worker = TrialWorker(settings)
+    try:
+        return {task: time_task(worker, specs, task, trials) for task in tasks}
+    finally:
+        worker.close()
+
+
+def time_task(worker: TrialWorker, specs: list, task: str, trials: int) -> dict[str, Any]:
+    """One task's timed trials on `worker`: trials per CPU second, ms per trial and per part."""
+    chosen = [spec for spec in specs if spec.task == task][:trials]
+    if not chosen:
+        sys.exit(f"trial_speed.py: the manifest has no {task!r} trials; it has {sorted({s.task for s in specs})}")
+    for object_name in dict.fromkeys(spec.object_name for spec in chosen):  # build each env untimed
+        worker.run(next(spec for spec in chosen if spec.object_name == object_name))
+    timers = PartTimers()
+    timers.seconds.update({part: 0.0 for part in PARTS})  # a part no env or policy has stays 0
+    for env in worker.envs():
+        for attribute, part in (("reset", "reset"), ("step", "step"), ("render_eye_in_hand", "render"),
+                                ("grasp", "grasp")):
+            if hasattr(env, attribute):
+                timers.wrap(env, attribute, part)
+    untimed = worker.method  # timed here, restored below
+    worker.method = _TimedMethod(untimed, timers)
+    try:
         wall0, cpu0 = time.perf_counter(), time.process_time()
-        rows = [trial_engine.run_trial(spec) for spec in chosen]
+        rows = [worker.run(spec) for spec in chosen]
         wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
-        trial_engine._CACHE["method"] = trial_engine._CACHE["method"].untimed
-        for env in trial_engine._CACHE["envs"].values():  # drop the wrappers: the next task times afresh
+    finally:
+        worker.method = untimed
+        for env in worker.envs():  # drop the wrappers: the next task times afresh
             for attribute in ("reset", "step", "render_eye_in_hand", "grasp"):
                 env.__dict__.pop(attribute, None)
-        steps = sum(row.get("steps", 0) for row in rows)
-        parts = {part: round(1000.0 * timers.seconds[part] / len(rows), 2) for part in PARTS}
-        parts["other"] = round(1000.0 * wall / len(rows) - sum(v for k, v in parts.items() if k != "render"), 2)
-        out[task] = {"trials": len(rows), "control_steps": steps, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
-                     "trials_per_core_s": round(len(rows) / cpu, 3), "ms_per_trial": round(1000.0 * wall / len(rows), 1),
-                     "ms_per_control_step": round(1000.0 * timers.seconds["step"] / max(steps, 1), 2),
-                     "ms_per_trial_by_part": parts}
-    return out
+    steps = sum(row.get("steps", 0) for row in rows)
+    parts = {part: round(1000.0 * timers.seconds[part] / len(rows), 2) for part in PARTS}
+    parts["other"] = round(1000.0 * wall / len(rows) - sum(v for k, v in parts.items() if k != "render"), 2)
+    return {"trials": len(rows), "control_steps": steps, "wall_s": round(wall, 3), "cpu_s": round(cpu, 3),
+            "trials_per_core_s": round(len(rows) / cpu, 3), "ms_per_trial": round(1000.0 * wall / len(rows), 1),
+            "ms_per_control_step": round(1000.0 * timers.seconds["step"] / max(steps, 1), 2),
+            "ms_per_trial_by_part": parts}
 
 
 class _TimedMethod:

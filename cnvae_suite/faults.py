@@ -1,4 +1,4 @@
-"""A test hook that kills a run at a named point, as `kill -9` would (tests/test_resume.py).
+"""A test hook that kills a run at a named point, as `kill -9` would (tests/test_pipeline.py).
 
 With CNVAE_KILL_AT="<point>" (or "<point>:<n>", the n-th time this process reaches it), the
 process that reaches ``kill_point(point)`` sends SIGKILL to the run's main process (CNVAE_KILL_PID,

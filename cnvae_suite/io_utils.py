@@ -6,6 +6,7 @@ on shared storage stays readable by the other users and nodes of a cluster.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import json
 import os
 import tempfile
@@ -82,7 +83,12 @@ def claimed_outputs(folder: str | os.PathLike) -> set[str] | None:
 
 
 def claim_outputs(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]") -> None:
-    """Record ``names`` in ``folder``'s ledger as files cnvae-suite writes there (atomically)."""
+    """Record ``names`` in ``folder``'s ledger as files cnvae-suite writes there (atomically).
+
+    Inside an outputs_transaction (every command of the CLI), the claim is undone where the command
+    then fails before it writes anything into ``folder``.
+    """
+    _remember_claim(Path(folder))
     files = sorted((claimed_outputs(folder) or set()) | set(names))
     write_json_atomic(Path(folder) / OUTPUTS_LEDGER, {"format": LEDGER_FORMAT, "files": files})
 
@@ -118,6 +124,109 @@ def guard_results(folder: str | os.PathLike, names: "list[str] | tuple[str, ...]
         refuse_foreign_output(folder / name, is_ours, overwrite)
     adopted = [p.name for p in folder.iterdir() if p.is_file() and not p.name.startswith(".")] if legacy_ours else []
     claim_outputs(folder, [*names, *adopted])
+
+
+# -- a failed command leaves no folder or ledger behind ------------------------------------------
+# A command claims its outputs before it computes them (a missing checkpoint or an empty results
+# folder is found later), so a failure used to leave a results folder holding only its ledger.
+# cli.main() runs each command in an outputs_transaction: every claim records what its folder was
+# (the folders the claim creates, the ledger and the entries it held), and where the command fails,
+# each claim that nothing was written after is undone, the last first: the ledger as it was (or
+# none), then the folders that claim created, where they are empty. A claim followed by any output
+# stays (a run killed half way still knows its files as its own); nothing the command did not create
+# is removed.
+
+
+@dataclasses.dataclass(frozen=True)
+class _Claim:
+    folder: Path  # absolute
+    created: tuple[Path, ...]  # the folder and the ancestors the claim created, deepest first
+    ledger: bytes | None  # the ledger's bytes before the claim; None where there was none
+    entries: dict[str, tuple[int, int, int]]  # the folder's entries but the ledger, before the claim
+
+
+_CLAIMS: "list[_Claim] | None" = None  # this command's claims, while an outputs_transaction runs
+
+
+def _folder_entries(folder: Path) -> dict[str, tuple[int, int, int]]:
+    """(inode, mtime, size) of each entry of ``folder`` but the ledger: an atomic write or a new file changes it."""
+    entries = {}
+    try:
+        with os.scandir(folder) as scan:
+            for entry in scan:
+                if entry.name != OUTPUTS_LEDGER:
+                    st = entry.stat(follow_symlinks=False)
+                    entries[entry.name] = (st.st_ino, st.st_mtime_ns, st.st_size)
+    except (FileNotFoundError, NotADirectoryError):
+        pass
+    return entries
+
+
+def _remember_claim(folder: Path) -> None:
+    """Record what ``folder`` is before this command's first claim there (inside an outputs_transaction)."""
+    folder = Path(os.path.abspath(folder))
+    if _CLAIMS is None or any(claim.folder == folder for claim in _CLAIMS):
+        return
+    created, missing = [], folder
+    while not missing.exists() and missing != missing.parent:
+        created.append(missing)
+        missing = missing.parent
+    ledger = folder / OUTPUTS_LEDGER
+    try:
+        before = ledger.read_bytes() if not created else None
+    except OSError:  # none (or the folder is a file: the claim itself says so)
+        before = None
+    _CLAIMS.append(_Claim(folder, tuple(created), before, _folder_entries(folder)))
+
+
+def _undo_claim(claim: _Claim) -> None:
+    if not claim.folder.is_dir() or _folder_entries(claim.folder) != claim.entries:
+        return  # written into (or gone): its ledger now names outputs, keep it
+    ledger = claim.folder / OUTPUTS_LEDGER
+    if claim.ledger is None:
+        with contextlib.suppress(FileNotFoundError):
+            ledger.unlink()
+    elif not ledger.is_file() or ledger.read_bytes() != claim.ledger:
+        with atomic_path(ledger) as tmp:
+            tmp.write_bytes(claim.ledger)
+    for folder in claim.created:
+        try:
+            folder.rmdir()
+        except OSError:  # not empty (or not ours to remove): keep it and the folders above it
+            break
+
+
+class OutputsTransaction:
+    """The claims of one command (outputs_transaction); ``undo()`` undoes those nothing was written after."""
+
+    def undo(self) -> None:
+        claims = list(_CLAIMS or ())
+        if _CLAIMS is not None:
+            _CLAIMS.clear()
+        for claim in reversed(claims):
+            try:
+                _undo_claim(claim)
+            except OSError:  # undoing must never hide the command's own error
+                pass
+
+
+@contextlib.contextmanager
+def outputs_transaction() -> Iterator[OutputsTransaction]:
+    """Run one command: where the block raises, undo each of its claims (claim_outputs) that nothing was
+    written after, so a failed command leaves no folder or ledger it made. A nested one joins the outer one."""
+    global _CLAIMS
+    transaction = OutputsTransaction()
+    if _CLAIMS is not None:
+        yield transaction
+        return
+    _CLAIMS = []
+    try:
+        yield transaction
+    except BaseException:
+        transaction.undo()
+        raise
+    finally:
+        _CLAIMS = None
 
 
 def write_png_atomic(figure, path: str | os.PathLike, dpi: int = 100) -> Path:

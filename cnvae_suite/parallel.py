@@ -11,6 +11,10 @@ whose workers each run `initializer(*initargs)` once and then the submitted call
   the pool, so results are the same bit for bit. Ray ends the actors of a driver that dies.
 
 A worker that dies abruptly fails its call with `WorkerLost` (a BrokenProcessPool), like the pool.
+
+What a worker keeps between calls (envs, models, settings) lives in one object per worker process:
+pass `start_worker` and `(factory, *args)` as the initializer, then submit `call_worker` with the
+name of the object's method to run (both executors run them the same way).
 """
 from __future__ import annotations
 
@@ -67,6 +71,38 @@ def make_executor(
     if executor == "ray":
         return RayExecutor(n_workers, initializer, initargs, ray_address)
     return process_pool(n_workers, initializer, initargs)
+
+
+# ----------------------------------------------------------------------------------------------
+# One worker object per process: an executor runs only top-level functions in its workers, so the
+# object that holds a worker's state sits here, in the process it serves.
+
+_WORKER: Any = None  # this process's worker object (start_worker)
+
+
+def start_worker(factory: Callable[..., Any], *args: Any) -> Any:
+    """Build this process's worker object, `factory(*args)`, in place of the one before (closed); returns it."""
+    global _WORKER
+    previous, _WORKER = _WORKER, None
+    if previous is not None and hasattr(previous, "close"):
+        previous.close()
+    _WORKER = factory(*args)
+    return _WORKER
+
+
+def process_worker(factory: type | None = None) -> Any:
+    """This process's worker object; with a class `factory`, one built from it (start_worker) unless it is one already
+    (of that very class: a subclass may run its calls differently)."""
+    if factory is not None and type(_WORKER) is not factory:
+        return start_worker(factory)
+    if _WORKER is None:
+        raise RuntimeError("this process has no worker object; start one with parallel.start_worker")
+    return _WORKER
+
+
+def call_worker(method: str, *args: Any, **kwargs: Any) -> Any:
+    """Run `method` of this process's worker object: what callers submit to an executor."""
+    return getattr(process_worker(), method)(*args, **kwargs)
 
 
 # ----------------------------------------------------------------------------------------------

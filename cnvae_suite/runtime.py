@@ -1,15 +1,17 @@
 """Process-wide settings: one numeric thread, EGL rendering and a quiet robosuite log."""
 from __future__ import annotations
 
+import contextlib
 import logging
 import os
 import sys
+from typing import Iterator, Mapping
 
 import threadpoolctl
 
 # Every process that computes a number (the command, spawned workers, Ray actors) runs its
 # numeric libraries on this many threads. numpy's OpenBLAS gives other low digits with 1 thread
-# than with 2 or more (an oracle trial's final error 0.00046198939541 vs ...886), which then move
+# than with 2 or more (an oracle trial's final error differs in its last digits), which then move
 # rendered pixels, data sets and models; a fixed count makes a row the same on every executor,
 # worker count and core count. Torch's intra-op threads follow OpenMP's; training sets its own
 # (TrainConfig.num_threads, recorded in the checkpoint).
@@ -74,10 +76,57 @@ def load_triton_before_rendering() -> None:
 
 def route_mujoco_warnings() -> None:
     """MuJoCo's warnings (e.g. "Nan, Inf or huge value in QACC", an unstable step in a scripted grasp) to stderr as
-    one ``[mujoco]`` line each, instead of stdout and a MUJOCO_LOG.TXT in the working directory."""
+    one ``[mujoco]`` line each, instead of stdout and a MUJOCO_LOG.TXT in the working directory; inside a trial
+    (mujoco_warnings_of) the line names the trial and the warning is counted."""
     import mujoco
 
-    mujoco.set_mju_user_warning(lambda message: print(f"[mujoco] {message.strip()}", file=sys.stderr))
+    mujoco.set_mju_user_warning(_on_mujoco_warning)
+
+
+# MuJoCo's warnings during a trial: the runner counts them around each trial in the process that runs it
+# (bench/engine/runner.py), puts the count in that trial's row (MUJOCO_WARNINGS_FIELD, only where there is
+# one, so a clean trial's row stays as it was), prints one summary line at the end of the run and records
+# the trials here, where every sidecar of the command reads them (provenance.run_metadata).
+MUJOCO_WARNINGS_FIELD = "mujoco_warnings"
+_TRIAL_WARNINGS: "tuple[str, list[str]] | None" = None  # (trial id, its messages) of the trial running here
+_WARNED_TRIALS: dict[str, dict[str, int]] = {}  # method -> trial id -> warnings, of this command's trial runs
+
+
+def _on_mujoco_warning(message: str) -> None:
+    text = message.strip()
+    if _TRIAL_WARNINGS is None:
+        print(f"[mujoco] {text}", file=sys.stderr)
+        return
+    _TRIAL_WARNINGS[1].append(text)  # counted: the run's one summary line names the trials
+
+
+@contextlib.contextmanager
+def mujoco_warnings_of(trial_id: str) -> Iterator[list[str]]:
+    """Collect the MuJoCo warnings this process raises during the block (one trial): yields their messages,
+    a list filled as they come."""
+    global _TRIAL_WARNINGS
+    outer, messages = _TRIAL_WARNINGS, []
+    _TRIAL_WARNINGS = (str(trial_id), messages)
+    try:
+        yield messages
+    finally:
+        _TRIAL_WARNINGS = outer
+
+
+def record_mujoco_warnings(method: str, counts: Mapping[str, int]) -> None:
+    """Note `method`'s trials with MuJoCo warnings (trial id -> count) for this command's sidecars."""
+    if counts:
+        _WARNED_TRIALS.setdefault(method, {}).update({str(k): int(v) for k, v in counts.items()})
+
+
+def mujoco_warning_record() -> dict[str, dict[str, int]]:
+    """The trials of this command's runs with MuJoCo warnings, method -> trial id -> count (sorted); {} for none."""
+    return {method: dict(sorted(trials.items())) for method, trials in sorted(_WARNED_TRIALS.items()) if trials}
+
+
+def clear_mujoco_warning_record() -> None:
+    """Forget the trials recorded so far (cli.main does, once per command)."""
+    _WARNED_TRIALS.clear()
 
 
 def pin_numeric_threads() -> None:
@@ -99,8 +148,8 @@ def torch_cpu_capability() -> str | None:
     A sidecar records it: torch takes AVX-512 kernels (and AVX512-BF16 / AMX for the bf16 training)
     where the CPU has them and AVX2 ones where not, with other low digits, so the same seeded
     training ends in other weights on such machines. Capping torch at AVX2 would make them agree
-    but makes the default bf16 training about 30x slower (no bf16 instructions: measured 360 s an
-    epoch against 11 s), so it is not capped; tables say which kernels made them.
+    but makes the default bf16 training many times slower (no bf16 instructions; docs/history.md),
+    so it is not capped; tables say which kernels made them.
     """
     torch = sys.modules.get("torch")
     return None if torch is None else str(torch.backends.cpu.get_cpu_capability())

@@ -1,7 +1,7 @@
 """Train Stable-Baselines3 SAC on the state observation of PreGraspPositioning, evaluate it, score it.
 
     pip install -e ".[rl]"
-    python examples/rl_state_policy.py train --out runs/rl/sac_state.zip          # a few minutes on 2 cores (docs/rl.md)
+    python examples/rl_state_policy.py train --out runs/rl/sac_state.zip          # minutes (docs/rl.md)
     python examples/rl_state_policy.py evaluate --model runs/rl/sac_state.zip --starts 50
     PYTHONPATH=examples cnvae-suite score --run runs/quick --board runs/quick/results \
         --method rl_state_policy:sac_state --checkpoint runs/rl/sac_state.zip --name sac.state

@@ -189,10 +189,10 @@ def train_tiny_world_model(
     """Train a small checkpoint on a synthetic data set (written to out_dir/data.hdf5 if not given).
 
     For tests of downstream stages (controller, harness) that need a real checkpoint in seconds.
-    With the defaults (30-40 s on one core) a CNVAE reaches held-out |corr| > 0.99 and decodes
-    each condition's object across the latent grid; 15 epochs (~12 s) already gave 0.99 here. Returns
-    the checkpoint path; `config_fields` override TrainConfig fields (one thread by default: on a
-    shared machine two OpenMP threads can run 10x slower than one).
+    With the defaults (tens of seconds) a CNVAE reaches held-out |corr| > 0.99 and decodes each
+    condition's object across the latent grid. Returns the checkpoint path; `config_fields` override
+    TrainConfig fields (one thread by default: on a shared machine two OpenMP threads can run far
+    slower than one).
     """
     from pathlib import Path
 

@@ -118,9 +118,34 @@ def test_evaluate_auto_condition_writes_confusion_and_unseen_picks(cnvae_path, w
     assert (unseen[[f"picked {n}" for n in world_model.object_names]].sum(axis=1) == unseen["images"]).all()
     markdown = (out / "auto_condition.md").read_text()
     assert "Confusion matrix, `likelihood`" in markdown and "similar_to" in markdown
+    assert str(tmp_path) not in markdown and str(cnvae_path) not in markdown  # no absolute path: report.path_from
     sidecar = json.loads((out / "auto_condition.json").read_text())
     assert "git_commit" in sidecar and sidecar["summary"][0]["scorer"] == "likelihood"
     assert "wrote" in capsys.readouterr().out
     # the unseen set is not the model's training data: one line, exit 2
     assert main(["evaluate", "auto-condition", "--checkpoint", str(cnvae_path), "--data", str(unseen_path),
                  "--results-dir", str(tmp_path / "other")]) == 2
+
+
+def test_the_report_is_the_same_file_for_the_same_run_in_another_folder(cnvae_path, training_data, tmp_path):
+    """auto_condition.md names the checkpoint by its path from the results folder, not its absolute path."""
+    import shutil
+
+    from cnvae_suite.bench.report.auto_condition_report import (
+        auto_condition_report,
+        write_auto_condition,
+        write_benchmark_auto_condition,
+    )
+
+    report = auto_condition_report(load_world_model(cnvae_path), training_data)
+    pages = []
+    for folder in (tmp_path / "one", tmp_path / "elsewhere" / "two"):
+        checkpoint = folder / "runs" / "models" / "cnvae" / "checkpoint.pt"
+        checkpoint.parent.mkdir(parents=True)
+        shutil.copy(cnvae_path, checkpoint)
+        _, md_path = write_auto_condition(report, load_world_model(checkpoint), folder / "results")
+        pages.append(md_path.read_text())
+    assert pages[0] == pages[1] and str(tmp_path) not in pages[0]
+    assert pages[0].splitlines()[0].startswith("# Automatic condition: ../runs/models/cnvae/checkpoint.pt (epoch")
+    paths = write_benchmark_auto_condition(load_world_model(checkpoint), training_data, [], tmp_path / "bench", {})
+    assert str(tmp_path) not in paths[1].read_text()

@@ -11,7 +11,7 @@ pytestmark = needs_ycb
 def test_collect_refuses_to_overwrite_an_unrelated_file(tmp_path, capsys):
     out = tmp_path / "notes.txt"
     out.write_text("mine\n")
-    args = ["collect", "--out", str(out), "--objects", "tomato_soup_can", "--episodes", "1", "--steps", "2",
+    args = ["collect", "--data-out", str(out), "--objects", "tomato_soup_can", "--episodes", "1", "--steps", "2",
             "--workers", "1", "--no-progress"]
     assert main(args) == 2
     err = capsys.readouterr().err.strip()
@@ -29,6 +29,6 @@ def test_train_refuses_a_folder_with_other_files(tmp_path, capsys):
     (out / "thesis.tex").write_text("mine")
     data = tmp_path / "data.hdf5"
     data.write_bytes(b"not read: the output folder is checked first")
-    assert main(["train", "--data", str(data), "--out", str(out)]) == 2
+    assert main(["train", "--data", str(data), "--model-out", str(out)]) == 2
     err = capsys.readouterr().err
     assert "did not write" in err and "thesis.tex" not in err and str(out) in err

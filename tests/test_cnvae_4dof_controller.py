@@ -89,8 +89,7 @@ def test_the_controller_reaches_the_pose_with_an_empty_action_as_the_cnvae_4dof_
     final = trajectory[-1]
     composite.close()
     # Reached: from a start outside the task's thresholds (70 mm, 15 deg, 20 mm) in yaw, the pose is within
-    # them for the last half of the run, and the planar and yaw errors end far below their starts
-    # (measured: reached at step 5; 81 -> 3.5 mm, 25 -> 0.3 deg, height within 2.2 mm).
+    # them for the last half of the run, and the planar and yaw errors end far below their starts.
     assert not composite_start_success and all(reached[STEPS // 2:]), (start, final, reached)
     assert final[0] < 0.25 * start[0] and final[1] < 0.25 * start[1], (start, final)
 
@@ -104,9 +103,9 @@ def test_the_controller_reaches_the_pose_with_an_empty_action_as_the_cnvae_4dof_
     # Run on its own env, it makes the controller's first move and holds the pose over the same second
     # half. After that first move the two runs see slightly different images of the same state: robosuite
     # renders a step's observation from the kinematics of its last physics substep's start, while the
-    # controller renders at the next step after sim.forward() (measured: ~20 grey levels apart on 475 of
-    # 4,096 pixels after one step). With this small model the runs then drift up to 1.3 mm and 0.7 deg
-    # apart on the approach (measured on an AMD EPYC CPU; 0.02 mm on another), both reaching the pose.
+    # controller renders at the next step after sim.forward() (some pixels differ after one step). With
+    # this small model the runs then drift apart a little on the approach (more on some CPUs than on
+    # others), both reaching the pose.
     policy = CNVAEPolicy(LatentPController(world_model, OBJECT, ControllerSettings.kp, ControllerSettings.stop_tolerance))
     plain = robosuite.make("PreGrasp4DoF", object=OBJECT, ignore_done=True)
     obs = plain.reset(**START)

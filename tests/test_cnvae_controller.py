@@ -32,8 +32,8 @@ def load_config(checkpoint, **overrides) -> dict:
 @pytest.fixture(scope="module")
 def checkpoint(tmp_path_factory):
     folder = tmp_path_factory.mktemp("cnvae")
-    # 12 episodes and 25 epochs: with 8 and 15 (torch 2.13, mujoco 3.9) two episodes in four stalled at
-    # 65-100 mm; with these all four end within 1.4 mm (2-3 s more).
+    # 12 episodes and 25 epochs: with 8 and 15 (torch 2.13, mujoco 3.9) some episodes stalled far from
+    # the goal; with these all end close to it, for a few seconds more.
     data = collect(folder / "data.hdf5", CollectionConfig(objects=("tomato_soup_can", "cracker_box"),
                                                           episodes_per_object=12, seed=0), progress=False)
     return train(TrainConfig(model="cnvae", epochs=25, seed=0, eval_every=0, num_threads=1), data, folder / "model",

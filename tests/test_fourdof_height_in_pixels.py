@@ -1,4 +1,4 @@
-"""benchmarks/fourdof_height_in_pixels.py: an object's apparent size in the frames against its height error."""
+"""research/fourdof_height_in_pixels.py: an object's apparent size in the frames against its height error."""
 from __future__ import annotations
 
 import importlib.util
@@ -11,7 +11,7 @@ from cnvae_suite.data.dataset import load_dataset, write_dataset
 from cnvae_suite.errors import CnvaeError
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("fourdof_height_in_pixels", ROOT / "benchmarks" / "fourdof_height_in_pixels.py")
+_spec = importlib.util.spec_from_file_location("fourdof_height_in_pixels", ROOT / "research" / "fourdof_height_in_pixels.py")
 height = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(height)
 

@@ -1,4 +1,4 @@
-"""benchmarks/fourdof_pixel_probe.py: a supervised CNN's |r| per axis on a run's 4-DoF test walks."""
+"""research/fourdof_pixel_probe.py: a supervised CNN's |r| per axis on a run's 4-DoF test walks."""
 from __future__ import annotations
 
 import importlib.util
@@ -11,7 +11,7 @@ from cnvae_suite.data.dataset import write_dataset
 from cnvae_suite.errors import CnvaeError
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("fourdof_pixel_probe", ROOT / "benchmarks" / "fourdof_pixel_probe.py")
+_spec = importlib.util.spec_from_file_location("fourdof_pixel_probe", ROOT / "research" / "fourdof_pixel_probe.py")
 probe = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(probe)
 

@@ -1,4 +1,4 @@
-"""benchmarks/grasp_hang.py: how an object hangs in the oracle's grasp, and the power drill's pre-grasp point."""
+"""research/grasp_hang.py: how an object hangs in the oracle's grasp, and the power drill's pre-grasp point."""
 from __future__ import annotations
 
 import importlib.util
@@ -8,7 +8,7 @@ import pytest
 from conftest import needs_ycb
 
 ROOT = Path(__file__).resolve().parents[1]
-_spec = importlib.util.spec_from_file_location("grasp_hang", ROOT / "benchmarks" / "grasp_hang.py")
+_spec = importlib.util.spec_from_file_location("grasp_hang", ROOT / "research" / "grasp_hang.py")
 grasp_hang = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(grasp_hang)
 

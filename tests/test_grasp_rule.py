@@ -90,7 +90,7 @@ def test_do_nothing_is_registered_and_never_moves():
 
 
 def test_the_grasp_curve_writes_its_table_and_resumes(tmp_path, capsys):
-    args = ["grasp-curve", "--size", "smoke", "--runs-dir", str(tmp_path / "runs"), "--workers", "1", "--no-progress"]
+    args = ["grasp-curve", "--profile", "smoke", "--runs-dir", str(tmp_path / "runs"), "--workers", "1", "--no-progress"]
     assert main(args) == 0
     results = tmp_path / "runs" / "grasp_curve" / "smoke" / "results" / "grasp_curve"
     for ext in ("csv", "md", "png", "json"):
@@ -109,6 +109,6 @@ def test_the_grasp_curve_writes_its_table_and_resumes(tmp_path, capsys):
 
 
 def test_the_grasp_curve_refuses_an_unknown_size(tmp_path, capsys):
-    assert main(["grasp-curve", "--size", "huge", "--runs-dir", str(tmp_path)]) != 0
+    assert main(["grasp-curve", "--profile", "huge", "--runs-dir", str(tmp_path)]) != 0
     err = capsys.readouterr().err
     assert "huge" in err and "default" in err and len(err.strip().splitlines()) == 1

@@ -147,7 +147,7 @@ def test_the_4dof_board_ranks_by_tight_pose_success_and_the_command_writes_it_be
     from cnvae_suite.bench.report.leaderboard_4dof import leaderboard_4dof_table
     from cnvae_suite.cli import main
 
-    assert main(["leaderboard", "--results-dir", str(results)]) == 0
+    assert main(["leaderboard", "--results", str(results)]) == 0
     assert not (results / "leaderboard_4dof.md").exists()  # no 4-DoF run in the folder: no 4-DoF board
     outcomes = {"oracle.4dof": [(0.2, 0.0)] * 4, "cnvae.4dof": [(1.0, 1.0), (2.0, 2.0), (30.0, 8.0), (90.0, 1.0)],
                 "nvae.4dof": [(1.0, 6.0), (2.0, 7.0), (3.0, 8.0), (4.0, 1.0)]}
@@ -166,7 +166,7 @@ def test_the_4dof_board_ranks_by_tight_pose_success_and_the_command_writes_it_be
                         task="grasping_2f85").to_csv(results / "table3_4dof_2f85.csv", index=False)
     board = leaderboard_4dof_table(results)[0].set_index("method")
     assert board.loc["cnvae.4dof", "grasp_2f85"] == "4/4" and board.loc["nvae.4dof", "grasp_2f85"] == "0/4"
-    assert main(["leaderboard", "--results-dir", str(results), "--overwrite"]) == 0
+    assert main(["leaderboard", "--results", str(results), "--overwrite"]) == 0
     text = (results / "leaderboard_4dof.md").read_text()
     assert "Conditional NewtonianVAE 4-DoF" in text and "2/4 [15.0-85.0%]" in text
     assert json.loads((results / "leaderboard_4dof.json").read_text())["command_line"].startswith("cnvae-suite leaderboard")

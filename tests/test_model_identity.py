@@ -133,10 +133,10 @@ def test_evaluate_refuses_to_resume_onto_rows_of_a_replaced_checkpoint(tmp_path,
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "'oracle'" in err and "weights.bin" in err
     assert TrialStore(tmp_path / "trials.jsonl").rows() == rows
-    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "trials.jsonl"), "--method", "oracle"]) == 0
+    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "trials.jsonl"), "--name", "oracle"]) == 0
     assert "dropped 1 rows of method 'oracle'" in capsys.readouterr().out
     assert main(command) == 0  # run again, with the second model
     assert len(TrialStore(tmp_path / "trials.jsonl").rows()) == 1
     assert json.loads(models_record_path(tmp_path / "trials.jsonl").read_text())["oracle"]["sha256"] == artifact_sha256(model)
-    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "none.jsonl"), "--method", "oracle"]) == 2
+    assert main(["evaluate", "forget", "--trials-file", str(tmp_path / "none.jsonl"), "--name", "oracle"]) == 2
     assert "none.jsonl does not exist" in capsys.readouterr().err

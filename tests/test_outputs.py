@@ -10,7 +10,14 @@ import pytest
 
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.io_utils import OUTPUTS_LEDGER, claimed_outputs, guard_results, write_json_atomic, write_text_atomic
+from cnvae_suite.io_utils import (
+    OUTPUTS_LEDGER,
+    claimed_outputs,
+    guard_results,
+    outputs_transaction,
+    write_json_atomic,
+    write_text_atomic,
+)
 
 NAMES = ["table1_correlation.csv", "table1_correlation.md", "table1_correlation.json"]
 
@@ -57,6 +64,40 @@ def test_a_folder_from_before_the_ledger_is_ours_by_its_sidecar(tmp_path):
     with pytest.raises(CnvaeError, match="did not write"):
         guard_results(stranger, ["table2_positioning.csv"], overwrite=False)
     assert not (stranger / OUTPUTS_LEDGER).exists()
+
+
+def tree(root) -> set[str]:
+    return {str(p.relative_to(root)) for p in root.rglob("*")}
+
+
+def test_a_failed_command_undoes_the_claims_it_wrote_nothing_after_and_keeps_the_others(tmp_path):
+    (tmp_path / "kept").mkdir()
+    (tmp_path / "kept" / "notes.md").write_text("mine\n")
+    with pytest.raises(RuntimeError):
+        with outputs_transaction():
+            guard_results(tmp_path / "written", NAMES, overwrite=False)
+            guard_results(tmp_path / "a" / "b" / "c", NAMES, overwrite=False)  # three folders made by the claim
+            guard_results(tmp_path / "a" / "b", ["stress.csv"], overwrite=False)  # a second claim above it
+            guard_results(tmp_path / "kept", NAMES, overwrite=False)  # a folder that was there
+            write_text_atomic(tmp_path / "written" / NAMES[0], "x\n")  # half way: one output, no sidecar yet
+            raise RuntimeError("the command fails")
+    assert tree(tmp_path) == {"kept", "kept/notes.md", "written", f"written/{OUTPUTS_LEDGER}", f"written/{NAMES[0]}"}
+    assert claimed_outputs(tmp_path / "written") == set(NAMES)  # the rerun still knows the half-written table
+
+
+def test_a_failed_command_restores_a_ledger_it_added_to_and_a_finished_one_keeps_its_claims(tmp_path):
+    guard_results(tmp_path, ["fig.png"], overwrite=False)
+    ledger = (tmp_path / OUTPUTS_LEDGER).read_bytes()
+    with pytest.raises(CnvaeError):
+        with outputs_transaction():
+            guard_results(tmp_path, NAMES, overwrite=False)
+            raise CnvaeError("no data")
+    assert (tmp_path / OUTPUTS_LEDGER).read_bytes() == ledger
+    with outputs_transaction():
+        guard_results(tmp_path / "new", NAMES, overwrite=False)  # a command that succeeds keeps what it claimed
+    assert claimed_outputs(tmp_path / "new") == set(NAMES)
+    guard_results(tmp_path / "outside", NAMES, overwrite=False)  # no command around it: as before, claimed at once
+    assert claimed_outputs(tmp_path / "outside") == set(NAMES)
 
 
 @pytest.fixture

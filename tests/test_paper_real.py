@@ -116,7 +116,7 @@ def test_object_is_in_view_then_positioned_and_grasped(name):
 @pytest.mark.parametrize("name", BALLS)
 def test_a_ball_stays_where_it_was_placed(name):
     """At rest it must not move (< 1 mm in 20 control steps); pushed at 0.1 m/s it stops within 1 mm
-    (the hidden contact patch: a bare sphere rolls on, about 7 mm in 2 s and still moving)."""
+    (the hidden contact patch: a bare sphere would roll on)."""
     env = make_env(name, use_camera_obs=False, has_offscreen_renderer=False)
     try:
         env.reset()

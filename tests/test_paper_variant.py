@@ -22,9 +22,9 @@ from cnvae_suite.world_model.model import NewtonianTransition
 
 @pytest.fixture(scope="module")
 def paper_cnvae(tmp_path_factory):
-    """A paper-variant CNVAE on the 2-object synthetic set (about 40 s on one core: full-resolution decoder).
+    """A paper-variant CNVAE on the 2-object synthetic set (slow: the full-resolution decoder).
 
-    Measured: held-out min-axis |r| 0.96 after 6 epochs, 0.98-0.99 from epoch 7 on (20 epochs run).
+    10 epochs: its held-out min-axis |r| is near its plateau by then.
     """
     fields = {**VARIANTS["paper"], "variant": "paper"}
     return train_tiny_world_model(tmp_path_factory.mktemp("paper"), model="cnvae", epochs=10, **fields)
@@ -90,13 +90,13 @@ def test_train_cli_variant_paper_is_recorded_in_the_checkpoint(tmp_path, capsys)
     data = tmp_path / "tiny.hdf5"
     make_synthetic_dataset(data, n_objects=2, episodes_per_object=2, steps=4, seed=5)
     out = tmp_path / "run"
-    args = ["train", "--data", str(data), "--out", str(out), "--variant", "paper", "--epochs", "1",
+    args = ["train", "--data", str(data), "--model-out", str(out), "--variant", "paper", "--epochs", "1",
             "--batch-size", "2", "--num-threads", "1", "--quiet"]
     assert main(args) == 0
     config = load_world_model(out / "checkpoint.pt").config
     assert dataclasses.asdict(config) == dataclasses.asdict(TrainConfig.for_variant("paper", epochs=1, batch_size=2, num_threads=1))
     capsys.readouterr()
-    assert main([*args[:-1], "--out", str(tmp_path / "other"), "--decoder-downsample", "4", "--quiet"]) == 2
+    assert main([*args[:-1], "--model-out", str(tmp_path / "other"), "--decoder-downsample", "4", "--quiet"]) == 2
     assert "fixes decoder_downsample" in capsys.readouterr().err
 
 

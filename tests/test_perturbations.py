@@ -297,7 +297,7 @@ def test_the_stress_command_runs_resumes_and_writes_its_outputs(tmp_path):
     assert main([*argv[:-3], "--trials-per-object", "2", *argv[-3:]]) == 0
     grown = [json.loads(line) for line in (out / "trials.jsonl").read_text().splitlines()]
     assert grown[:len(rows)] == rows and len(grown) == 2 * len(rows)
-    assert main([*argv, "--seed", "1"]) == 2  # another seed is refused: the rows run are not its trials
+    assert main([*argv, "--stress-seed", "1"]) == 2  # another seed is refused: the rows run are not its trials
 
 
 def test_stress_refuses_a_level_list_without_a_perturbed_level_before_writing_anything(tmp_path):

@@ -70,6 +70,7 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
     from dataclasses import asdict, replace
 
     from cnvae_suite.bench.engine import trial
+    from cnvae_suite.bench.engine.worker import TrialWorker
     from cnvae_suite.bench.engine.manifest import load_manifest, load_manifest_meta
     from cnvae_suite.bench.engine.store import row_result
     from cnvae_suite.bench.experiments.benchmark import get_profile
@@ -84,22 +85,23 @@ def test_the_automatic_condition_takes_cnvaes_row_exactly_where_it_picks_the_tri
                                    env_meta=load_manifest_meta(run / "manifest.json")["env_meta"],
                                    checkpoint=str(run / "models" / "cnvae" / "checkpoint.pt"),
                                    max_steps=get_profile("smoke").max_steps)
-    trial.init_worker(trial.settings_dict(settings))
+    worker = TrialWorker(trial.settings_dict(settings))
     for spec in specs:  # no reuse: every trial rolled out gives its stored row
-        row = {"method": "cnvae.auto", **asdict(spec), **trial.run_trial(spec)}
+        row = {"method": "cnvae.auto", **asdict(spec), **worker.run(spec)}
         assert json.loads(json.dumps(row)) == auto[spec.trial_id]
-    trial.init_worker(trial.settings_dict(replace(settings, method="cnvae", method_ref="cnvae")))
+    worker.configure(trial.settings_dict(replace(settings, method="cnvae", method_ref="cnvae")))
     for spec in specs:  # cnvae given the auto pick rolls out the same
         picked = auto[spec.trial_id]["condition_used"]
         given = replace(spec, object_set="unseen", condition=picked)  # a known object's condition is itself
-        assert trial.run_trial(given) == row_result(auto[spec.trial_id])
+        assert worker.run(given) == row_result(auto[spec.trial_id])
     marked = {spec.trial_id: {"marked": spec.trial_id} for spec in specs}
-    trial.init_worker(trial.settings_dict(replace(settings, reuse_results=marked)))
+    worker.configure(trial.settings_dict(replace(settings, reuse_results=marked)))
     for spec in specs:  # the stored row is taken where the pick is the trial's condition, and only there
         picked = auto[spec.trial_id]["condition_used"]
         other = next(name for name in ("mustard_bottle", "tomato_soup_can") if name != picked)
-        assert trial.run_trial(replace(spec, object_set="unseen", condition=picked)) == {"marked": spec.trial_id}
-        assert trial.run_trial(replace(spec, object_set="unseen", condition=other)) == row_result(auto[spec.trial_id])
+        assert worker.run(replace(spec, object_set="unseen", condition=picked)) == {"marked": spec.trial_id}
+        assert worker.run(replace(spec, object_set="unseen", condition=other)) == row_result(auto[spec.trial_id])
+    worker.close()
 
 
 def test_the_run_ends_with_a_summary_a_person_reads_in_seconds(smoke_run):
@@ -340,7 +342,7 @@ def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smok
     test_suite = [*cli, "stress", "--run", str(run), "--suite", "test", "--methods", "oracle,cnvae", "--levels", "0,1",
                   "--trials-per-object", "1", "--factors", "table_grey,camouflage", "--workers", "2",
                   "--results-dir", str(board / "stress_test"), "--no-progress"]
-    for command in (stress, test_suite, [*cli, "leaderboard", "--results-dir", str(board)]):
+    for command in (stress, test_suite, [*cli, "leaderboard", "--results", str(board)]):
         done = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
         assert done.returncode == 0, done.stderr[-3000:]
     score = [*cli, "score", "--run", str(run), "--method", "my_method:factory", "--name", "halfway", "--board", str(board),

@@ -165,7 +165,7 @@ def extreme(shape: str, end: int) -> ProceduralObject:
 @pytest.mark.parametrize("shape, end", [("box", 1), ("cylinder", 1), ("box", 0)])
 def test_the_extreme_sizes_are_in_view_over_most_starts_and_the_oracle_grasps_them(tmp_path, shape, end):
     """Over the start annulus (70-120 mm) the largest box or cylinder the generator can make is fully
-    in view at least half the time (the mustard bottle: 38 %); it and the smallest box are seen
+    in view at least half the time (more often than the mustard bottle); it and the smallest box are seen
     whole, positioned and grasped."""
     obj = extreme(shape, end)
     spec_file = write_objects(tmp_path, [obj], seed=0)

@@ -14,13 +14,13 @@ TESTS_DIR = Path(__file__).resolve().parent
 if str(TESTS_DIR) not in sys.path:  # Ray workers get the driver's sys.path, so trial_fns imports there
     sys.path.insert(0, str(TESTS_DIR))
 
-import trial_fns # noqa: E402
-from conftest import needs_ycb # noqa: E402
+import trial_fns
+from conftest import needs_ycb
 
 from cnvae_suite.bench.engine.manifest import make_manifest
-from cnvae_suite.bench.engine.runner import run_trials# noqa: E402
+from cnvae_suite.bench.engine.runner import run_trials
 from cnvae_suite.bench.engine.store import TrialError, TrialStore
-from cnvae_suite.parallel import RayExecutor # noqa: E402
+from cnvae_suite.parallel import RayExecutor
 
 GROUPS = [
     ("positioning", "known", "mustard_bottle", "mustard_bottle", 4),
@@ -102,7 +102,7 @@ def test_ray_workers_end_with_their_executor():
 def test_a_failing_worker_init_on_ray_is_reported():
     with RayExecutor(1, initializer=trial_fns.failing_init) as pool:
         with pytest.raises(FileNotFoundError, match="checkpoint"):
-            pool.submit(abs, -1).result(timeout=300)  # a Ray actor on a loaded 2-core machine can take over a minute to start
+            pool.submit(abs, -1).result(timeout=300)  # a Ray actor on a loaded machine can take minutes to start
 
 
 # --- the simulator --------------------------------------------------------------------------
@@ -115,16 +115,17 @@ SIM_STARTS = [(0.09, 0.02), (-0.05, 0.07), (0.03, -0.08)]
 
 
 def oracle_rows(tmp_path: Path, executor: str) -> list[dict]:
-    from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.bench.engine.runner import WorkerRecipe
+    from cnvae_suite.bench.engine.trial import TrialSettings, settings_dict
+    from cnvae_suite.bench.engine.worker import TrialWorker
     from cnvae_suite.envs.factory import default_env_meta
 
     settings = TrialSettings(method="oracle", method_ref="oracle", env_meta=default_env_meta(), max_steps=20,
                              ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
     starts = list(SIM_STARTS)
     manifest = make_manifest(SIM_GROUPS, seed=3, sample_start_offset=lambda rng: starts.pop(0))
-    return run_trials("oracle", manifest, run_trial, TrialStore(tmp_path / f"{executor}.jsonl"), workers=2,
-                      worker_init=init_worker, init_args=(settings_dict(settings),), progress=False,
-                      executor=executor)
+    return run_trials("oracle", manifest, WorkerRecipe(TrialWorker, (settings_dict(settings),)),
+                      TrialStore(tmp_path / f"{executor}.jsonl"), workers=2, progress=False, executor=executor)
 
 
 @needs_ycb

@@ -78,7 +78,7 @@ def test_the_command_writes_the_doc_and_says_where(tmp_path, capsys):
     parser = argparse.ArgumentParser()
     results_doc_cmd.register(parser.add_subparsers())
     out = tmp_path / "docs" / "results.md"
-    args = parser.parse_args(["results-doc", "--results-dir", str(fake_results(tmp_path)), "--out", str(out)])
+    args = parser.parse_args(["results-doc", "--results", str(fake_results(tmp_path)), "--doc-out", str(out)])
     assert args.func(args) == 0
     assert capsys.readouterr().out == f"wrote {out}\n"
     assert "### Table II: positioning" in out.read_text()

@@ -24,11 +24,11 @@ from cnvae_suite.bench.experiments.scaling import (
 from cnvae_suite.cli import main
 from cnvae_suite.errors import CnvaeError
 
-SMOKE_COMMAND = ["cnvae-suite", "scaling", "--size", "smoke", "--workers", "1"]
+SMOKE_COMMAND = ["cnvae-suite", "scaling", "--profile", "smoke", "--workers", "1"]
 
 
 def smoke_options(tmp) -> ScalingOptions:
-    return ScalingOptions(size="smoke", workers=1, runs_dir=str(tmp / "runs"), progress=False, command=SMOKE_COMMAND)
+    return ScalingOptions(profile="smoke", workers=1, runs_dir=str(tmp / "runs"), progress=False, command=SMOKE_COMMAND)
 
 
 @pytest.fixture(scope="module")
@@ -113,19 +113,25 @@ def test_trial_objects_are_all_of_a_small_set_and_a_fixed_sample_of_a_large_one(
 
 
 @pytest.mark.parametrize("argv, message", [
-    (["--object-counts", "2,x"], "--object-counts '2,x' must be whole numbers separated by commas, e.g. 2,5,10"),
-    (["--episodes", "0,5"], "--episodes 0,5: every value must be a whole number >= 1"),
-    (["--object-counts", "2,2"], "--object-counts 2,2 lists a value twice"),
-    (["--size", "huge"], "--size 'huge' is unknown; allowed: default, smoke"),
-    (["--trials-per-object", "0"], "--trials-per-object 0 must be >= 1"),
-    (["--workers", "0"], "--workers 0 must be >= 1"),
-    (["--seed", "-1"], "--seed -1 must be >= 0"),
+    (["--object-counts", "2,x"], "cnvae-suite scaling: error: argument --object-counts: expected whole numbers "
+                                 "separated by commas such as 2,5,10, got '2,x' (see cnvae-suite scaling --help)"),
+    (["--episode-counts", "0,5"], "cnvae-suite: error: --episode-counts 0,5: every value must be a whole number >= 1"),
+    (["--object-counts", "2,2"], "cnvae-suite: error: --object-counts 2,2 lists a value twice"),
+    (["--profile", "huge"], "cnvae-suite: error: --profile 'huge' is unknown; allowed: default, smoke"),
+    (["--trials-per-object", "0"], "cnvae-suite scaling: error: argument --trials-per-object: expected a whole "
+                                   "number >= 1, got '0' (see cnvae-suite scaling --help)"),
+    (["--workers", "0"], "cnvae-suite scaling: error: argument --workers: expected a whole number >= 1, got '0' "
+                         "(see cnvae-suite scaling --help)"),
+    (["--seed", "-1"], "cnvae-suite: error: --seed -1 must be >= 0"),
 ])
 def test_bad_options_fail_with_one_line(tmp_path, monkeypatch, capsys, argv, message):
     monkeypatch.chdir(tmp_path)
-    assert main(["scaling", *argv]) == 2
-    err = capsys.readouterr().err
-    assert err == f"cnvae-suite: error: {message}\n"
+    try:
+        code = main(["scaling", *argv])
+    except SystemExit as stop:  # argparse's own checks
+        code = stop.code
+    assert code == 2
+    assert capsys.readouterr().err == f"{message}\n"
     assert not (tmp_path / "runs").exists()
 
 
@@ -134,5 +140,5 @@ def test_results_over_a_foreign_file_are_refused(tmp_path):
     results.mkdir()
     (results / "scaling.csv").write_text("somebody's own table\n")
     with pytest.raises(CnvaeError, match="did not write; move it away or pass --overwrite"):
-        run_scaling(ScalingOptions(size="smoke", runs_dir=str(tmp_path / "runs"), results_dir=str(results)))
+        run_scaling(ScalingOptions(profile="smoke", runs_dir=str(tmp_path / "runs"), results_dir=str(results)))
     assert not (tmp_path / "runs").exists()

@@ -55,8 +55,9 @@ def test_ray_gives_the_rows_and_data_set_of_the_probes(probes, tmp_path):
 
     from cnvae_suite.bench.engine.store import TrialStore
     from cnvae_suite.bench.engine.manifest import make_manifest
-    from cnvae_suite.bench.engine.runner import run_trials
-    from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
+    from cnvae_suite.bench.engine.runner import WorkerRecipe, run_trials
+    from cnvae_suite.bench.engine.trial import TrialSettings, settings_dict
+    from cnvae_suite.bench.engine.worker import TrialWorker
     from cnvae_suite.data.collection import collect
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.envs.factory import default_env_meta
@@ -65,8 +66,8 @@ def test_ray_gives_the_rows_and_data_set_of_the_probes(probes, tmp_path):
                              ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
     starts = list(thread_probe.STARTS)
     manifest = make_manifest(thread_probe.GROUPS, seed=3, sample_start_offset=lambda rng: starts.pop(0))
-    on_ray = run_trials("oracle", manifest, run_trial, TrialStore(tmp_path / "ray.jsonl"), workers=2, executor="ray",
-                        worker_init=init_worker, init_args=(settings_dict(settings),), progress=False)
+    on_ray = run_trials("oracle", manifest, WorkerRecipe(TrialWorker, (settings_dict(settings),)),
+                        TrialStore(tmp_path / "ray.jsonl"), workers=2, executor="ray", progress=False)
     assert on_ray == probes[None]["oracle_in_process"]
     data = collect(tmp_path / "ray.hdf5", thread_probe.COLLECTION, progress=False, workers=2, executor="ray")
     assert load_dataset(data).fingerprint == probes[None]["collection"]

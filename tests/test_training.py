@@ -286,13 +286,13 @@ def test_bad_config_values_are_named(tiny_data, tmp_path, changes, message):
 
 def test_train_cli_trains_and_reports_errors_on_one_line(tiny_data, tmp_path, capsys):
     out = tmp_path / "cli"
-    code = main(["train", "--data", str(tiny_data), "--model", "nvae", "--seed", "3", "--out", str(out),
+    code = main(["train", "--data", str(tiny_data), "--model", "nvae", "--train-seed", "3", "--model-out", str(out),
                  "--epochs", "1", "--batch-size", "2", "--num-threads", "1", "--quiet"])
     assert code == 0
     assert (out / "checkpoint.pt").exists() and (out / "log.csv").exists()
     assert load_world_model(out / "checkpoint.pt").config.seed == 3
     capsys.readouterr()
-    code = main(["train", "--data", str(tmp_path / "missing.hdf5"), "--out", str(out), "--quiet"])
+    code = main(["train", "--data", str(tmp_path / "missing.hdf5"), "--model-out", str(out), "--quiet"])
     err = capsys.readouterr().err
     assert code == 2 and err.count("\n") == 1 and "missing.hdf5" in err
 

@@ -9,9 +9,10 @@ import pytest
 from conftest import needs_ycb
 
 from cnvae_suite.bench.engine.manifest import make_manifest, save_manifest
-from cnvae_suite.bench.engine.runner import run_trials
+from cnvae_suite.bench.engine.runner import WorkerRecipe, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
-from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
+from cnvae_suite.bench.engine.trial import TrialSettings, settings_dict
+from cnvae_suite.bench.engine.worker import TrialWorker
 from cnvae_suite.cli import main
 from cnvae_suite.envs.factory import default_env_meta
 
@@ -35,8 +36,8 @@ def oracle_rows(tmp_path, workers: int) -> list[dict]:
                              ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
     manifest = make_manifest(GROUPS, seed=3, sample_start_offset=fixed_starts())
     store = TrialStore(tmp_path / f"workers{workers}.jsonl")
-    return run_trials("oracle", manifest, run_trial, store, workers=workers, worker_init=init_worker,
-                      init_args=(settings_dict(settings),), progress=False)
+    return run_trials("oracle", manifest, WorkerRecipe(TrialWorker, (settings_dict(settings),)), store,
+                      workers=workers, progress=False)
 
 
 def test_env_trials_give_identical_rows_with_one_or_two_workers(tmp_path):

@@ -20,7 +20,7 @@ REPO_ROOT = TESTS_DIR.parent
 if str(TESTS_DIR) not in sys.path:
     sys.path.insert(0, str(TESTS_DIR))
 
-import trial_fns # noqa: E402
+import trial_fns
 
 from cnvae_suite.bench.engine.runner import TrialPool, run_trials
 from cnvae_suite.bench.engine.store import TrialError, TrialStore
@@ -32,7 +32,7 @@ from cnvae_suite.bench.engine.manifest import (
     save_manifest,
 )
 from cnvae_suite.bench.report.stats import wilson_interval
-from cnvae_suite.errors import CnvaeError # noqa: E402
+from cnvae_suite.errors import CnvaeError
 
 GROUPS = [
     ("positioning", "known", "mustard_bottle", "mustard_bottle", 4),

@@ -14,9 +14,10 @@ from pathlib import Path
 import threadpoolctl
 
 from cnvae_suite.bench.engine.manifest import make_manifest
-from cnvae_suite.bench.engine.runner import run_trials
+from cnvae_suite.bench.engine.runner import WorkerRecipe, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
-from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, run_trial, settings_dict
+from cnvae_suite.bench.engine.trial import TrialSettings, settings_dict
+from cnvae_suite.bench.engine.worker import TrialWorker
 from cnvae_suite.data.collection import CollectionConfig, collect
 from cnvae_suite.data.dataset import load_dataset
 from cnvae_suite.envs.factory import default_env_meta
@@ -40,8 +41,8 @@ def oracle_rows(store: Path, workers: int) -> list[dict]:
                              ycb_root=os.environ.get("CNVAE_YCB_ROOT"))
     starts = list(STARTS)
     manifest = make_manifest(GROUPS, seed=3, sample_start_offset=lambda rng: starts.pop(0))
-    return run_trials("oracle", manifest, run_trial, TrialStore(store), workers=workers, worker_init=init_worker,
-                      init_args=(settings_dict(settings),), progress=False)
+    return run_trials("oracle", manifest, WorkerRecipe(TrialWorker, (settings_dict(settings),)), TrialStore(store),
+                      workers=workers, progress=False)
 
 
 def main(folder: Path) -> dict:

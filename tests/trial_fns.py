@@ -43,6 +43,22 @@ def toy_trial(spec: TrialSpec) -> dict:
     }
 
 
+UNSTABLE_XML = '<mujoco><worldbody><body><joint/><geom size="1"/></body></worldbody></mujoco>'
+
+
+def unstable_trial(spec: TrialSpec) -> dict:
+    """toy_trial, whose trial number i (the id's last part) first makes i % 3 unstable MuJoCo steps:
+    each a huge force on a fresh model, so MuJoCo warns "Nan, Inf or huge value in QACC" once."""
+    import mujoco
+
+    for _ in range(int(spec.trial_id.rsplit("/", 1)[-1]) % 3):
+        model = mujoco.MjModel.from_xml_string(UNSTABLE_XML)
+        data = mujoco.MjData(model)
+        data.qfrc_applied[0] = 1e300
+        mujoco.mj_step(model, data)
+    return toy_trial(spec)
+
+
 def announce_pid(folder: str) -> None:
     """worker_init: write this worker's pid as an empty file named by it into `folder`."""
     open(os.path.join(folder, str(os.getpid())), "w").close()

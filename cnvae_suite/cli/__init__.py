@@ -7,6 +7,8 @@ import sys
 
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.faults import arm_for_this_run
+from cnvae_suite.io_utils import outputs_transaction
+from cnvae_suite.runtime import clear_mujoco_warning_record
 
 # Each module defines register(subparsers) and sets `func` on its parser(s). Handlers import their
 # experiment inside the function: importing them all (torch, pandas, matplotlib) would make
@@ -71,11 +73,16 @@ def main(argv: list[str] | None = None) -> int:
     # What sidecars record as the command: the arguments parsed, also when main() is called in-process.
     args.command_line = ["cnvae-suite", *(sys.argv[1:] if argv is None else argv)]
     arm_for_this_run()
+    clear_mujoco_warning_record()  # what this command's sidecars record (runtime.record_mujoco_warnings)
     if not getattr(args, "func", None):
         parser.print_help()
         return 2
     try:
-        result = args.func(args)
+        # A command that fails leaves no results folder or ledger it made before its first output (io_utils).
+        with outputs_transaction() as outputs:
+            result = args.func(args)
+            if result:
+                outputs.undo()
     except CnvaeError as exc:
         print(f"cnvae-suite: error: {exc}", file=sys.stderr)
         return 2

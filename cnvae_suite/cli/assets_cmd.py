@@ -3,7 +3,7 @@ from __future__ import annotations
 
 import argparse
 
-from cnvae_suite.cli.options import add_command, add_run_options
+from cnvae_suite.cli.options import add_command, add_flags
 from cnvae_suite.objects import assets
 
 
@@ -20,16 +20,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     commands = parser.add_subparsers(dest="assets_command", metavar="SUBCOMMAND", required=True)
 
     fetch = add_command(commands, "fetch", _fetch)
-    fetch.add_argument("--dest", default=None, help=f"install folder (default: {assets.default_ycb_cache()})")
-    fetch.add_argument("--url", default=assets.PINNED_URL, help="archive URL (default: the pinned GitHub commit)")
-    fetch.add_argument("--force", action="store_true", help="download again even if DEST already verifies")
-    fetch.add_argument("--timeout-s", type=float, default=60.0, help="network timeout in seconds (default: 60)")
+    add_flags(fetch, "dest", "url", "force", "timeout_s", url=assets.PINNED_URL, timeout_s=60.0,
+              shown={"dest": "the user cache, see `cnvae-suite assets where`", "url": "the pinned GitHub commit"})
 
     verify = add_command(commands, "verify", _verify)
-    add_run_options(verify, "ycb_root", ycb_root="folder to check (default: resolved as described above)")
+    add_flags(verify, "ycb_root")
 
     where = add_command(commands, "where", _where)
-    add_run_options(where, "ycb_root", ycb_root="explicit folder (takes precedence over the env var)")
+    add_flags(where, "ycb_root")
 
 
 def _fetch(args: argparse.Namespace) -> int:

@@ -4,12 +4,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.bench.experiments.options import RunOptions
-from cnvae_suite.cli.options import add_command, add_checkpoint_option, add_run_options, named_checkpoints, require_at_least_one
+from cnvae_suite.bench.experiments.options import MethodTrialsOptions
+from cnvae_suite.cli.options import add_command, add_flags, add_options, named_checkpoints, options_from_args
 from cnvae_suite.errors import CnvaeError
-
-FOLDER_HELP = "results folder (required)"
-
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `evaluate correlation`, `evaluate traversal`, `evaluate auto-condition`, `evaluate trials` and
@@ -18,47 +15,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     commands = parser.add_subparsers(dest="evaluation", metavar="EVALUATION", required=True)
 
     correlation = add_command(commands, "correlation", correlation_handler)
-    correlation.add_argument("--data", required=True, type=Path, help="the data set the models were trained on (or a new one)")
-    add_checkpoint_option(correlation, "a model to evaluate as NAME=PATH (repeat)", required=True)
-    correlation.add_argument("--stem", default="table1_correlation", help="output file name without extension")
-    correlation.add_argument("--bootstrap", type=int, default=1000, help="bootstrap resamples of episodes")
-    correlation.add_argument("--confidence", type=float, default=0.95, help="confidence level of the intervals")
-    _folder_options(correlation, "seed", seed="bootstrap seed (default 0)")
-
+    add_flags(correlation, "data", "checkpoint", "results_dir", "stem", "bootstrap", "confidence", "bootstrap_seed",
+              "overwrite", required=("data", "checkpoint", "results_dir"), stem="table1_correlation", bootstrap=1000,
+              confidence=0.95, bootstrap_seed=0)
     traversal = add_command(commands, "traversal", traversal_handler)
-    add_checkpoint_option(traversal, "a model to draw as NAME=PATH (repeat)", required=True)
-    traversal.add_argument("--grid", type=int, default=25, help="grid cells per latent axis")
-    _folder_options(traversal)
-
+    add_flags(traversal, "checkpoint", "results_dir", "grid", "overwrite", required=("checkpoint", "results_dir"),
+              grid=25)
     auto = add_command(commands, "auto-condition", auto_condition_handler)
-    add_checkpoint_option(auto, "the CNVAE checkpoint (PATH or cnvae=PATH)", required=True)
-    auto.add_argument("--data", required=True, type=Path, help="the data set it was trained on (its held-out episodes are scored)")
-    auto.add_argument("--unseen-data", default=None, type=Path, help="a data set of unseen objects (`cnvae-suite collect --objects unseen`)")
-    _folder_options(auto)
-
+    add_flags(auto, "checkpoint", "data", "unseen_data", "results_dir", "overwrite",
+              required=("checkpoint", "data", "results_dir"))
     trials = add_command(commands, "trials", trials_handler)
-    trials.add_argument("--manifest", required=True, help="trial manifest, e.g. runs/paper/manifest.json")
-    trials.add_argument("--method", required=True, help="method reference (see above)")
-    trials.add_argument("--name", default=None, help="store and show the method under this name")
-    add_checkpoint_option(trials, "the method's artifact, PATH or NAME=PATH (a checkpoint for nvae/cnvae)")
-    trials.add_argument("--trials-file", default=None, help="results file (default: trials.jsonl beside the manifest)")
-    trials.add_argument("--max-steps", type=int, default=None, help="control steps before positioning gives up (default: the manifest's)")
-    add_run_options(trials, without=("seed", "runs_dir", "precision"), results_dir="tables folder (default: results/ beside the manifest)")
-
+    add_options(trials, MethodTrialsOptions)
+    add_flags(trials, "checkpoint")
     forget = add_command(commands, "forget", forget_handler)
-    forget.add_argument("--trials-file", required=True, type=Path, help="the trials file, e.g. runs/paper/trials.jsonl")
-    forget.add_argument("--method", required=True, help="the method name its rows are stored under")
-
-
-def _folder_options(parser: argparse.ArgumentParser, *extra: str, **help_text: str) -> None:
-    """--results-dir (required) and --overwrite, and the shared options named in `extra`."""
-    add_run_options(parser, "results_dir", "overwrite", *extra, results_dir=FOLDER_HELP, **help_text)
-
-
-def _results_dir(args: argparse.Namespace) -> Path:
-    if args.results_dir is None:
-        raise CnvaeError("--results-dir is required, e.g. --results-dir results")
-    return Path(args.results_dir)
+    add_flags(forget, "trials_file", "name", required=("trials_file", "name"))
 
 
 def _load_models(values: list[str], require_fit: bool) -> dict:
@@ -78,15 +48,13 @@ def correlation_handler(args: argparse.Namespace) -> int:
     from cnvae_suite.data.dataset import load_dataset
     from cnvae_suite.io_utils import guard_results, write_json_atomic
 
-    if args.bootstrap < 1:
-        raise CnvaeError(f"--bootstrap must be at least 1, got {args.bootstrap}")
-    out = _results_dir(args)
+    out = Path(args.results_dir)
     guard_results(out, [f"{args.stem}.{ext}" for ext in ("csv", "md", "json")], args.overwrite)
     models = _load_models(args.checkpoint, require_fit=False)
-    table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence)
+    table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.bootstrap_seed, confidence=args.confidence)
     csv_path, md_path = write_correlation_table(table, out, args.stem)
     write_json_atomic(out / f"{args.stem}.json", run_metadata(
-        args.command_line, {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.seed}))
+        args.command_line, {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.bootstrap_seed}))
     for _, row in table.iterrows():
         print(f"{row['model']}: held-out |r| x {row['abs_corr_x']:.3f}, y {row['abs_corr_y']:.3f}")
     print(f"wrote {csv_path}, {md_path} and {args.stem}.json")
@@ -103,8 +71,8 @@ def traversal_handler(args: argparse.Namespace) -> int:
     from cnvae_suite.io_utils import guard_results
 
     if args.grid < 2:
-        raise CnvaeError(f"--grid must be at least 2, got {args.grid}")
-    out = _results_dir(args)
+        raise CnvaeError(f"--grid {args.grid} must be at least 2")
+    out = Path(args.results_dir)
     guard_results(out, [f"fig3_traversal_{safe_name(name)}.png" for name in named_checkpoints(args.checkpoint)], args.overwrite)
     for path in traversal_figures(_load_models(args.checkpoint, require_fit=True), out, grid_size=args.grid):
         print(f"wrote {path}")
@@ -123,7 +91,7 @@ def auto_condition_handler(args: argparse.Namespace) -> int:
     from cnvae_suite.io_utils import guard_results, write_json_atomic
     from cnvae_suite.world_model.checkpoint import load_world_model
 
-    out = _results_dir(args)
+    out = Path(args.results_dir)
     checkpoints = named_checkpoints(args.checkpoint, default_name="cnvae")
     if len(checkpoints) != 1:
         raise CnvaeError(f"--checkpoint is given {len(checkpoints)} times; auto-condition scores one CNVAE")
@@ -149,16 +117,13 @@ def trials_handler(args: argparse.Namespace) -> int:
     II and III with every method that file holds. METHOD is a registered name (oracle, nvae, cnvae), an entry
     point of the group cnvae_suite.methods, or package.module:factory.
     """
-    from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
+    from cnvae_suite.bench.experiments.evaluate import evaluate_method
 
-    require_at_least_one(args, "workers", "max_steps")
     name = args.name or args.method
     checkpoints = named_checkpoints(args.checkpoint, default_name=name)
     if set(checkpoints) - {name}:
         raise CnvaeError(f"--checkpoint names {sorted(set(checkpoints) - {name})}; this run evaluates {name!r} alone")
-    evaluate_method(MethodTrialsOptions(
-        **RunOptions.fields_from_args(args), manifest=args.manifest, method=args.method, name=args.name,
-        checkpoint=checkpoints.get(name), trials_file=args.trials_file, max_steps=args.max_steps))
+    evaluate_method(options_from_args(MethodTrialsOptions, args, checkpoint=checkpoints.get(name)))
     return 0
 
 
@@ -171,6 +136,6 @@ def forget_handler(args: argparse.Namespace) -> int:
     """
     from cnvae_suite.bench.engine.model_identity import forget_method
 
-    dropped = forget_method(args.trials_file, args.method)
-    print(f"dropped {dropped} rows of method {args.method!r} from {args.trials_file}")
+    dropped = forget_method(Path(args.trials_file), args.name)
+    print(f"dropped {dropped} rows of method {args.name!r} from {args.trials_file}")
     return 0

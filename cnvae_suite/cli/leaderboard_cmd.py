@@ -4,21 +4,19 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.cli.options import add_command, add_run_options
+from cnvae_suite.cli.options import add_command, add_flags
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
-    parser = add_command(subparsers, "leaderboard", run)
-    add_run_options(parser, "results_dir", "overwrite", results_dir="the results folder to read and write (default results/)")
-    parser.set_defaults(results_dir="results")
+    add_flags(add_command(subparsers, "leaderboard", run), "results", "overwrite", results="results")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Rank every method: clean Tables II/III beside the stress suite, into RESULTS_DIR/leaderboard.{csv,md,json}.
+    """Rank every method: clean Tables II/III beside the stress suite, into RESULTS/leaderboard.{csv,md,json}.
 
-    Reads RESULTS_DIR/table2_positioning.csv, table3_grasping.csv and stress/stress_long.csv (a benchmark run and a
+    Reads RESULTS/table2_positioning.csv, table3_grasping.csv and stress/stress_long.csv (a benchmark run and a
     stress run of it), and writes one row per method, sorted by its mean success over the image-side stress factors
-    at levels 1-2, then over those its training never randomized, then by clean success. Where RESULTS_DIR also
+    at levels 1-2, then over those its training never randomized, then by clean success. Where RESULTS also
     holds a 4-DoF run's tables (table2_4dof.csv, table3_4dof.csv), it writes leaderboard_4dof.{csv,md,json} too:
     one row per 4-DoF method, sorted by tight pose success.
     """
@@ -27,7 +25,7 @@ def run(args: argparse.Namespace) -> int:
     from cnvae_suite.bench.report.leaderboard_4dof import BOARD_4DOF_FILES, has_fourdof_tables, write_leaderboard_4dof
     from cnvae_suite.io_utils import guard_results
 
-    results_dir = Path(args.results_dir)
+    results_dir = Path(args.results)
     fourdof = has_fourdof_tables(results_dir)
     guard_results(results_dir, BOARD_FILES + (BOARD_4DOF_FILES if fourdof else ()), args.overwrite)
     paths = list(write_leaderboard(results_dir, args.command_line).values())

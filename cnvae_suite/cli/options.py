@@ -1,11 +1,11 @@
-"""Command-line flags that several subcommands share, built once from the options object.
+"""Build a command's flags from its options class, and its options object back from the parsed flags.
 
-Every shared flag comes from a field of ``bench.experiments.options.RunOptions`` (its help is the
-field's), so ``--workers``, ``--executor`` or ``--results-dir`` mean the same in every command::
+Every flag comes from ``bench/experiments/flags.py: FLAGS`` (its help and kind of value), named by
+a field of the command's options class, so a flag means the same in every command::
 
-    add_run_options(parser)                      # every shared flag
-    add_run_options(parser, "seed", "ycb_root")  # some of them
-    options = BenchmarkOptions(**RunOptions.fields_from_args(args), profile=args.profile)
+    add_options(parser, StressOptions)                # one flag per field of StressOptions
+    add_flags(parser, "list_factors")                 # a flag that is no field of the options
+    options = options_from_args(StressOptions, args)  # the options object, command line included
 """
 from __future__ import annotations
 
@@ -14,11 +14,8 @@ import dataclasses
 import inspect
 from typing import Any, Callable
 
-from cnvae_suite.bench.experiments.options import RunOptions
+from cnvae_suite.bench.experiments.flags import FLAGS, flag_fields
 from cnvae_suite.errors import CnvaeError
-
-SHARED = tuple(f.name for f in dataclasses.fields(RunOptions) if f.metadata.get("flag", "") is not None)
-
 
 def add_command(subparsers: argparse._SubParsersAction, name: str,
                 func: Callable[[argparse.Namespace], int]) -> argparse.ArgumentParser:
@@ -31,33 +28,74 @@ def add_command(subparsers: argparse._SubParsersAction, name: str,
     return parser
 
 
-def add_run_options(parser: argparse.ArgumentParser, *names: str, without: tuple[str, ...] = (), **help_text: str) -> None:
-    """Add the shared flags `names` (default: all but `without`) to `parser`; `help_text` replaces a flag's help
-    by field name."""
-    fields = {f.name: f for f in dataclasses.fields(RunOptions)}
-    for name in names or [n for n in SHARED if n not in without]:
-        if name not in SHARED:
-            raise ValueError(f"{name!r} is not a shared option; allowed: {', '.join(SHARED)}")
-        meta, item = fields[name].metadata, fields[name]
-        flag = meta.get("flag") or "--" + name.replace("_", "-")
-        kwargs: dict[str, Any] = {"help": help_text.get(name, meta["help"])}
-        if item.type in ("bool", bool):
-            kwargs["action"] = "store_true"
-        elif name == "objects_file":
-            kwargs.update(action="append", default=[])
+def flag_name(flag: str) -> str:
+    """``"trials_per_object"`` -> ``"--trials-per-object"``."""
+    return "--" + flag.replace("_", "-")
+
+
+def shown_default(value: Any) -> str:
+    """How a default reads in a help line: tuples as comma lists, paths and words as they are."""
+    if isinstance(value, (tuple, list)):
+        return ",".join(map(str, value)) if value else "none"
+    return str(value)
+
+
+def add_flag(parser: argparse.ArgumentParser, flag: str, *, dest: str | None = None, default: Any = None,
+             required: bool = False, choices: tuple[str, ...] | None = None, shown: str | None = None) -> None:
+    """Add ``FLAGS[flag]`` to `parser`: its help, then the default (`shown`, else the value), its kind's parser."""
+    spec = FLAGS[flag]
+    kwargs: dict[str, Any] = {"dest": dest or flag}
+    if spec.kind in ("switch", "switch_off"):
+        kwargs["action"] = "store_true" if spec.kind == "switch" else "store_false"
+        kwargs["default"] = spec.kind == "switch_off"
+        kwargs["help"] = spec.help
+    else:
+        if spec.kind == "repeat":
+            kwargs.update(action="append", default=list(default or ()))
         else:
-            kwargs["default"] = item.default
-            if "choices" in meta:
-                kwargs["choices"] = meta["choices"]
-            elif name in ("seed", "workers"):
-                kwargs["type"] = int
-        parser.add_argument(flag, **kwargs)
+            kwargs.update(type=KIND_PARSERS[spec.kind], default=default)
+        kwargs["help"] = spec.help if required else f"{spec.help} (default: {shown or shown_default(default)})"
+        kwargs["required"] = required
+        if choices:
+            kwargs["choices"] = choices
+        if not choices:
+            kwargs["metavar"] = spec.metavar or flag.upper()  # the flag's name, also where the field's differs
+    parser.add_argument(flag_name(flag), **kwargs)
 
 
-def add_checkpoint_option(parser: argparse.ArgumentParser, help_text: str, required: bool = False) -> None:
-    """``--checkpoint [NAME=]PATH``, repeatable, the same in every command (read it with :func:`named_checkpoints`)."""
-    parser.add_argument("--checkpoint", action="append", default=[], required=required, metavar="[NAME=]PATH",
-                        help=help_text)
+def add_options(parser: argparse.ArgumentParser, options_class: type, **defaults: Any) -> None:
+    """One flag per field of `options_class` that names one (``flags.opt``); a field without a default is
+    required, `defaults` replaces a field's default (and how it reads) for this command."""
+    for item in flag_fields(options_class):
+        meta = item.metadata
+        if item.name in defaults:
+            default, required = defaults[item.name], False
+        elif item.default is not dataclasses.MISSING:
+            default, required = item.default, False
+        elif item.default_factory is not dataclasses.MISSING:
+            default, required = item.default_factory(), False
+        else:
+            default, required = None, True
+        add_flag(parser, meta["flag"], dest=item.name, default=default, required=required, choices=meta["choices"],
+                 shown=None if item.name in defaults else meta["shown"])
+
+
+def add_flags(parser: argparse.ArgumentParser, *flags: str, required: tuple[str, ...] = (),
+              shown: dict[str, str] | None = None, **defaults: Any) -> None:
+    """Flags of `FLAGS` for a command that has no options class, or that are no field of it (``--list-factors``);
+    those in `required` must be given, `defaults` sets the others' defaults (else none), `shown` how they read."""
+    for flag in flags:
+        add_flag(parser, flag, default=defaults.get(flag), required=flag in required, shown=(shown or {}).get(flag))
+
+
+def options_from_args(options_class: type, args: argparse.Namespace, **values: Any) -> Any:
+    """The options object of the parsed flags (`values` on top), with the command line for the sidecars."""
+    fields = {item.name: item for item in dataclasses.fields(options_class)}
+    parsed = {name: getattr(args, name) for name in (f.name for f in flag_fields(options_class)) if hasattr(args, name)}
+    parsed = {name: tuple(value) if isinstance(value, list) else value for name, value in parsed.items()}
+    if "command" in fields:
+        parsed["command"] = tuple(getattr(args, "command_line", ()))
+    return options_class(**{**parsed, **values})
 
 
 def at_least_one(value: str) -> int:
@@ -87,22 +125,29 @@ def names_list(value: str) -> tuple[str, ...]:
     return tuple(part.strip() for part in value.split(",") if part.strip())
 
 
-def counts_list(value: str | None, flag: str) -> tuple[int, ...] | None:
-    """"2,5,10" -> (2, 5, 10) (None stays None); a one-line CnvaeError naming the flag for anything else."""
-    if value is None:
-        return None
+def whole_numbers(value: str) -> tuple[int, ...]:
+    """argparse type: "2,5,10" -> (2, 5, 10)."""
     try:
-        return tuple(int(part) for part in value.split(","))
+        numbers = tuple(int(part) for part in value.split(",") if part.strip())
     except ValueError:
-        raise CnvaeError(f"{flag} {value!r} must be whole numbers separated by commas, e.g. 2,5,10") from None
+        numbers = ()
+    if not numbers:
+        raise argparse.ArgumentTypeError(f"expected whole numbers separated by commas such as 2,5,10, got {value!r}")
+    return numbers
 
 
-def require_at_least_one(args: argparse.Namespace, *names: str) -> None:
-    """CnvaeError naming the first of the given options (attribute names) that is set below 1."""
-    for name in names:
-        value = getattr(args, name, None)
-        if value is not None and value < 1:
-            raise CnvaeError(f"--{name.replace('_', '-')} {value} must be >= 1")
+def level_list(value: str) -> tuple[int, ...]:
+    """argparse type: "0,1,2" -> (0, 1, 2); the options object checks that each is a level."""
+    try:
+        return tuple(int(part) for part in names_list(value))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"levels {value!r} must be whole numbers 0-4 separated by commas") from None
+
+
+KIND_PARSERS: dict[str, Callable[[str], Any]] = {
+    "str": str, "int": int, "float": float, "count": at_least_one, "seeds": seed_list, "ints": whole_numbers,
+    "levels": level_list, "names": names_list, "repeat": str,
+}
 
 
 def named_checkpoints(values: list[str], default_name: str | None = None) -> dict[str, str]:

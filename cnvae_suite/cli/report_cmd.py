@@ -4,23 +4,21 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.cli.options import add_command, add_run_options
+from cnvae_suite.cli.options import add_command, add_flags
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `report`."""
-    parser = add_command(subparsers, "report", run)
-    add_run_options(parser, "results_dir", "overwrite", results_dir="the results folder to read and write into (default results/)")
-    parser.set_defaults(results_dir="results")
+    add_flags(add_command(subparsers, "report", run), "results", "overwrite", results="results")
 
 
 def run(args: argparse.Namespace) -> int:
-    """Write RESULTS_DIR/index.html: the leaderboard, a stress heat map, every table with its command, seed and
-    commit, the figures and rollouts, from RESULTS_DIR alone (opens from disk, no server)."""
+    """Write RESULTS/index.html: the leaderboard, a stress heat map, every table with its command, seed and
+    commit, the figures and rollouts, from RESULTS alone (opens from disk, no server)."""
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
     from cnvae_suite.bench.report.report_page import PAGE, write_report
     from cnvae_suite.io_utils import guard_results
 
-    guard_results(Path(args.results_dir), [PAGE], args.overwrite)
-    print(f"wrote {write_report(Path(args.results_dir))}")
+    guard_results(Path(args.results), [PAGE], args.overwrite)
+    print(f"wrote {write_report(Path(args.results))}")
     return 0

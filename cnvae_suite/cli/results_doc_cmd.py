@@ -4,15 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.cli.options import add_command, add_run_options
+from cnvae_suite.cli.options import add_command, add_flags
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `results-doc`."""
-    parser = add_command(subparsers, "results-doc", run)
-    add_run_options(parser, "results_dir", results_dir="the results folder to read (default results/)")
-    parser.set_defaults(results_dir="results")
-    parser.add_argument("--out", default="docs/results.md", help="the markdown file to write (default docs/results.md)")
+    add_flags(add_command(subparsers, "results-doc", run), "results", "doc_out", results="results",
+              doc_out="docs/results.md")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -25,6 +23,6 @@ def run(args: argparse.Namespace) -> int:
     # Imported here, not at the top: the CLI imports every subcommand module, and `--help` stays fast.
     from cnvae_suite.bench.report.results_doc import write_results_doc
 
-    out = write_results_doc(Path(args.results_dir), Path(args.out))
+    out = write_results_doc(Path(args.results), Path(args.doc_out))
     print(f"wrote {out}")
     return 0

@@ -13,17 +13,15 @@ import inspect
 from typing import Any, Mapping, Sequence
 
 from cnvae_suite.envs.pregrasp_4dof import PreGrasp4DoF
-from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
+from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping  # noqa: F401  (imported: registers the task)
 from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
+from cnvae_suite.envs.task_registry import registered_tasks, task_spec
 from cnvae_suite.errors import CnvaeError
 
-# The task list, in one place: the factory builds these, gymnasium registers one id each
-# (envs/gymnasium_env.py) and the trial engine keys its per-task hooks on the same names.
-TASK_CLASSES: dict[str, type[PreGraspPositioning]] = {
-    "PreGraspPositioning": PreGraspPositioning,
-    "PreGraspGrasping": PreGraspGrasping,
-    "PreGrasp4DoF": PreGrasp4DoF,
-}
+# The task list, derived from the tasks' one registration each (@register_task on the class,
+# envs/task_registry.py): the factory builds these, gymnasium registers their ids (envs/gymnasium_env.py)
+# and the trial engine picks their hooks by the registered kind (bench/engine/trial.py).
+TASK_CLASSES: dict[str, type[PreGraspPositioning]] = {name: spec.env_class for name, spec in registered_tasks().items()}
 ENV_NAMES = tuple(TASK_CLASSES)
 # Constructor keywords that fix what the camera sees and what an action does: recorded with every
 # data set, checkpoint and manifest. Object, seeds, paths and observation switches are per use.
@@ -46,9 +44,7 @@ RECORDED_KWARGS = (
 
 
 def _env_class(env_name: str) -> type[PreGraspPositioning]:
-    if env_name not in TASK_CLASSES:
-        raise CnvaeError(f"env_name {env_name!r} is not a cnvae-suite task; allowed: {', '.join(ENV_NAMES)}")
-    return TASK_CLASSES[env_name]
+    return task_spec(env_name).env_class  # CnvaeError naming the registered tasks for another name
 
 
 def default_env_meta(env_name: str = "PreGraspPositioning", **env_kwargs: Any) -> dict[str, Any]:

@@ -2,13 +2,11 @@
 
 robosuite runs its controllers at every physics substep through Python wrappers: a name lookup per
 Jacobian, a fresh (3, nv) array per call, ``mj_fullM`` into a new matrix, three pseudo-inverses,
-origin updates that world-frame goals never read, and per-step history buffers. A cProfile of 100
-PreGraspPositioning steps (20 substeps each) put robosuite's robot control at 10.8 ms of a 16.7 ms
-step (``run_controller`` 6.0, ``opspace_matrices`` 1.2, reference updates 2.0, gripper 1.0,
-shared/docs/findings.md "Speed"). :class:`ArmOSC` computes the same torques (within 1e-13 N m)
-in about 25 us a substep against robosuite's 120 us (200 us for all of ``robot.control``), measured
-on the same state in one process; :class:`RobotControl` writes the gripper command, constant within
-a control step, once per control step.
+origin updates that world-frame goals never read, and per-step history buffers. A cProfile of
+PreGraspPositioning steps put robosuite's robot control at most of a step's cost (the figures:
+docs/history.md; shared/docs/findings.md "Speed"). :class:`ArmOSC` computes the same torques to
+round-off in a fraction of robosuite's time a substep; :class:`RobotControl` writes the gripper
+command, constant within a control step, once per control step.
 
 The law (robosuite ``controllers/parts/arm/osc.py`` with absolute world-frame goals, fixed
 impedance, position and orientation uncoupled, no interpolator), with J the grip-site Jacobian on
@@ -19,7 +17,7 @@ the arm's dofs, M the arm block of the mass matrix and A = J M^-1 J^T::
 
 robosuite inverts with ``pinv``; here the same symmetric positive-definite systems are solved by
 Cholesky. robosuite also adds a nullspace posture torque N^T M (10 (q0 - q) - 2 sqrt(10) qdot) with
-N = I - Jbar J, which is zero for a square J: measured below 1e-14 N m on the UR5e.
+N = I - Jbar J, which is zero for a square J (round-off on the UR5e).
 """
 from __future__ import annotations
 
@@ -76,9 +74,9 @@ class ArmOSC:
     ``mj_step1`` (which fills site poses, ``qM`` and ``qfrc_bias``) and before ``mj_step2``.
 
     The linear algebra runs through MuJoCo's ``mju_*`` routines on preallocated arrays and views of
-    MjData: about 1 us a call against 10-18 us for one ``np.linalg.solve`` (Python overhead on 6x6
-    systems). A 6-dof arm has a square Jacobian, so robosuite's nullspace term (I - Jbar J = 0) is
-    round-off (below 1e-14 N m, measured on the UR5e) and is left out.
+    MjData: a call costs a fraction of one ``np.linalg.solve``, whose Python overhead dominates on
+    6x6 systems. A 6-dof arm has a square Jacobian, so robosuite's nullspace term (I - Jbar J = 0)
+    is round-off and is left out.
     """
 
     def __init__(self, model: mujoco.MjModel, data: mujoco.MjData, osc, actuator_ids: Sequence[int]) -> None:

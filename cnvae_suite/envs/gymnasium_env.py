@@ -4,8 +4,9 @@ robosuite's GymWrapper flattens the image and proprio into one float vector; thi
 each observation key as its own array instead, so pixel learners get the image as uint8
 (height, width, 3), top row first, and proprio / privileged keys as float32 vectors.
 
-Importing this module registers one id per task of the factory's task list (envs.factory.TASK_CLASSES):
-``cnvae_suite/PreGraspPositioning-v0``, ``cnvae_suite/PreGraspGrasping-v0`` and ``cnvae_suite/PreGrasp4DoF-v0``::
+Importing this module registers with gymnasium the id each task registered with (``@register_task``,
+envs/task_registry.py): ``cnvae_suite/PreGraspPositioning-v0``, ``cnvae_suite/PreGraspGrasping-v0`` and
+``cnvae_suite/PreGrasp4DoF-v0``::
 
     import gymnasium, cnvae_suite
     env = gymnasium.make("cnvae_suite/PreGraspPositioning-v0", object="mustard_bottle")
@@ -24,9 +25,10 @@ from robosuite import macros
 
 from cnvae_suite.envs.factory import TASK_CLASSES
 from cnvae_suite.envs.pregrasp_positioning import DEFAULT_HORIZON, EYE_IN_HAND_CAMERA, PreGraspPositioning
+from cnvae_suite.envs.task_registry import registered_tasks
 from cnvae_suite.errors import CnvaeError
 
-GYMNASIUM_IDS: dict[str, str] = {name: f"cnvae_suite/{name}-v0" for name in TASK_CLASSES}
+GYMNASIUM_IDS: dict[str, str] = {name: spec.gymnasium_id for name, spec in registered_tasks().items()}
 ENTRY_POINT = "cnvae_suite.envs.gymnasium_env:PreGraspGymEnv"
 RESET_OPTIONS = ("start_offset_xy_m",)
 

@@ -15,6 +15,9 @@ offsets stay those of the unperturbed env). A trial that reseeds ``env.rng`` fro
 gets the same perturbation in any process and in any order. The level does not enter the seed:
 level 3 draws the same direction, sign or pattern as level 1, with a larger magnitude.
 
+The development suite's table (names, groups, magnitudes, units, descriptions) is package data,
+envs/dev_factors.toml; this module adds each factor's effect.
+
 A factor whose ``model`` is not "base" needs an env built for it (:func:`model_key`): "distractor"
 adds a second object, "table_texture" gives the table a writable texture, "shadows" a shadow map and
 lights that cast. Every other factor can be switched on a live env with :func:`set_perturbation`;
@@ -31,8 +34,10 @@ from __future__ import annotations
 
 import dataclasses
 import hashlib
+import importlib.resources
 import json
 import numbers
+import tomllib
 import xml.etree.ElementTree as ET
 from collections import deque
 from collections.abc import Callable, Mapping
@@ -68,49 +73,28 @@ TILT_CLEARANCE_M = 0.0005  # a tilted object floats this far above the table (se
 TILT_DAMPING = (1e5, 1e5, 1e5, 1e4, 1e4, 1e4)  # free-joint damping that holds a tilted object still
 
 
-FACTORS: dict[str, Factor] = {f.name: f for f in (
-    Factor("light_intensity", "lighting", (1.0, 1.3, 1.7, 2.2, 3.0), "x",
-           "all lights and the headlight brighter or darker (drawn) by this factor"),
-    Factor("light_direction", "lighting", (0.0, 10.0, 20.0, 35.0, 50.0), "deg",
-           "directional light turned by this angle about a drawn horizontal axis"),
-    Factor("light_colour", "lighting", (0.0, 0.1, 0.2, 0.35, 0.5), "fraction",
-           "light colour tinted: channel gains 1 +/- this along a drawn mean-free colour direction"),
-    Factor("table_colour", "table", (0.0, 10.0, 20.0, 40.0, 70.0), "deg",
-           "hue of the plain green table turned by this angle (sign drawn)"),
-    Factor("table_texture", "table", (0.0, 0.15, 0.3, 0.5, 0.8), "contrast",
-           "procedural blotch texture on the table (pattern and second colour drawn)", model="table_texture"),
-    Factor("camera_offset", "camera", (0.0, 2.0, 5.0, 10.0, 20.0), "mm",
-           "eye-in-hand camera mount shifted in its image plane (direction drawn)"),
-    Factor("camera_tilt", "camera", (0.0, 1.0, 2.0, 4.0, 8.0), "deg",
-           "eye-in-hand camera tilted about a drawn axis in its image plane"),
-    Factor("camera_fovy", "camera", (0.0, 2.0, 4.0, 7.0, 12.0), "deg",
-           "eye-in-hand field of view wider or narrower (drawn) by this angle"),
-    Factor("image_noise", "image", (0.0, 3.0, 6.0, 12.0, 25.0), "grey levels",
-           "Gaussian pixel noise of this standard deviation (of 255), new at every render"),
-    Factor("image_blur", "image", (0.0, 0.5, 0.8, 1.2, 2.0), "px",
-           "Gaussian blur of this standard deviation"),
-    Factor("image_jpeg", "image", (100.0, 60.0, 35.0, 20.0, 8.0), "quality",
-           "JPEG compression at this quality (level 0: none)"),
-    Factor("object_yaw", "object_pose", (0.0, 15.0, 30.0, 60.0, 90.0), "deg",
-           "object turned about the vertical by this angle at trial time (sign drawn)"),
-    Factor("object_tilt", "object_pose", (0.0, 3.0, 6.0, 10.0, 15.0), "deg",
-           "object tilted about a drawn horizontal axis, held still just above the table", tasks=(POSITIONING,)),
-    Factor("object_hue", "object_appearance", (0.0, 15.0, 30.0, 60.0, 120.0), "deg",
-           "hue of the object's texture and colours turned by this angle (sign drawn)"),
-    Factor("object_scale", "object_appearance", (1.0, 1.05, 1.1, 1.2, 1.3), "x",
-           "object larger or smaller (drawn) by this factor about its bottom centre; mass unchanged",
-           tasks=(POSITIONING,)),
-    Factor("distractor", "distractor", (0.0, 0.25, 0.5, 0.75, 1.0), "fraction in view",
-           "a second object beside the view, this fraction of it in the start image", model="distractor"),
-    Factor("object_mass", "dynamics", (1.0, 1.5, 2.0, 3.0, 5.0), "x",
-           "object mass and inertia times this factor"),
-    Factor("object_friction", "dynamics", (1.0, 0.7, 0.5, 0.35, 0.2), "x",
-           "object sliding and torsional friction times this factor (the object's friction governs its contacts)"),
-    Factor("action_noise", "action", (0.0, 0.05, 0.1, 0.2, 0.4), "action units",
-           "Gaussian noise of this standard deviation on every action (then clipped to [-1, 1])"),
-    Factor("action_delay", "action", (0.0, 1.0, 2.0, 3.0, 4.0), "control steps",
-           "every action applied this many control steps late (zero actions first)"),
-)}
+DEV_FACTORS_RESOURCE = "dev_factors.toml"  # the development suite's table, package data of cnvae_suite.envs
+_FACTOR_KEYS = {"name", "group", "magnitudes", "unit", "description", "model", "tasks"}
+
+
+def _factor_from_table(table: Mapping[str, Any]) -> Factor:
+    """One [[factor]] table of the suite's TOML as a Factor (its effect hooks are added below)."""
+    unknown = sorted(set(table) - _FACTOR_KEYS)
+    tasks = tuple(str(task) for task in table.get("tasks", (POSITIONING, GRASPING)))
+    if unknown or len(table["magnitudes"]) != len(LEVELS) or not set(tasks) <= {POSITIONING, GRASPING}:
+        raise CnvaeError(f"{DEV_FACTORS_RESOURCE}: factor {table.get('name')!r} is malformed "
+                         f"(unknown keys {unknown}, {len(table['magnitudes'])} magnitudes, tasks {tasks})")
+    return Factor(str(table["name"]), str(table["group"]), tuple(float(m) for m in table["magnitudes"]),
+                  str(table["unit"]), str(table["description"]), tasks=tasks, model=str(table.get("model", "base")))
+
+
+def load_dev_factors() -> dict[str, Factor]:
+    """The development suite by name, in the file's order: data in a TOML file, effects in this module."""
+    text = importlib.resources.files("cnvae_suite.envs").joinpath(DEV_FACTORS_RESOURCE).read_text()
+    return {f.name: f for f in map(_factor_from_table, tomllib.loads(text)["factor"])}
+
+
+FACTORS: dict[str, Factor] = load_dev_factors()
 FACTOR_NAMES = tuple(FACTORS)
 # The factors whose effect shows in grasping, not in positioning (the gripper never touches the object there).
 DYNAMICS_FACTORS = tuple(name for name, f in FACTORS.items() if f.group == "dynamics")

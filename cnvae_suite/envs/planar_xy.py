@@ -1,7 +1,7 @@
 """The PLANAR_XY composite controller: a 2-D action moves the gripper in the table plane.
 
 robosuite's OSC in delta mode re-anchors its goal to the achieved pose every step, so zero z and
-rotation deltas let height and orientation drift (56 mm and 26 degrees over 500 random steps, see
+rotation deltas let height and orientation drift over random steps (docs/history.md,
 shared/docs/robosuite_notes.md). This controller keeps an absolute world-frame target instead:
 z and orientation are latched at reset, and each action only moves the xy target by at most
 ``max_step_m`` per control step. The OSC part controller underneath runs in absolute mode.
@@ -140,7 +140,8 @@ class PlanarXYController(CompositeController):
 
     def _target_rotvec(self) -> np.ndarray:
         """The latched orientation as a rotation vector (rad), converted once per latched matrix
-        (scipy's from_matrix costs 40-100 us, and the orientation stays latched for an episode)."""
+        (scipy's from_matrix is slow next to a step's other work, and the orientation stays latched
+        for an episode)."""
         key = self.target_ori_world.tobytes()
         if getattr(self, "_rotvec_key", None) != key:
             self._rotvec_key, self._rotvec = key, Rotation.from_matrix(self.target_ori_world).as_rotvec()

@@ -128,9 +128,9 @@ class Pose4DoFController(PlanarXYController):
             heading = yaw_matrix(yaw)[:2, :2]
             self.target_pos_world[:2] = position[:2] + pl.matmul(heading, action[:2] * self.max_step_m)
             # An axis whose action is exactly zero keeps its latched target, as PLANAR_XY keeps z
-            # and orientation: re-anchoring z to the measured height at every step let it sag 7.8 mm
-            # over 100 random xy steps (yaw 0.16 degrees); latched, it stayed within 1.9 mm (yaw
-            # 0.02 degrees), so a 2-D policy padded with zeros holds height and yaw as under PLANAR_XY.
+            # and orientation: re-anchoring z to the measured height at every step lets it sag over
+            # random xy steps, latched it stays put (docs/history.md), so a 2-D policy padded with
+            # zeros holds height and yaw as under PLANAR_XY.
             if action[2] != 0.0:
                 self.target_pos_world[2] = position[2] + action[2] * self.max_step_z_m
             if action[3] != 0.0:

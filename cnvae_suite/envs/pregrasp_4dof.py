@@ -6,13 +6,13 @@ from typing import Any, Sequence
 
 import mujoco
 import numpy as np
-from robosuite.utils.observables import Observable, sensor
 
 from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.kinematics import solve_site_pose
 from cnvae_suite.envs.pose_4dof import Pose4DoFController, yaw_between, yaw_matrix
 from cnvae_suite.envs.pregrasp_grasping import PreGraspGrasping
 from cnvae_suite.envs.pregrasp_positioning import SHAPING_DISTANCE_M, normalised_env_kwargs
+from cnvae_suite.envs.task_registry import register_task
 from cnvae_suite.errors import CnvaeError
 
 ENV_NAME = "PreGrasp4DoF"
@@ -35,6 +35,7 @@ def wrap_half_turn(angle_rad: float | np.ndarray) -> float | np.ndarray:
     return (np.asarray(angle_rad) + np.pi / 2) % np.pi - np.pi / 2
 
 
+@register_task(ENV_NAME, gymnasium_id=f"cnvae_suite/{ENV_NAME}-v0", trial_hooks="pose_4dof")
 class PreGrasp4DoF(PreGraspGrasping):
     """PreGraspGrasping in four dimensions: the object stands at a random yaw and the gripper starts
     at a random height; the policy must bring the gripper over the object at the working height,
@@ -62,8 +63,7 @@ class PreGrasp4DoF(PreGraspGrasping):
             [-yaw_range_deg, yaw_range_deg).
         start_height_range_m: (low, high) start height offset from ``working_height_m``, uniform.
             Default (-0.02, 0.06): mostly from above, as a gripper approaches; lower, the 21 cm
-            cracker box fits fully in view nowhere in the start annulus (measured: 0 % of 300 starts
-            at -0.05 m, 6 % at -0.02 m, 13 % at 0, 32 % at +0.05 m).
+            cracker box fits fully in view in hardly any of the start annulus (docs/history.md).
         success_yaw_deg, success_height_m: the pose success thresholds. 15 degrees: the cracker
             box (66 x 160 mm footprint) spans 66 cos(a) + 160 sin(a) <= 140 mm only below 22 degrees.
         start_yaw_deg, start_height_m: fixed start values for every reset instead of random ones.
@@ -170,13 +170,7 @@ class PreGrasp4DoF(PreGraspGrasping):
     def _setup_observables(self) -> dict:
         observables = super()._setup_observables()
         if self.use_object_obs:
-
-            @sensor(modality="object")
-            def object_rel_pose(obs_cache):
-                return self.object_rel_pose()
-
-            observables["object_rel_pose"] = Observable(name="object_rel_pose", sensor=object_rel_pose,
-                                                        sampling_rate=self.control_freq)
+            observables["object_rel_pose"] = self._object_observable("object_rel_pose", self.object_rel_pose)
         return observables
 
     # --- reset --------------------------------------------------------------------------------------------

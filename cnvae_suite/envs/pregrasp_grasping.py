@@ -8,6 +8,7 @@ import numpy as np
 from cnvae_suite import portable_linalg as pl
 from cnvae_suite.envs.planar_xy import GRIPPER_CLOSED, GRIPPER_OPEN
 from cnvae_suite.envs.pregrasp_positioning import PreGraspPositioning
+from cnvae_suite.envs.task_registry import register_task
 from cnvae_suite.errors import CnvaeError
 
 
@@ -17,6 +18,7 @@ from cnvae_suite.errors import CnvaeError
 GRASP_REACH_BELOW_TOP_M = {"Robotiq140Gripper": 0.06, "Robotiq85Gripper": 0.03}
 
 
+@register_task("PreGraspGrasping", gymnasium_id="cnvae_suite/PreGraspGrasping-v0", trial_hooks="planar")
 class PreGraspGrasping(PreGraspPositioning):
     """Position with any method through ``step``, then call :meth:`grasp`.
 

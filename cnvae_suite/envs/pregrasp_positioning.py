@@ -5,7 +5,7 @@ import json
 from contextlib import contextmanager
 from importlib import resources
 from pathlib import Path
-from typing import Any, Iterator, Sequence
+from typing import Any, Callable, Iterator, Sequence
 
 import mujoco
 import numpy as np
@@ -20,6 +20,7 @@ from cnvae_suite.envs.fast_osc import RobotControl, robot_unsupported_reason
 from cnvae_suite.envs.kinematics import solve_site_pose, straight_down_rotation
 from cnvae_suite.envs.planar_xy import PlanarXYController
 from cnvae_suite.envs.task_context import TaskContext
+from cnvae_suite.envs.task_registry import register_task
 from cnvae_suite.envs.scene import (
     HIDDEN_FROM_EYE_IN_HAND_GROUP,
     GreenTableArena,
@@ -52,6 +53,7 @@ def default_controller_config() -> dict:
     return load_composite_controller_config(controller=str(path))
 
 
+@register_task("PreGraspPositioning", gymnasium_id="cnvae_suite/PreGraspPositioning-v0", trial_hooks="planar")
 class PreGraspPositioning(ManipulationEnv):
     """A UR5e with a Robotiq 2F-140 and a downward eye-in-hand camera above one object on a green table.
 
@@ -74,14 +76,14 @@ class PreGraspPositioning(ManipulationEnv):
             default (0.07, 0.12) keeps it in view and beyond the 70 mm threshold.
         success_threshold_m: planar error below which positioning succeeds.
         start_offset_xy_m: fixed start offset for every reset instead of a random one.
-        model_timestep_s: physics time step; 5 ms halves the physics cost of robosuite's 2 ms.
+        model_timestep_s: physics time step; 5 ms costs less physics than robosuite's 2 ms.
         control_freq: 10 Hz: with the stiff, damped OSC of controllers/*.json the arm settles within
-            about 3 steps and the camera stays within 0.25 degrees of straight down while moving.
+            a few steps and the camera stays close to straight down while moving.
         camera_supersample: the eye-in-hand RGB image is rendered this many times larger per side
             and box-filtered down (anti-aliasing): at 64 px one pixel spans about 9 mm of table, and
-            without it the image, and so the latent, moves in pixel steps. Measured with a CNVAE
-            trained on data rendered the same way (5 objects x 10 positioning trials): mean final
-            error 0.85 mm at 1, 0.59 mm at 2, 0.39 mm at 4; a render costs 3.7, 4.4 and 5.1 ms.
+            without it the image, and so the latent, moves in pixel steps. A larger factor gives
+            a CNVAE trained on data rendered the same way a smaller final error, at a costlier
+            render (docs/history.md).
         use_object_obs: add the privileged observables ``object_rel_xy`` / ``pregrasp_error_m``.
         reward_shaping: False (default): the sparse reward, 1 on success else 0. True: the dense
             reward ``1 - tanh(d)``, in (0, 1], 1 at the pre-grasp pose and falling with the
@@ -356,30 +358,28 @@ class PreGraspPositioning(ManipulationEnv):
     def _setup_observables(self) -> dict:
         observables = super()._setup_observables()
         if self.use_object_obs:
-
-            @sensor(modality="object")
-            def object_rel_xy(obs_cache):
-                return self.object_rel_xy()
-
-            @sensor(modality="object")
-            def pregrasp_error_m(obs_cache):
-                return np.array([self.pregrasp_error_m()])
-
-            @sensor(modality="object")
-            def object_rel_xy_seen(obs_cache):
-                return self.object_rel_xy_seen()
-
-            for s in (object_rel_xy, pregrasp_error_m, object_rel_xy_seen):
-                observables[s.__name__] = Observable(name=s.__name__, sensor=s, sampling_rate=self.control_freq)
+            reads = {"object_rel_xy": self.object_rel_xy, "pregrasp_error_m": lambda: np.array([self.pregrasp_error_m()]),
+                     "object_rel_xy_seen": self.object_rel_xy_seen}
+            observables.update({name: self._object_observable(name, read) for name, read in reads.items()})
         return observables
+
+    def _object_observable(self, name: str, read: Callable[[], np.ndarray]) -> Observable:
+        """An "object"-modality observable ``name`` that returns ``read()`` at the control rate (subclasses add theirs)."""
+
+        @sensor(modality="object")
+        def object_sensor(obs_cache):
+            return read()
+
+        object_sensor.__name__ = name
+        return Observable(name=name, sensor=object_sensor, sampling_rate=self.control_freq)
 
     def _fit_offscreen_buffer(self) -> None:
         """Size the offscreen buffer (640x480 in the model) to the largest camera observation, the
         eye-in-hand one at its supersampled size (256x256 by default), before robosuite makes the
         render context from it (in _reset_internal, after each _initialize_sim).
 
-        Same pixels; measured over 12 states of a random walk: 7.2 -> 6.5 ms CPU per eye-in-hand
-        render. A larger render (a front-view video) grows the buffer again (robosuite does that).
+        Same pixels in less CPU time per eye-in-hand render (docs/history.md). A larger render (a
+        front-view video) grows the buffer again (robosuite does that).
         """
         if not self.use_camera_obs or getattr(self.sim, "_render_context_offscreen", None) is not None:
             return
@@ -601,11 +601,11 @@ class PreGraspPositioning(ManipulationEnv):
         self.sim.forward()
 
     # --- per-substep robot control -------------------------------------------------------------------
-    # robosuite's Robot.control at each of the 20 substeps of a step cost 10.8 ms of a 16.7 ms step
+    # robosuite's Robot.control at each of the 20 substeps of a step is most of a step's cost
     # (cProfile, shared/docs/findings.md); envs.fast_osc.RobotControl computes the same torques
-    # (within 1e-13 N m) with MuJoCo's mju_* routines: about 1 ms a step. Measured against the code
-    # before it over 30 random steps and a grasp, 2 objects: grip site within 7e-13 mm, identical
-    # images, same grasp outcome. False: robosuite's path (bit-identical to the code before).
+    # to round-off with MuJoCo's mju_* routines, at a fraction of the cost. Against the code before
+    # it (docs/history.md): the same grip site to round-off, identical images, the same grasp
+    # outcome. False: robosuite's path (bit-identical to the code before).
     fast_control = True
 
     def _control_robot(self, action, policy_step: bool = False) -> None:
@@ -643,8 +643,8 @@ def box_filter_down(raw: np.ndarray, factor: int) -> np.ndarray:
     """The (H, W, C) uint8 image `raw` (H, W multiples of `factor`) shrunk `factor` times per side,
     each pixel the mean of its factor x factor block rounded half up, in exact integers.
 
-    Rows are summed first over contiguous slices, then columns within each summed row: 3.7x faster
-    at 256 -> 64 px than 16 strided block adds, with the same integers.
+    Rows are summed first over contiguous slices, then columns within each summed row: faster than
+    factor^2 strided block adds, with the same integers.
     """
     if factor == 1:
         return raw
@@ -667,9 +667,8 @@ def _unseen_decor_off(vopt: mujoco.MjvOption) -> Iterator[None]:
 
     Neither shows in the eye-in-hand RGB image (robosuite's visualize() leaves the sites with no
     positive alpha; the tendons are the 2F-140's, whose geoms the render hides), yet mjv/mjr still
-    process them. Measured over 12 states of a random walk: identical pixels, and 7.2 -> 6.4 ms
-    (sites) and 7.2 -> 6.1 ms (tendons) CPU per render; with the smaller offscreen buffer as well,
-    7.2 -> 4.7 ms. A site made visible for debugging (env.visualize) no longer shows in this view.
+    process them. Leaving them out gives identical pixels for less CPU time per render
+    (docs/history.md). A site made visible for debugging (env.visualize) no longer shows in this view.
     """
     sitegroup, tendon = vopt.sitegroup.copy(), int(vopt.flags[mujoco.mjtVisFlag.mjVIS_TENDON])
     vopt.sitegroup[:] = 0
@@ -692,8 +691,8 @@ def gripper_swap_kwargs(env_kwargs: dict[str, Any], gripper_types: str) -> dict[
     """Keywords that put ``gripper_types`` on the env ``env_kwargs`` records with the camera where it was.
 
     The grip site's working height changes by the difference in the grippers' camera-to-grip-site
-    distances, so the camera sees the same images (measured: at most 1 grey level apart at reset)
-    and a model trained with one gripper positions the other.
+    distances, so the camera sees the same images (tests/test_grasp_rule.py) and a model trained
+    with one gripper positions the other.
     """
     if gripper_types not in CAMERA_ABOVE_GRIP_SITE_M:
         raise CnvaeError(f"gripper_types={gripper_types!r} is not supported; allowed: {', '.join(GRIPPER_TYPES)}")

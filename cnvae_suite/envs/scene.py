@@ -1,7 +1,7 @@
 """The pre-grasp scene: a matte green table in a bare room, set up for cheap 64x64 renders.
 
 Rendering dominates every stage of the benchmark (shared/docs/robosuite_notes.md): the floor's
-planar reflection triples a render and MSAA costs about 16 ms in ``mjr_readPixels``. This module
+planar reflection and MSAA (in ``mjr_readPixels``) are the costliest parts of a render. This module
 builds the table arena without either, and without the walls, legs and skybox that a downward
 eye-in-hand camera never sees.
 """
@@ -17,7 +17,7 @@ FLOOR_GREY_RGBA = (0.45, 0.45, 0.45, 1.0)
 # about 0.3 m around the gripper, and the gripper goes 0.13 m from the centre plus the camera's
 # 6 cm offset. A visible table edge tells where the gripper is on the table, not where the object
 # is relative to it; the random walks never move the object, so the encoder learnt the edge as a
-# position cue and misread every trial whose object started elsewhere (spurious stops 5-15 mm off).
+# position cue and misread every trial whose object started elsewhere (spurious stops off the goal).
 TABLE_VISUAL_HALF_EXTENT_M = 0.8
 
 
@@ -94,22 +94,22 @@ def use_low_poly_gripper_visuals(gripper_model: MujocoXML) -> None:
 
 def configure_fast_rendering(model: MujocoXML) -> None:
     """Turn off MSAA and keep the offscreen buffer small in a merged task model."""
-    visual = model.root.find("visual")
-    if visual is None:
-        visual = _element("visual")
-        model.root.append(visual)
-    quality = visual.find("quality")
-    if quality is None:
-        quality = _element("quality")
-        visual.append(quality)
+    visual = _child(model.root, "visual")
+    quality = _child(visual, "quality")
     quality.set("offsamples", "0")
     quality.set("shadowsize", "0")
-    global_ = visual.find("global")
-    if global_ is None:
-        global_ = _element("global")
-        visual.append(global_)
+    global_ = _child(visual, "global")
     global_.set("offwidth", "640")
     global_.set("offheight", "480")
+
+
+def _child(parent, tag: str):
+    """The first ``tag`` child of ``parent``, appended empty if it has none (to set attributes on)."""
+    child = parent.find(tag)
+    if child is None:
+        child = _element(tag)
+        parent.append(child)
+    return child
 
 
 def _element(tag: str, **attrib: str):

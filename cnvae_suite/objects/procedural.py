@@ -41,8 +41,8 @@ CYLINDER_SEGMENTS = 32
 MAX_COUNT = 200
 # Full sizes (m), within the YCB objects' range: x is the side the gripper closes on. The height
 # bounds the view most (the top comes closer to the camera): the largest box, 90 x 120 x 120 mm, is
-# fully in view over 66 % of the start annulus (mustard bottle 38 %, sugar box 56 %, cracker box 9 %;
-# the start sampler keeps only starts in view).
+# fully in view over more of the start annulus than the mustard bottle, sugar box or cracker box
+# (docs/history.md; the start sampler keeps only starts in view).
 SIZE_LIMITS_M = {
     "box_x": (0.045, 0.09), "box_y": (0.06, 0.12), "box_z": (0.03, 0.12),
     "cylinder_diameter": (0.05, 0.09), "cylinder_height": (0.04, 0.12),

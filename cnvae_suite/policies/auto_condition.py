@@ -14,9 +14,9 @@ where the decoder draws the object: its colour and shape.
 The other candidate is a classifier head on the encoder's condition-free conv features
 (:class:`FeatureClassifier`, multinomial logistic regression fitted post hoc on the training
 episodes). ``cnvae-suite evaluate auto-condition`` measures both. The likelihood is the default
-(``"condition": "auto"``): as accurate on 10 YCB objects (97.8 % vs 98.0 % of held-out frames),
-better far from the target view where trials start, and it needs nothing but the checkpoint
-(the numbers: ``cnvae_suite/bench/auto_condition.py``).
+(``"condition": "auto"``): as accurate on held-out frames, better far from the target view where
+trials start, and it needs nothing but the checkpoint (how it is scored:
+``cnvae_suite/bench/report/auto_condition_report.py``; the numbers: docs/history.md).
 """
 from __future__ import annotations
 

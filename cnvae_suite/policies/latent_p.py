@@ -129,7 +129,7 @@ class LatentPController:
 
         Picked once per trial, not every step: the object does not change during a trial, and
         re-picking while the view changes can flip between similar objects and so move the goal
-        latent under the controller (cnvae_suite/bench/auto_condition.py measures the flip rate).
+        latent under the controller (cnvae_suite/bench/report/auto_condition_report.py measures the flip rate).
         """
         if self.auto:
             self.condition, self.goal_latent, self.condition_scores = None, None, None

@@ -28,7 +28,7 @@ CHECKPOINT_FORMAT = "cnvae-suite-checkpoint"
 CHECKPOINT_VERSION = 1
 # Where x_goal comes from (WorldModel.goal_latent): "per_object", the encoding of that object's own
 # start frames (an unseen object: its condition's); "one_goal", one goal for every object, the mean
-# over the training objects of their start-frame encodings (docs/findings.md: per-object goals hand
+# over the training objects of their start-frame encodings (shared/docs/findings.md: per-object goals hand
 # the NewtonianVAE the object's identity).
 GOAL_PROTOCOLS = ("per_object", "one_goal")
 

@@ -1,14 +1,14 @@
 """Every hyperparameter of a (C)NVAE training run, and the model a config describes.
 
-Defaults (measured with benchmarks/train_throughput.py on a 2-core CPU; see its docstring and
-cnvae_suite/world_model/model.py): Adam at lr 1e-3 (3e-4, the paper's, needs 2-3x the epochs),
+Defaults (chosen with benchmarks/train_throughput.py; see cnvae_suite/world_model/model.py, and
+docs/history.md for the figures): Adam at lr 1e-3 (3e-4, the paper's, needs more epochs),
 batch 8 sequences, 40 epochs, the damped transition with dt = 1, a N(0, 0.3^2) prior on x_0, bf16
-autocast where torch's CPU kernels do bf16 natively (1.5x the fp32 speed, same learning curve;
+autocast where torch's CPU kernels do bf16 natively (faster than fp32, same learning curve;
 world_model/compute.py says when that is).
 `TrainConfig.for_variant("paper")` is the paper's Eq. (1)-(4) as written (docs/paper_variant.md:
 the author's A = B = 0, C_u = I transition, no x_0 prior, the full-resolution decoder, the plain ELBO).
 On a machine shared with other jobs, set num_threads=1: two OpenMP threads competing with another
-process ran 20x slower than one thread here (51 vs 770 transitions/s).
+process for the cores run far slower than one thread.
 """
 from __future__ import annotations
 
@@ -192,34 +192,24 @@ class TrainConfig:
         return cls(**values)
 
 
+# The TrainConfig fields NewtonianVAE takes as keywords of the same name (build_model).
+MODEL_FIELDS = ("latent_size", "transition", "dt", "decoder_channels", "decoder_downsample", "transition_hidden",
+                "transition_std_init", "min_std", "initial_prior_std", "heading_turn_rad", "overshooting",
+                "anchor_to_start", "condition_planes")
+
+
 def build_model(config: TrainConfig, image_size: tuple[int, int], condition_size: int, action_size: int = 2) -> "NewtonianVAE":
     """The model a config describes, its conv weights in channels-last layout.
 
-    Channels-last matches the (H, W, 3) uint8 images and measured ~15-20 % faster training steps
-    on this CPU (oneDNN); it changes memory layout only, not the maths.
+    Channels-last matches the (H, W, 3) uint8 images and makes oneDNN's training steps faster; it
+    changes memory layout only, not the maths.
     """
     import torch
 
     from cnvae_suite.world_model.model import NewtonianVAE
 
-    model = NewtonianVAE(
-        image_size=image_size,
-        latent_size=config.latent_size,
-        condition_size=condition_size,
-        action_size=action_size,
-        transition=config.transition,
-        dt=config.dt,
-        decoder_channels=config.decoder_channels,
-        decoder_downsample=config.decoder_downsample,
-        transition_hidden=config.transition_hidden,
-        transition_std_init=config.transition_std_init,
-        min_std=config.min_std,
-        initial_prior_std=config.initial_prior_std,
-        heading_turn_rad=config.heading_turn_rad,
-        overshooting=config.overshooting,
-        anchor_to_start=config.anchor_to_start,
-        condition_planes=config.condition_planes,
-    )
+    model = NewtonianVAE(image_size=image_size, condition_size=condition_size, action_size=action_size,
+                         **{name: getattr(config, name) for name in MODEL_FIELDS})
     return model.to(memory_format=torch.channels_last)
 
 

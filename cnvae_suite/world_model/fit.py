@@ -5,7 +5,7 @@
   the gripper, has that offset in latent units subtracted: `SequenceDataset.start_states`); for
   the NewtonianVAE encoded without a condition (the "per_object" goal protocol);
 - `one_goal_latent`: the mean of those per-object goals, each object weighted equally (the
-  "one_goal" protocol: one goal for every object, known or unseen; bench/methods.py);
+  "one_goal" protocol: one goal for every object, known or unseen; bench/engine/methods.py);
 - `latent_to_action` W (action x latent): the action that moves the gripper by a latent
   displacement, u ~ W dx, by least squares over every frame of the training episodes
   (dx = x_t - x_0 of encoder means, u = (eef_t - eef_0) / max_step_m, the achieved gripper
@@ -34,7 +34,7 @@ if TYPE_CHECKING:
     from cnvae_suite.world_model.model import NewtonianVAE
 
 # Decoded pixels further than this (RGB Euclidean, 0-255) from the static background count as
-# object; the same value as bench.fig3.classify_objects' default pixel_threshold.
+# object; the same value as bench.report.fig3.classify_objects' default pixel_threshold.
 RECONSTRUCTION_PIXEL_THRESHOLD = 30.0
 
 
@@ -111,8 +111,8 @@ def reference_colours(
     reconstructions of that object's training frames.
 
     Fig. 3 classifies decoded images; calibrating on decoded (blurred, green-blended) objects
-    rather than raw frames matched the conditioned object in 74 % of grid cells on the simulated
-    YCB set against 51 % for raw-frame colours. Several prototypes keep multi-coloured objects
+    rather than raw frames matches the conditioned object in more grid cells than raw-frame
+    colours do (docs/history.md). Several prototypes keep multi-coloured objects
     (a red can with a white label) apart from similar ones.
     """
     import torch

@@ -9,12 +9,10 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   with two coordinate channels, passed through two 3x3 convs, then upsampled by log2(s)
   transposed convs (s = `decoder_downsample`; s = 1 is the reference decoder at full resolution).
   Gaussian likelihood with sigma_I = 1 on images scaled to [-0.5, 0.5].
-  Default s = 4, 64 channels, chosen by measurement on the 2-core CPU (bf16 autocast, batch 8,
-  10-object synthetic data set of the paper's size; full table in benchmarks/train_throughput.py):
-  the reference s = 1 costs 191 MMAC per image and trains at 156 transitions/s; s = 4 costs
-  21.5 MMAC, trains at ~1,150 transitions/s and reaches held-out |corr| >= 0.99 in 5 epochs
-  (~20 s). Cheaper grids train faster per step but learn position more slowly (s = 8: 1,370/s,
-  0.99 after 25 epochs; s = 16: 1,400/s, after 30), so s = 4 is the fastest to a good latent.
+  Default s = 4, 64 channels, chosen by timing each grid to a good held-out latent
+  (benchmarks/train_throughput.py; the figures are in docs/history.md): the reference s = 1 costs
+  191 MMAC per image, s = 4 21.5 MMAC. Cheaper grids train faster per step but learn position more
+  slowly, so s = 4 is the fastest to a good latent.
 - Transition p(x_{t+1} | x_t, u_t; v_t) = N(x_t + dt v_{t+1}, sigma_tr^2), with
   v_{t+1} = v_t + dt (A x_t + B v_t + C_u u_t), sigma_tr learned. It never sees the condition.
   Our action is an end-effector displacement per control step (a velocity command, not a force),
@@ -23,33 +21,33 @@ the Conditional NewtonianVAE with a one-hot object condition C of size K.
   "fixed": B = -1/dt, so v_{t+1} = u_t and x_{t+1} = x_t + dt u_t (the displacement is the action).
   "damped" (default): B learned per axis, v_{t+1} = p v_t + u_t with persistence p = 1 + dt B in
   (0, 1). The simulated UR5e does not move by exactly the commanded step: its OSC lags and the
-  collector's actions are correlated, so on the 10-object simulated data set the displacement is
-  0.006 u_t + 0.76 v_t (R^2 0.99) while u_t alone explains R^2 0.44 of it.
+  collector's actions are correlated, so on the simulated data the displacement follows the last
+  velocity far better than the action alone (the fit is in docs/history.md).
   "learned": [A, log(-B), log C_u] = diag f(x_t, v_t, u_t), f a small MLP (original NewtonianVAE);
   a latent larger than the action first maps u_t through a learned linear layer.
   "acceleration": the first author's conditional experiments, A = 0, B = 0, C_u = I:
   v_{t+1} = v_t + dt u_t, x_{t+1} = x_t + dt v_{t+1}, i.e. u_t is an acceleration (the paper's
   Eq. (3) as its code ran it; docs/paper_variant.md). Note "fixed" is NOT that form: it is B = -1/dt,
   C_u = 1/dt, which makes u_t the displacement per step.
-  Measured (held-out min-axis |corr|, 30 epochs, with the x_0 prior below): simulated data damped
-  0.983, fixed 0.961; without the prior damped 0.927, fixed 0.905, learned 0.861. Synthetic data
-  (persistence 0 by construction): damped and fixed both reach 0.99 in 5 epochs and 0.996; learned
-  needs 18 epochs (and never passed 0.72 with a coarser decoder: its C_u can shrink, which makes
-  the KL cheap without tracking position).
+  Damped is the default: on the simulated data it gives the best held-out latent, with or without
+  the x_0 prior below. On synthetic data (persistence 0 by construction) damped and fixed learn
+  equally fast; learned needs several times the epochs (and may not get there with a coarser
+  decoder: its C_u can shrink, which makes the KL cheap without tracking position). The figures
+  are in docs/history.md.
 - What u_t is (`TrainConfig.transition_input`): "commanded", the action sent (the paper's Eq. 3),
   or "achieved", the move the gripper made in that step in action units
   (`SequenceDataset.achieved_steps`, read from the arm's own pose, not from the object). With
   "achieved" and the fixed form the transition is the exact kinematics of the pose error: on the
-  paper profile's 4-D walks, x = -pose error / action scale follows it to 2e-7 action units, while
-  the commanded actions explain each step's move only in part (per-step |r| 0.85, 0.58, 0.95,
-  1.00 on x, y, z, yaw). A latent that follows the transition
+  paper profile's 4-D walks, x = -pose error / action scale follows it to round-off, while the
+  commanded actions explain each step's move only in part (least in y). A latent that follows the
+  transition
   then moves one unit per full-scale step of every object; with the commanded actions the slack
   let each object's latent take its own scale (docs/fourdof.md).
 - Velocity v_t = (x_t - x_{t-1}) / dt from consecutive posterior samples, v_0 = 0 (walks start at rest).
 - Heading turn (4-D latents of PreGrasp4DoF, `heading_turn_rad` > 0): x, y of the latent live in the
   gripper's heading frame, and the camera turns with the gripper about the grip site. A yaw step of
   psi therefore turns the object's offset by -psi without any xy action, which the per-axis forms
-  above cannot express (measured: the xy-only damped 4-D latent had held-out |r| y 0.77). With it,
+  above cannot express (the xy-only damped 4-D latent follows y poorly). With it,
   x_{t+1}[:2] = R(-psi) (x_t[:2] + dt v_{t+1}[:2]), psi = heading_turn_rad * dt v_{t+1}[3]
   (one latent yaw unit = one full-scale yaw step), the exact kinematics of the eye-in-hand camera
   when the latent origin is the pre-grasp pose, which the x_0 prior already pins there.
@@ -66,10 +64,9 @@ A 4-DoF walk may start away from the target view (`CollectionConfig.walk_start_y
 `walk_start_height_m`): the gripper turns and rises from it by a move it measures itself, and the
 prior's mean is that move in latent units (`elbo_terms(starts=...)`), so the origin stays the
 target view.
-On the simulated 10-object data the damped CNVAE's held-out min-axis |corr| went from 0.927
-without it to 0.943 (std 1) and 0.983 (std 0.3, the default; 0.1 gave 0.980 but started slower).
-The per-object correlations were already 0.94-0.998 and centring each object on its goal latent
-gave 0.98: the gap was the origins.
+On the simulated data the prior lifts the damped CNVAE's pooled held-out correlation to about
+what each object's alone already was, and centring each object on its goal latent does the same:
+the gap was the origins. The default std 0.3 did best of those tried (docs/history.md).
 The transition only reads posterior samples, never its own predictions, so all time steps are
 computed in one batched pass: no Python loop over t.
 
@@ -109,7 +106,7 @@ def preprocess_images(images_uint8: torch.Tensor, dequantise: bool, generator: t
 
     Without noise the pixel value sits at the centre of its bin so both variants share a mean.
     In place on one new float copy: the same values and strides as ``(images + noise) / 256 - 0.5``
-    (tests/test_model.py), a third less time per training batch (18 -> 12 ms at batch 8 x 15).
+    (tests/test_model.py), in less time per training batch.
     """
     images = images_uint8.movedim(-1, -3).to(torch.float32, copy=True)
     if dequantise:

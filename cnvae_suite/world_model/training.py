@@ -5,10 +5,8 @@ each object's episodes, and trains with Adam on batches of whole sequences. Afte
 checkpoint `out_dir/checkpoint.pt` is replaced atomically (model, optimiser, every RNG state, config,
 data-set fingerprint and env_meta, epoch, split), and `out_dir/log.csv` gets the epoch's losses.
 After the last epoch it fits what the controller needs (`fit.fit_world_model`) into the same
-checkpoint. On 10 objects x 30 episodes x 15 steps that trains at ~1,000-1,250 transitions/s on a
-quiet 2-core CPU (~2.3 min for 40 epochs); held-out min-axis |corr| passes 0.99 within 5 epochs on
-synthetic data and reaches ~0.98 on the simulated UR5e data. Data sets 5x smaller (the two-object
-Table I setting) give 5x fewer updates per epoch: give them ~60 epochs.
+checkpoint. Data sets 5x smaller (the two-object Table I setting) give 5x fewer updates per epoch:
+give them more epochs (~60). Its speed and learning curves are in docs/history.md.
 """
 from __future__ import annotations
 

@@ -19,6 +19,8 @@ Three ways to name a method (``resolve_method``):
   :class:`Method`);
 - ``package.module:attribute``, an importable factory or :class:`Method`.
 Worker processes resolve the same reference again, so a method is anything importable by name.
+The built-in methods' factories and facts are one table, engine/method_specs.py's BUILTIN_METHOD_SPECS
+(its derived lists are re-exported here under their old names).
 """
 from __future__ import annotations
 
@@ -27,47 +29,28 @@ import importlib
 import importlib.metadata
 import re
 from dataclasses import dataclass, replace
-from typing import Any, Callable, Protocol
+from typing import Any, Callable
 
-import numpy as np
-
-from cnvae_suite.errors import CnvaeError
-from cnvae_suite.policies.latent_p import (
-    CNVAEPolicy,
-    ControllerSettings,
-    LatentPController,
-    PaddedActionPolicy,
-    load_checked_world_model,
+from cnvae_suite.bench.engine.method_context import MethodContext, Policy
+from cnvae_suite.bench.engine.method_specs import (  # noqa: F401  (the built-in methods' table and its views, as always)
+    BLOB_METHODS,
+    BUILTIN_METHOD_SPECS,
+    FOURDOF_METHODS,
+    LATENT_METHODS,
+    MODEL_TITLES,
+    REGRESSOR_METHODS,
+    WORLD_MODELS,
+    MethodSpec,
+    builtin_spec,
+    latent_method_title,
+    method_model,
+    methods_where,
+    training_augment,
 )
-from cnvae_suite.policies.blob import BlobModel, BlobPolicy
-from cnvae_suite.policies.oracle import Oracle4DoFPolicy, OraclePolicy
-from cnvae_suite.policies.regressor import RegressorPolicy
-from cnvae_suite.policies.stay import StayPolicy
-from cnvae_suite.world_model.regressor import Regressor, load_regressor
+from cnvae_suite.errors import CnvaeError
 
 ENTRY_POINT_GROUP = "cnvae_suite.methods"
 _NAME = re.compile(r"^[A-Za-z][A-Za-z0-9_.-]*$")
-
-
-class Policy(Protocol):
-    """What a method's factory returns."""
-    def reset(self) -> None: ...
-
-    def __call__(self, obs: dict) -> np.ndarray: ...
-
-    def done(self, obs: dict) -> bool: ...
-
-
-@dataclass(frozen=True)
-class MethodContext:
-    """What a method's factory gets for one trial."""
-
-    object_name: str
-    condition: str
-    artifact: str | None  # checkpoint path (or any file the method needs); None if it needs none
-    max_step_m: float  # metres the gripper moves per unit action
-    action_scale: tuple[float, ...] | None = None  # per action axis (m, m, m, rad) in the 4-DoF task; None: planar
-    device: str = "cpu"  # where a method's torch models run ("cpu" or "cuda", as the run's --device resolved)
 
 
 @dataclass(frozen=True)
@@ -83,7 +66,7 @@ class Method:
     # A registered method this one rolls out exactly as, once its policy's first action reports
     # (last_info["condition"]) the trial's own condition: cnvae.auto, whose pick then is the
     # hand-picked condition, is cnvae from there on. A run that has that method's rows for the same
-    # checkpoint takes them instead of rolling out again (bench/trial.py, TrialSettings.reuse_results).
+    # checkpoint takes them instead of rolling out again (bench/engine/trial.py, TrialSettings.reuse_results).
     same_rollout_as: str | None = None
     # Reads what a real eye-in-hand robot does not have (the object's true position: engine/observations.py).
     # An undeclared read stops the trial in one line; a privileged row ranks in its own tier beside the oracle.
@@ -173,163 +156,9 @@ def _as_method(thing: Any, ref: str, default_name: str) -> Method:
     raise CnvaeError(f"method {ref!r} is {type(thing).__name__}; expected a factory function or a cnvae_suite Method")
 
 
-# -- built-in methods -------------------------------------------------------------------------------
-def oracle_factory(context: MethodContext) -> Policy:
-    """The scripted upper baseline: moves by the true object position (privileged)."""
-    return OraclePolicy(context.max_step_m)
-
-
-def pixel_oracle_factory(context: MethodContext) -> Policy:
-    """The pixel ceiling: the oracle on what a perfect goal-image method sees, the object's true centre in the
-    current (perturbed) image read through the camera as built (``object_rel_xy_seen``). Where it fails, no
-    image method can succeed: the factor is one of calibration."""
-    return OraclePolicy(context.max_step_m, key="object_rel_xy_seen")
-
-
-def stay_factory(context: MethodContext) -> Policy:
-    """The do-nothing baseline: a zero action, done at once (the grasp starts where the trial starts)."""
-    return StayPolicy(len(context.action_scale) if context.action_scale else 2)
-
-
-@functools.lru_cache(maxsize=8)
-def _world_model(path: str, device: str = "cpu"):
-    return load_checked_world_model(path, device)
-
-
-def latent_p_factory(context: MethodContext, goal: str = "per_object", control: str = "ls_map") -> Policy:
-    """Latent P control (Eq. 5-6) with the checkpoint's world model, conditioned as the trial says.
-
-    goal: "per_object" (x_goal of the condition: the object itself, an unseen object's similar_to)
-    or "one_goal" (one x_goal for every object); control: "ls_map" (u = Kp W dx) or "latent_units"
-    (Eq. 6 with only a signed axis permutation); see policies/latent_p.py.
-    """
-    if context.artifact is None:
-        raise CnvaeError("a latent-space method needs a checkpoint; pass --checkpoint")
-    world_model = _world_model(str(context.artifact), context.device)
-    core = LatentPController(world_model, context.condition, ControllerSettings.kp, ControllerSettings.stop_tolerance,
-                             control=control, goal=goal)
-    return CNVAEPolicy(core)
-
-
-@functools.lru_cache(maxsize=8)
-def _blob_model(path: str) -> BlobModel:
-    return BlobModel.load(path)
-
-
-def blob_factory(context: MethodContext, goal: str = "per_object") -> Policy:
-    """Classical visual servoing of the object's colour blob (policies/blob.py), fitted on the data set;
-    goal as for the latent methods: the condition's own goal pixel or one goal for every object."""
-    if context.artifact is None:
-        raise CnvaeError("blob needs its fitted model (blob.json, built by the benchmark); pass --checkpoint")
-    model = _blob_model(str(context.artifact))
-    return BlobPolicy(model, model.goal_of(context.condition, goal), context.max_step_m)
-
-
-@functools.lru_cache(maxsize=8)
-def _regressor(path: str, device: str = "cpu") -> Regressor:
-    return load_regressor(path, device)
-
-
-def regressor_factory(context: MethodContext) -> Policy:
-    """P control on the object position a supervised CNN reads off the image (world_model/regressor.py)."""
-    if context.artifact is None:
-        raise CnvaeError("regressor needs its trained checkpoint (built by the benchmark); pass --checkpoint")
-    return RegressorPolicy(_regressor(str(context.artifact), context.device), context.max_step_m)
-
-
-def auto_condition_factory(context: MethodContext) -> Policy:
-    """CNVAE latent P control with the condition inferred from each trial's first image, ignoring
-    the trial's hand-picked condition (policies/auto_condition.py)."""
-    return latent_p_factory(replace(context, condition="auto"))
-
-
-def oracle_4dof_factory(context: MethodContext, axes: tuple[int, ...] = (0, 1, 2, 3)) -> Policy:
-    """The scripted upper baseline of PreGrasp4DoF: moves by the true pose error (privileged) on `axes`."""
-    if context.action_scale is None or len(context.action_scale) != 4:
-        raise CnvaeError("a 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
-    return Oracle4DoFPolicy(context.action_scale, axes=axes)
-
-
-def latent_p_xy_only_factory(context: MethodContext) -> Policy:
-    """A planar (2-D) checkpoint's latent P control in PreGrasp4DoF: xy only, height and yaw held."""
-    if context.action_scale is None or len(context.action_scale) != 4:
-        raise CnvaeError("an xy-only 4-DoF method runs in PreGrasp4DoF (POSE_4DOF); this trial has no 4-D action scale")
-    return PaddedActionPolicy(latent_p_factory(context), 4, axes=(0, 1))
-
-
-# Methods of the 4-DoF benchmark (bench/fourdof.py): name -> (factory, needs a checkpoint, title).
-FOURDOF_METHODS: dict[str, tuple[Callable[[MethodContext], Policy], bool, str]] = {
-    "oracle.4dof": (oracle_4dof_factory, False, "Oracle 4-DoF (true state)"),
-    "cnvae.4dof": (latent_p_factory, True, "Conditional NewtonianVAE 4-DoF"),
-    "cnvae.4dof.one_goal": (functools.partial(latent_p_factory, goal="one_goal"), True,
-                            "Conditional NewtonianVAE 4-DoF, one goal"),
-    "nvae.4dof": (latent_p_factory, True, "NewtonianVAE 4-DoF"),
-    "nvae.4dof.one_goal": (functools.partial(latent_p_factory, goal="one_goal"), True, "NewtonianVAE 4-DoF, one goal"),
-    "cnvae.xy_only": (latent_p_xy_only_factory, True, "Conditional NewtonianVAE, xy only"),
-    "oracle.xy_only": (functools.partial(oracle_4dof_factory, axes=(0, 1)), False, "Oracle, xy only (true state)"),
-}
-
-
-BLOB_METHODS = {"blob": "per_object", "blob.one_goal": "one_goal"}  # name -> goal protocol
-REGRESSOR_METHODS = {"regressor": 0, "regressor.aug": 1}  # name -> augmentation level (world_model/augment.py)
-# The world models a benchmark trains: name -> (architecture, augmentation level). The robust ones
-# see every training sequence under the "cell" recipe (light, hue, blotches, noise).
-WORLD_MODELS: dict[str, tuple[str, int]] = {"nvae": ("nvae", 0), "cnvae": ("cnvae", 0),
-                                            "nvae.robust": ("nvae", 2), "cnvae.robust": ("cnvae", 2)}
-MODEL_TITLES = {"nvae": "NewtonianVAE", "cnvae": "Conditional NewtonianVAE (Proposed)",
-                "nvae.robust": "NewtonianVAE, cell randomization",
-                "cnvae.robust": "Conditional NewtonianVAE, cell randomization"}
-# Built-in latent methods: name -> (model whose checkpoint it runs, goal protocol, control).
-# The plain names are today's methods; ".one_goal" uses one goal for every object; ".latent_units"
-# controls by the paper's Eq. (6) in latent units.
-LATENT_METHODS: dict[str, tuple[str, str, str]] = {
-    f"{model}{'.latent_units' if control == 'latent_units' else ''}{'.one_goal' if goal == 'one_goal' else ''}": (model, goal, control)
-    for control in ("ls_map", "latent_units") for goal in ("per_object", "one_goal") for model in MODEL_TITLES
-}
-
-
-def latent_method_title(name: str) -> str:
-    """Column title of a built-in latent method, e.g. "NewtonianVAE, one goal"."""
-    model, goal, control = LATENT_METHODS[name]
-    extras = [text for text, on in (("Eq. 6 latent units", control == "latent_units"), ("one goal", goal == "one_goal")) if on]
-    return ", ".join([MODEL_TITLES[model], *extras])
-
-
-def method_model(name: str) -> str | None:
-    """The world model (a key of :data:`WORLD_MODELS`) whose checkpoint built-in method `name` runs; None if
-    it runs none."""
-    if name == "cnvae.auto":
-        return "cnvae"
-    return LATENT_METHODS[name][0] if name in LATENT_METHODS else None
-
-
-def training_augment(name: str) -> int:
-    """The augmentation level (world_model/augment.py) the artifact of built-in method `name` trained with
-    (0: none, or a method that trains nothing)."""
-    if name in REGRESSOR_METHODS:
-        return REGRESSOR_METHODS[name]
-    model = method_model(name)
-    return WORLD_MODELS[model][1] if model else 0
-
-
 def _register_builtins() -> None:
     if "oracle" in _REGISTRY:
         return
-    register_method("oracle", oracle_factory, uses_camera=False, title="Oracle (true state)", privileged=True)
-    register_method("stay", stay_factory, uses_camera=False, title="Do nothing (stays at the start)")
-    register_method("pixel_oracle", pixel_oracle_factory, uses_camera=False, privileged=True,
-                    title="Pixel ceiling (true object centre in the image)")
-    for name, (_, goal, control) in LATENT_METHODS.items():
-        register_method(name, functools.partial(latent_p_factory, goal=goal, control=control), needs_artifact=True,
-                        title=latent_method_title(name))
-    register_method("cnvae.auto", auto_condition_factory, needs_artifact=True,
-                    title=f"{MODEL_TITLES['cnvae']}, automatic condition", same_rollout_as="cnvae")
-    for name, goal in BLOB_METHODS.items():
-        register_method(name, functools.partial(blob_factory, goal=goal), needs_artifact=True,
-                        title="Blob servoing (no learning)" + (", one goal" if goal == "one_goal" else ""))
-    for name, augment in REGRESSOR_METHODS.items():
-        register_method(name, regressor_factory, needs_artifact=True,
-                        title="CNN regressor (supervised)" + (", light augmentation" if augment else ""))
-    for name, (factory, needs_artifact, title) in FOURDOF_METHODS.items():
-        register_method(name, factory, needs_artifact=needs_artifact, uses_camera=needs_artifact, title=title,
-                        privileged=not needs_artifact)  # the 4-DoF oracles
+    for spec in BUILTIN_METHOD_SPECS:
+        register_method(spec.name, spec.factory, needs_artifact=spec.needs_artifact, uses_camera=spec.uses_camera,
+                        title=spec.title, same_rollout_as=spec.same_rollout_as, privileged=spec.privileged)

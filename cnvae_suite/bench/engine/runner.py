@@ -1,8 +1,9 @@
 """The runner: the pending trials of one method, in this process, a spawn pool or Ray actors.
 
-Simulator-independent: the env-specific work is a `trial_fn(spec) -> dict` supplied by the caller
-(engine/trial.py). Each finished trial is appended to the TrialStore as it arrives, so results do
-not depend on the worker count or the executor, and a rerun resumes. A TrialPool keeps its workers
+Simulator-independent: the env-specific work is supplied by the caller, as a `trial_fn(spec) -> dict`
+or as a WorkerRecipe for a worker object (engine/worker.py's TrialWorker). Each finished trial is
+appended to the TrialStore as it arrives, so results do not depend on the worker count or the
+executor, and a rerun resumes. A TrialPool keeps its workers
 (and the envs they cache) from one method to the next.
 """
 from __future__ import annotations
@@ -12,20 +13,61 @@ import contextlib
 import dataclasses
 import os
 import pickle
+import sys
 import traceback
 from concurrent.futures.process import BrokenProcessPool
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable, Mapping, Sequence
 
 from tqdm import tqdm
 
 from cnvae_suite.bench.engine.manifest import TrialSpec, check_manifest, is_whole_number
 from cnvae_suite.bench.engine.store import TrialError, TrialStore, check_store_matches_manifest, record_result
 from cnvae_suite.errors import CnvaeError
-from cnvae_suite.parallel import WorkerLost, check_executor, make_executor
+from cnvae_suite.parallel import WorkerLost, call_worker, check_executor, make_executor, process_worker, start_worker
+from cnvae_suite.runtime import MUJOCO_WARNINGS_FIELD, mujoco_warnings_of, record_mujoco_warnings
 
 
 TrialFn = Callable[["TrialSpec"], dict]
+
+
+@dataclasses.dataclass(frozen=True)
+class WorkerRecipe:
+    """The object each worker runs its trials with: built as `factory()`, set up with `configure(*args)`,
+    then `run(spec) -> dict` per trial (`close()`, if it has one, when it is replaced).
+
+    The object holds what a worker keeps between trials (envs, models). A worker given a recipe of the
+    same factory again (a TrialPool's next method, or the next workers=1 run in this process)
+    configures the object it has, so what it caches can outlive one method.
+    """
+
+    factory: type  # a top-level class, so that workers can import it
+    args: tuple = ()
+
+
+class FunctionWorker:
+    """A trial function as a worker object: configure runs its worker_init, run calls it."""
+
+    def __init__(self) -> None:
+        self.trial_fn: TrialFn | None = None
+
+    def configure(self, trial_fn: TrialFn, worker_init: Callable[..., Any] | None, init_args: tuple) -> None:
+        self.trial_fn = trial_fn
+        if worker_init is not None:
+            worker_init(*init_args)
+
+    def run(self, spec: TrialSpec) -> dict:
+        return self.trial_fn(spec)
+
+
+def worker_recipe(trial_fn: "TrialFn | WorkerRecipe", worker_init: Callable[..., Any] | None = None,
+                  init_args: Sequence[Any] = ()) -> WorkerRecipe:
+    """The recipe of a run: `trial_fn` when it is one, else the trial function and its worker_init as a FunctionWorker."""
+    if not isinstance(trial_fn, WorkerRecipe):
+        return WorkerRecipe(FunctionWorker, (trial_fn, worker_init, tuple(init_args)))
+    if worker_init is not None or tuple(init_args):
+        raise CnvaeError("a WorkerRecipe sets its workers up itself (configure); pass no worker_init or init_args with it")
+    return trial_fn
 
 
 def default_workers() -> int:
@@ -39,7 +81,7 @@ def default_workers() -> int:
 def run_trials(
     method: str,
     manifest: Sequence[TrialSpec],
-    trial_fn: TrialFn,
+    trial_fn: TrialFn | WorkerRecipe,
     store: TrialStore,
     workers: int | None = None,
     worker_init: Callable[..., Any] | None = None,
@@ -56,7 +98,9 @@ def run_trials(
 
     trial_fn(spec) -> dict of result fields (e.g. success, final_error_m); a picklable top-level
     function. Each stored row is {"method", the spec's fields, **result}. worker_init(*init_args)
-    runs once per worker process (build the env/model there and cache it at module level).
+    runs once per worker process. Or `trial_fn` is a WorkerRecipe (and worker_init is None): each
+    worker builds its object once and runs object.run(spec) per trial, the object holding the
+    worker's state (its envs and models).
     workers: processes ("spawn" context, since MuJoCo/EGL and torch do not survive fork);
     1 runs in-process without a pool; default: the usable cores. Rows are appended in this process
     as results arrive. A raising trial stops the run with a TrialError naming it; rows already
@@ -65,14 +109,16 @@ def run_trials(
     Ray is started locally unless already initialised, or at ray_address / $RAY_ADDRESS).
     The rows do not depend on the executor.
     pool: a TrialPool kept across calls (its workers, executor and count replace the arguments):
-    each worker reruns worker_init only when init_args change, so envs it caches survive from
-    one method to the next. The rows are the same with or without it.
+    each worker sets up again only when the recipe (trial_fn, worker_init, init_args) changes, and
+    keeps the object of a recipe of the same factory, so envs it caches survive from one method to
+    the next. The rows are the same with or without it.
     """
     if not isinstance(method, str) or not method:
         raise CnvaeError(f"method is {method!r}; expected a non-empty name such as 'cnvae'")
     specs = check_manifest(manifest)
     workers = default_workers() if workers is None else _check_workers(workers)
     executor = check_executor(executor, ray_address)
+    recipe = worker_recipe(trial_fn, worker_init, init_args)
     check_store_matches_manifest(method, specs, store)
     done = store.done_keys()
     pending = [spec for spec in specs if (method, spec.trial_id) not in done]
@@ -82,34 +128,58 @@ def run_trials(
     bar = tqdm(total=len(specs), initial=len(specs) - len(pending), desc=f"{method} trials", unit="trial", disable=not progress)
     try:
         if pending and pool is not None:
-            _run_in_pool(method, pending, trial_fn, store, pool, worker_init, tuple(init_args), bar)
+            _run_in_pool(method, pending, recipe, store, pool, bar)
         elif pending and workers == 1 and executor == "process":
-            _run_in_process(method, pending, trial_fn, store, worker_init, tuple(init_args), bar)
+            _run_in_process(method, pending, recipe, store, bar)
         elif pending:
             pool = _PoolSpec(executor, min(workers, len(pending)), ray_address)
-            _run_in_pool(method, pending, trial_fn, store, pool, worker_init, tuple(init_args), bar)
+            _run_in_pool(method, pending, recipe, store, pool, bar)
     finally:
         bar.close()
     by_id = {row["trial_id"]: row for row in store.rows(method)}
-    return [by_id[spec.trial_id] for spec in specs]
+    rows = [by_id[spec.trial_id] for spec in specs]
+    _summarise_mujoco_warnings(method, rows)
+    return rows
 
 
-def _run_in_process(
-    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore,
-    worker_init: Callable[..., Any] | None, init_args: tuple, bar: tqdm,
-) -> None:
-    if worker_init is not None:
-        try:
-            worker_init(*init_args)
-        except Exception as exc:
-            raise _init_error(method, store, _describe(exc)) from exc
+def _run_in_process(method: str, pending: list[TrialSpec], recipe: WorkerRecipe, store: TrialStore, bar: tqdm) -> None:
+    """The trials in this process, on its own PoolWorker (kept, like a TrialPool worker, for the next run)."""
+    local = process_worker(PoolWorker)
+    try:
+        local.configure(recipe)
+    except Exception as exc:
+        raise _init_error(method, store, _describe(exc)) from exc
     for spec in pending:
         try:
-            result = trial_fn(spec)
+            result = run_counted(local.worker, spec)
         except Exception as exc:
             raise _trial_error(method, spec.trial_id, store, _describe(exc)) from exc
         record_result(method, spec, result, store)
         bar.update(1)
+
+
+def run_counted(worker: Any, spec: TrialSpec) -> dict:
+    """``worker.run(spec)``, in the process that runs the trial, with the MuJoCo warnings raised during it
+    counted into the result (MUJOCO_WARNINGS_FIELD); a trial without one returns its result unchanged."""
+    with mujoco_warnings_of(spec.trial_id) as warnings:
+        result = worker.run(spec)
+    if warnings and isinstance(result, Mapping):
+        result = {**result, MUJOCO_WARNINGS_FIELD: int(result.get(MUJOCO_WARNINGS_FIELD) or 0) + len(warnings)}
+    return result
+
+
+def _summarise_mujoco_warnings(method: str, rows: list[dict[str, Any]], shown: int = 8) -> None:
+    """One stderr line for the run's trials with MuJoCo warnings (resumed ones too), recorded for the sidecars."""
+    counts = {row["trial_id"]: int(row[MUJOCO_WARNINGS_FIELD]) for row in rows if row.get(MUJOCO_WARNINGS_FIELD)}
+    if not counts:
+        return
+    record_mujoco_warnings(method, counts)
+    ids = list(counts)
+    listed = ", ".join(ids[:shown]) + (f", ... ({len(ids) - shown} more)" if len(ids) > shown else "")
+    total = sum(counts.values())
+    print(f"[mujoco] {total} warning{'s' * (total != 1)} in {len(ids)} "
+          f"trial{'s' * (len(ids) != 1)} of {method}: {listed}; each row counts its own in {MUJOCO_WARNINGS_FIELD}",
+          file=sys.stderr)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -124,9 +194,10 @@ class _PoolSpec:
 class TrialPool:
     """Workers kept for several `run_trials` calls (a context manager).
 
-    A worker runs a call's worker_init once per distinct (worker_init, init_args) in a row, not
-    once per pool, so a benchmark that runs method after method on the same envs starts its
-    processes and builds its envs once instead of once per method.
+    A worker sets up once per distinct recipe in a row (run_trials' trial_fn, worker_init and
+    init_args), not once per pool, and keeps the object of a recipe of the same factory, so a
+    benchmark that runs method after method on the same envs starts its processes and builds its
+    envs once instead of once per method.
     """
 
     def __init__(self, executor: str = "process", n_workers: int | None = None, ray_address: str | None = None):
@@ -138,7 +209,7 @@ class TrialPool:
     def executor(self) -> cf.Executor:
         """The running executor (started on first use)."""
         if self._executor is None:
-            self._executor = make_executor(self.executor_name, self.n_workers, None, (), self.ray_address)
+            self._executor = make_executor(self.executor_name, self.n_workers, start_worker, (PoolWorker,), self.ray_address)
         return self._executor
 
     def close(self) -> None:
@@ -153,11 +224,10 @@ class TrialPool:
         self.close()
 
 
-def _run_in_pool(
-    method: str, pending: list[TrialSpec], trial_fn: TrialFn, store: TrialStore, pool_spec: "_PoolSpec | TrialPool",
-    worker_init: Callable[..., Any] | None, init_args: tuple, bar: tqdm,
-) -> None:
-    for name, thing in (("trial_fn", trial_fn), ("worker_init", worker_init), ("init_args", init_args)):
+def _sendable(recipe: WorkerRecipe) -> bytes:
+    """The pickled recipe; CnvaeError naming the part that cannot be sent to worker processes."""
+    parts = zip(("trial_fn", "worker_init", "init_args"), recipe.args) if recipe.factory is FunctionWorker else [("worker", recipe)]
+    for name, thing in parts:
         try:
             pickle.dumps(thing)
         except Exception as exc:
@@ -165,15 +235,22 @@ def _run_in_pool(
                 f"{name} {thing!r:.80} cannot be sent to worker processes ({exc}); use a top-level "
                 f"function of an importable module, or workers=1"
             ) from None
+    return pickle.dumps(recipe)
+
+
+def _run_in_pool(
+    method: str, pending: list[TrialSpec], recipe: WorkerRecipe, store: TrialStore, pool_spec: "_PoolSpec | TrialPool",
+    bar: tqdm,
+) -> None:
+    sent = _sendable(recipe)
     failure: TrialError | None = None
     if isinstance(pool_spec, TrialPool):
-        init = pickle.dumps((worker_init, init_args))
         executor = contextlib.nullcontext(pool_spec.executor())
-        submit = lambda pool, spec: pool.submit(_run_in_kept_worker, init, trial_fn, spec)  # noqa: E731
+        submit = lambda pool, spec: pool.submit(call_worker, "run_with", sent, spec)  # noqa: E731
     else:
-        executor = make_executor(pool_spec.executor, pool_spec.n_workers, _init_worker, (worker_init, init_args),
+        executor = make_executor(pool_spec.executor, pool_spec.n_workers, start_worker, (PoolWorker, sent),
                                  pool_spec.ray_address)
-        submit = lambda pool, spec: pool.submit(_run_in_worker, trial_fn, spec)  # noqa: E731
+        submit = lambda pool, spec: pool.submit(call_worker, "run", spec)  # noqa: E731
     with executor as pool:
         futures = {submit(pool, spec): spec for spec in pending}
         collected: set[cf.Future] = set()
@@ -230,40 +307,59 @@ def _collect(
         return False, exc
     return True, None
 
-# Worker-process side. A failing initializer would make a concurrent.futures pool break with an
-# anonymous error, so its failure is kept here and reported by the first trial of that worker.
-_INIT_FAILURE: str | None = None
+class PoolWorker:
+    """The runner's side of one worker process (parallel.start_worker builds it there): the object its
+    recipe built, the recipe it was set up for, and that set-up's failure.
 
+    A failing set-up would make a concurrent.futures pool break with an anonymous error, so it is kept
+    and reported by every trial of that worker. Exceptions travel back as text: one that cannot be
+    pickled would otherwise be lost.
+    """
 
-def _init_worker(worker_init: Callable[..., Any] | None, init_args: tuple) -> None:
-    global _INIT_FAILURE
-    if worker_init is None:
-        return
-    try:
-        worker_init(*init_args)
-    except Exception as exc:
-        _INIT_FAILURE = _describe(exc)
+    def __init__(self, recipe: bytes | None = None) -> None:
+        self.worker: Any = None
+        self._recipe: bytes | None = None
+        self._failure: tuple[str, str] | None = None
+        if recipe is not None:
+            self.prepare(recipe)
 
-_KEPT_INIT: bytes | None = None  # the (worker_init, init_args) a TrialPool worker last ran
+    def configure(self, recipe: WorkerRecipe) -> None:
+        """Set up for `recipe`: the object kept from before when it is of the recipe's factory, else a new one."""
+        self._recipe, self._failure = None, None
+        if type(self.worker) is not recipe.factory:
+            self.close()
+            self.worker = recipe.factory()
+        self.worker.configure(*recipe.args)
 
+    def prepare(self, recipe: bytes) -> None:
+        """Set up for the pickled `recipe` unless it is the one set up last; a failure is kept for run."""
+        if recipe == self._recipe:
+            return
+        try:
+            self.configure(pickle.loads(recipe))
+        except Exception as exc:
+            self._failure = _describe(exc)
+        self._recipe = recipe
 
-def _run_in_kept_worker(init: bytes, trial_fn: TrialFn, spec: TrialSpec) -> tuple[str, Any]:
-    """A TrialPool call: (re)initialise when the call's init differs from the last, then run."""
-    global _KEPT_INIT, _INIT_FAILURE
-    if init != _KEPT_INIT:
-        _KEPT_INIT, _INIT_FAILURE = init, None
-        _init_worker(*pickle.loads(init))
-    return _run_in_worker(trial_fn, spec)
+    def run(self, spec: TrialSpec) -> tuple[str, Any]:
+        """("ok", result), ("failed", description) or ("init_failed", the set-up's failure)."""
+        if self._failure is not None:
+            return "init_failed", self._failure
+        try:
+            return "ok", run_counted(self.worker, spec)
+        except Exception as exc:
+            return "failed", _describe(exc)
 
+    def run_with(self, recipe: bytes, spec: TrialSpec) -> tuple[str, Any]:
+        """A TrialPool call: set up for `recipe` when it differs from the last, then run."""
+        self.prepare(recipe)
+        return self.run(spec)
 
-def _run_in_worker(trial_fn: TrialFn, spec: TrialSpec) -> tuple[str, Any]:
-    # Exceptions travel back as text: an exception that cannot be pickled would otherwise be lost.
-    if _INIT_FAILURE is not None:
-        return "init_failed", _INIT_FAILURE
-    try:
-        return "ok", trial_fn(spec)
-    except Exception as exc:
-        return "failed", _describe(exc)
+    def close(self) -> None:
+        """Close the object (its envs), if it can be."""
+        worker, self.worker = self.worker, None
+        if worker is not None and hasattr(worker, "close"):
+            worker.close()
 
 
 def _describe(exc: BaseException) -> tuple[str, str]:

@@ -1,28 +1,24 @@
 """One trial in the simulator, for any registered method and any task (2-D positioning and grasping, 4-DoF).
 
-Worker processes call :func:`init_worker` once (it keeps envs in a module cache and resolves the
-method) and then :func:`run_trial` per TrialSpec. What differs between the tasks is a
-:class:`TaskHooks` chosen by the manifest's env_name: which env a trial builds, how it starts, and
-the result fields it adds. A trial is determined by its spec alone, so
-results do not depend on how many workers run them. Every trial env is built by the env factory
+The parts of a trial: its settings, the task's hooks, the positioning loop and the grasp. A worker
+process runs trials with a TrialWorker (engine/worker.py), which keeps the settings, the method
+and the envs. What differs between the tasks is a :class:`TaskHooks` chosen by the manifest's
+env_name: which env a trial builds, how it starts, and the result fields it adds. A trial is
+determined by its spec alone, so results do not depend on how many workers run them. Every trial env is built by the env factory
 from the manifest's ``env_meta``, and a method's checkpoint must come from an env that renders the
 same (envs.factory.check_same_rendering).
 """
 from __future__ import annotations
 
-import json
 from dataclasses import asdict, dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-import torch
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
-from cnvae_suite.bench.engine.methods import MethodContext, resolve_method
-from cnvae_suite.bench.engine.observations import ObservationGuard, privileged_keys
-from cnvae_suite.envs.factory import check_same_rendering, make_env
-from cnvae_suite.envs.perturbations import model_key, set_perturbation
+from cnvae_suite.envs.factory import check_same_rendering
 from cnvae_suite.envs.pregrasp_positioning import gripper_swap_kwargs
+from cnvae_suite.envs.task_registry import registered_tasks, task_spec
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_FORMAT, read_checkpoint
 from cnvae_suite.world_model.regressor import REGRESSOR_FORMAT
@@ -49,7 +45,7 @@ class TrialSettings:
     device: str = "cpu"  # where the method's torch models run (resolved: "cpu" or "cuda"; world_model/compute.py)
     perturbation: dict | None = None  # {"factor", "level", "seed"} for every trial (envs.perturbations); None: none
     # trial_id -> result of the method's same_rollout_as on the same checkpoint and settings
-    # (harness.row_result): taken where the first action's condition is the trial's; None: roll out every trial
+    # (engine.store.row_result): taken where the first action's condition is the trial's; None: roll out every trial
     reuse_results: dict | None = None
 
 
@@ -101,15 +97,14 @@ class PoseTaskHooks(TaskHooks):
                 "planar_success": bool(env.pregrasp_error_m() < env.success_threshold_m)}
 
 
-TASK_HOOKS: dict[str, TaskHooks] = {"PreGraspPositioning": TaskHooks(), "PreGraspGrasping": TaskHooks(),
-                                    "PreGrasp4DoF": PoseTaskHooks()}
+# The hooks of each kind a task registers with (@register_task(..., trial_hooks=kind), envs/task_registry.py).
+HOOKS_BY_KIND: dict[str, TaskHooks] = {"planar": TaskHooks(), "pose_4dof": PoseTaskHooks()}
+TASK_HOOKS: dict[str, TaskHooks] = {name: HOOKS_BY_KIND[spec.trial_hooks] for name, spec in registered_tasks().items()}
 
 
 def task_hooks(env_name: str) -> TaskHooks:
-    """The hooks of the task a manifest records; CnvaeError for a task no trial knows."""
-    if env_name not in TASK_HOOKS:
-        raise CnvaeError(f"env_name {env_name!r} has no trial hooks; allowed: {', '.join(TASK_HOOKS)}")
-    return TASK_HOOKS[env_name]
+    """The hooks of the kind the task a manifest records registered with; CnvaeError for a task not registered."""
+    return HOOKS_BY_KIND[task_spec(env_name).trial_hooks]
 
 
 def start_yaw_height(env, seed: int) -> tuple[float, float]:
@@ -123,38 +118,6 @@ def manifest_sampler(env) -> Callable[[np.random.Generator], tuple[float, float]
     return lambda rng: hooks.sample_start_offset(env, rng)
 
 
-_CACHE: dict[str, Any] = {}
-# Envs kept per worker (each holds about 90 MB): the least recently used one is closed beyond this.
-# The paper profile's trials use 25 (10 positioning, 15 grasping); all of them stay, so a worker
-# kept from method to method (harness.TrialPool) builds each env once.
-MAX_CACHED_ENVS = 32
-_UNSET: Any = object()
-
-
-def init_worker(settings: dict) -> None:
-    """Remember the settings, resolve the method and check its checkpoint once per process.
-
-    Envs built for earlier settings are kept when they would be built the same (same env record,
-    object files, YCB root and camera use): a worker kept from one method to the next
-    (engine.runner.TrialPool) builds each env once.
-    """
-    parsed = TrialSettings(**settings)
-    torch.set_num_threads(parsed.torch_threads)
-    method = resolve_method(parsed.method_ref, parsed.method)
-    hooks = task_hooks(parsed.env_meta.get("env_name", "PreGraspPositioning"))
-    env_key = (json.dumps(parsed.env_meta, sort_keys=True), parsed.objects_file, parsed.ycb_root, method.uses_camera)
-    envs = _CACHE.get("envs", {})
-    if _CACHE.get("env_key") != env_key:
-        for env in envs.values():
-            env.close()
-        envs = {}
-    _CACHE.clear()
-    _CACHE.update(settings=parsed, method=method, hooks=hooks, envs=envs, env_key=env_key)
-    if method.needs_artifact and parsed.checkpoint is None:
-        raise CnvaeError(f"method {method.name!r} needs a checkpoint; pass --checkpoint")
-    check_checkpoint_env(parsed.checkpoint, parsed.env_meta)
-
-
 def check_checkpoint_env(checkpoint: str | None, env_meta: dict) -> None:
     """CnvaeError if a cnvae-suite checkpoint (a world model or a regressor) was trained on data from an
     env that renders differently."""
@@ -165,34 +128,6 @@ def check_checkpoint_env(checkpoint: str | None, env_meta: dict) -> None:
     except CnvaeError:
         return  # not one of ours (a user's own artifact), or damaged: the method's loader says which
     check_same_rendering(stored.get("env_meta"), env_meta, f"checkpoint {checkpoint}")
-
-
-def _env(task: str, object_name: str, perturbation: dict | None = None):
-    """The worker's env for this task and object, switched to ``perturbation`` (built if none suits)."""
-    settings: TrialSettings = _CACHE["settings"]
-    envs: dict = _CACHE["envs"]
-    env_name = _CACHE["hooks"].env_name(task)
-    key = (env_name, GRASP_TASK_GRIPPERS.get(task), object_name, model_key(perturbation))
-    if key in envs:
-        envs[key] = env = envs.pop(key)  # most recently used last
-        set_perturbation(env, perturbation)
-        return env
-    while len(envs) >= MAX_CACHED_ENVS:
-        envs.pop(next(iter(envs))).close()
-    uses_camera = _CACHE["method"].uses_camera  # part of env_key: envs kept across methods agree on it
-    envs[key] = make_env(
-        settings.env_meta,
-        env_name=env_name,
-        object=object_name,
-        objects_file=list(settings.objects_file) or None,
-        ycb_root=settings.ycb_root,
-        use_camera_obs=uses_camera,
-        has_offscreen_renderer=uses_camera,
-        ignore_done=True,
-        perturbation=perturbation,
-        **task_gripper_kwargs(settings.env_meta, task),
-    )
-    return envs[key]
 
 
 def task_gripper_kwargs(env_meta: dict, task: str) -> dict:
@@ -219,43 +154,6 @@ def run_positioning(env, policy, max_steps: int, obs: dict, action: np.ndarray) 
         "steps": steps,
         "start_error_m": errors_m[0],
     }, errors_m
-
-
-def run_trial(spec: TrialSpec, perturbation: dict | None = _UNSET) -> dict:
-    """Run one trial; the returned dict becomes one row of the results file.
-
-    ``perturbation`` replaces the settings' one for this trial (the stress runs pass one per trial).
-    """
-    settings: TrialSettings = _CACHE["settings"]
-    hooks: TaskHooks = _CACHE["hooks"]
-    env = _env(spec.task, spec.object_name, settings.perturbation if perturbation is _UNSET else perturbation)
-    env.rng = np.random.default_rng(spec.seed)
-    context = MethodContext(object_name=spec.object_name, condition=spec.condition, artifact=settings.checkpoint,
-                            max_step_m=env.controller.max_step_m, device=settings.device, **hooks.context_fields(env))
-    method = _CACHE["method"]
-    policy = method.factory(context)
-    if not method.privileged:  # the image and proprioception only (engine/observations.py)
-        policy = ObservationGuard(policy, privileged_keys(env), method.name)
-    obs, start = hooks.reset(env, spec)
-    policy.reset()
-    action = policy(obs)
-    reused = (settings.reuse_results or {}).get(spec.trial_id)
-    if reused is not None and _condition_used(policy) == spec.condition:
-        return dict(reused)  # the same rollout as the method it equals from here on (Method.same_rollout_as)
-    result, errors_m = run_positioning(env, policy, settings.max_steps, obs, action)
-    result.update(start)
-    result.update(hooks.result_fields(env))
-    result["error_trace_m"] = [round(e, 6) for e in errors_m]
-    used = _condition_used(policy)
-    if used is not None:
-        result["condition_used"] = used  # the one it ran with: the pick under "auto"
-    return grasp_if_grasping(env, spec.task, result)
-
-
-def _condition_used(policy) -> str | None:
-    """The condition a policy reports it runs with (last_info["condition"]), None if it reports none."""
-    info = getattr(policy, "last_info", None)
-    return info.get("condition") if isinstance(info, dict) else None
 
 
 def grasp_if_grasping(env, task: str, result: dict) -> dict:

@@ -12,7 +12,7 @@ world_model/training.early_stop_reason), so that the full-resolution decoder of 
 (about 9x the cost per image) does not set the ladder's wall time. The benchmark's own models
 train every epoch, so the default rung here is not the benchmark's checkpoint.
 Trials are the first `trials_per_object` of the benchmark's per-object trials (trial k is the
-same whatever the count, bench/harness.make_manifest), frozen in runs/<profile>/ablation/manifest.json.
+same whatever the count, bench/engine/manifest.make_manifest), frozen in runs/<profile>/ablation/manifest.json.
 """
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from cnvae_suite.bench.experiments.benchmark import PUBLISHED_PROFILE, Profile, get_profile, profile_train_job, trial_manifest
-from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import AblationOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import collect_dataset, run_method_trials, train_models, trial_pool
 from cnvae_suite.bench.report.ablation_report import GOALS, MODELS, ablation_table, write_ablation
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
@@ -66,23 +66,15 @@ RUNGS = (
 )
 
 
-@dataclass(frozen=True, kw_only=True)
-class AblationOptions(RunOptions):
-    """One `cnvae-suite ablation` run: the shared options, the benchmark profile whose data set it uses, the trial count."""
-
-    profile: str = "paper"
-    epochs: int | None = None  # every rung's epoch cap (default MAX_EPOCHS)
-    trials_per_object: int = 10
-    early_stop_patience: int = 5  # every rung's stopping rule (0: every epoch up to the cap)
 
 
-# Every rung's epoch cap unless --epochs sets one: the benchmark's count when the ladder was
-# measured (results/ablation.*, f78676e); the paper profile has trained 30 since.
+# Every rung's epoch cap unless --epochs sets one: the benchmark's count when the ladder in
+# results/ablation.* was run (docs/history.md); the paper profile has trained 30 since.
 MAX_EPOCHS = 40
 
 
 def method_name(model: str, goal: str, control: str) -> str:
-    """The registered method (bench/methods.py) of a model, goal protocol and control."""
+    """The registered method (bench/engine/methods.py) of a model, goal protocol and control."""
     return f"{model}{'.latent_units' if control == 'latent_units' else ''}{'.one_goal' if goal == 'one_goal' else ''}"
 
 
@@ -168,7 +160,7 @@ def _trials(run_dir: Path, checkpoints: dict[tuple[str, str], Path], manifest: l
 def _sidecar(options: AblationOptions, profile: Profile, checkpoints: dict, timings: dict, fresh: bool,
              known: tuple[str, ...]) -> dict:
 
-    return run_metadata(list(options.command), {**compute_fields(options), 
+    return run_metadata(list(options.command), {**compute_fields(options),
         "profile": asdict(profile),
         "seed": options.seed,
         "trials_per_object": options.trials_per_object,

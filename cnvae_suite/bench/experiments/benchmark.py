@@ -2,7 +2,7 @@
 
 Every stage skips what is already done (data set, finished checkpoints, finished trials), so a
 killed run resumes by rerunning the same command. The sidecars' wall_time_s then times only the
-resumed part, and their fresh_run is false (bench.provenance.fresh_run).
+resumed part, and their fresh_run is false (bench.report.provenance.fresh_run).
 
 Several training seeds (`train_seeds`): the same data set (collected with `seed`) and the same
 frozen trial manifest; NVAE and CNVAE are trained and run once per training seed. The models and
@@ -25,7 +25,7 @@ from pathlib import Path
 import pandas as pd
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
-from cnvae_suite.bench.engine.methods import BLOB_METHODS, WORLD_MODELS, method_model, resolve_method
+from cnvae_suite.bench.engine.methods import BLOB_METHODS, WORLD_MODELS, method_model, methods_where, resolve_method
 from cnvae_suite.bench.engine.store import row_result
 from cnvae_suite.bench.experiments.data_seeds import (
     DataSeedRun,
@@ -34,7 +34,7 @@ from cnvae_suite.bench.experiments.data_seeds import (
     data_run_dir,
     data_seeds_of,
 )
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import BenchmarkOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     artifact_dir,
     baseline_artifact,
@@ -95,9 +95,8 @@ class Profile:
 # Both goal protocols (engine/methods.py): per-object goals ("nvae", "cnvae") and one goal for all.
 # cnvae.auto: the condition inferred from the first image instead of hand-picked (issue 11).
 # *.robust: the same models trained under the "cell" randomization (world_model/augment.py).
-BUILTIN_METHODS = ("oracle", "stay", "blob", "blob.one_goal", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.one_goal",
-                   "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust", "nvae.robust.one_goal",
-                   "cnvae.robust.one_goal")  # run in this order
+# The lists below come from the one table of methods (engine/method_specs.py: MethodSpec.benchmark, .table).
+BUILTIN_METHODS = methods_where(benchmark=True)  # run in this order
 RESULT_FILES = (
     *(f"{stem}.{ext}" for stem in ("table1_correlation", "table2_positioning", "table3_grasping",
                                    "table3_grasping_2f85") for ext in ("csv", "md", "json")),
@@ -109,18 +108,15 @@ RESULT_FILES = (
 # the automatic condition (its report, results/auto_condition.*, reads that seed). Positioning
 # (Table II, where the goal protocols part the models) runs for every seed. A grasp is a
 # positioning plus about 730 physics substeps of scripted grasp, and it forgives nearly every
-# positioning error: at 3 seeds CNVAE grasped 900/900 and NVAE 899/900 (005f156), both one-goal
-# models 900/900 (c76ff19). NVAE's and CNVAE's grasps of seeds 1 and 2 took 196 s of that 1,660 s run.
+# positioning error, so grasps at more seeds cost time and tell little (docs/history.md).
 FIRST_SEED_ONLY_TASKS = ("grasping", "grasping_2f85")
-FIRST_SEED_ONLY_METHODS = ("cnvae.auto",)
-TABLE_METHODS = ("nvae", "cnvae", "nvae.one_goal", "cnvae.one_goal", "cnvae.auto", "nvae.robust", "cnvae.robust",
-                 "nvae.robust.one_goal", "cnvae.robust.one_goal", "blob", "blob.one_goal", "regressor", "regressor.aug",
-                 "stay", "oracle")  # the paper's columns first, the floor and the ceiling last
+FIRST_SEED_ONLY_METHODS = methods_where(benchmark=True, first_seed_only=True)
+TABLE_METHODS = methods_where(table=True)  # the paper's columns first, the floor and the ceiling last
 # The known objects the Robotiq 2F-85 holds under the strict grasp rule at the task's fixed yaw once
-# the oracle has positioned it: pudding box 20/20 and tuna fish can 19/20 (paper profile, 8bc55d6).
-# Its fingers stop about 60 mm apart (robosuite 1.5.2's linkage collides with itself as it closes),
-# so the narrower objects and the cans its fingertips pinch are left out, and so is the 66 mm
-# cracker box, held at the home pose but by the pads in only 8 of 20 positioned grasps.
+# the oracle has positioned it (docs/history.md). Its fingers stop about 60 mm apart (robosuite
+# 1.5.2's linkage collides with itself as it closes), so the narrower objects and the cans its
+# fingertips pinch are left out, and so is the 66 mm cracker box, held at the home pose but by the
+# pads in only some of its positioned grasps.
 GRASPING_2F85_OBJECTS = ("pudding_box", "tuna_fish_can")
 PROFILES = {
     # Quick: every stage at a size where the learned controllers already work (a few minutes).
@@ -130,10 +126,10 @@ PROFILES = {
     # Its 2F-85 object is one the gripper cannot hold: the smoke run wires the table, not its numbers.
     "smoke": Profile("smoke", ("mustard_bottle", "tomato_soup_can"), 4, 6, 2, 1, 1, max_steps=8, table1_epochs=2,
                      grasping_2f85_objects=("tomato_soup_can",)),
-    # The 10-object models train every epoch: CNVAE's held-out |r| climbs to 0.99 by epoch 30 and
-    # stays (3 seeds at c76ff19: 0.991, 0.989, 0.990 at epoch 30; 0.989, 0.992, 0.988 at 40), while
-    # a plateau rule stopped it at 0.986-0.990. The two-object models stop on a plateau.
-    # Their held-out |r| is logged every 5 epochs: 0.3 s an epoch, and it changes no weight.
+    # The 10-object models train every epoch: CNVAE's held-out |r| climbs to its plateau by epoch 30
+    # and stays, while a plateau rule stopped it early and lower (docs/history.md). The two-object
+    # models stop on a plateau. Their held-out |r| is logged every 5 epochs: it costs time and
+    # changes no weight.
     "paper": Profile("paper", None, 30, 15, 30, 50, 20, max_steps=40, table1_epochs=60, table1_early_stop_patience=5,
                      eval_every=5, grasping_2f85_objects=GRASPING_2F85_OBJECTS),
 }
@@ -142,15 +138,6 @@ PROFILES = {
 PUBLISHED_PROFILE = "paper"  # its tables go to results/ (results/<object set> for an object set)
 
 
-@dataclass(frozen=True, kw_only=True)
-class BenchmarkOptions(RunOptions):
-    """One `cnvae-suite benchmark` run: the shared options plus the profile and its overrides."""
-
-    profile: str = "quick"
-    train_seeds: tuple[int, ...] = ()  # training seeds of NVAE/CNVAE (empty: `seed` alone, the single-seed run)
-    data_seeds: tuple[int, ...] = ()  # data seeds, each its own data set and manifest (empty: `seed` alone)
-    object_set: str | None = None  # a packaged object set (e.g. "paper_real"): its own runs/ and results/ folders
-    epochs: int | None = None
 
 
 def get_profile(name: str, epochs: int | None = None) -> Profile:
@@ -342,7 +329,7 @@ def _sidecar(options: BenchmarkOptions, profile: Profile, parts: list[DataSeedRu
             checkpoints.update({f"{prefix}{k if len(part.models_by_seed) == 1 else f'seed{seed}/{k}'}": str(v)
                                 for k, v in models.items()})
         checkpoints.update({f"{prefix}{method}": str(path) for method, path in part.fixed.items()})
-    return run_metadata(list(options.command), {**compute_fields(options), 
+    return run_metadata(list(options.command), {**compute_fields(options),
         "profile": asdict(profile),
         "seed": options.seed,
         **({"data_seeds": [part.seed for part in parts]} if len(parts) > 1 else {}),

@@ -8,7 +8,6 @@ that file holds, in the paper's order first (NVAE, CNVAE, oracle), then the othe
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
 from pathlib import Path
 
 from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_manifest_meta
@@ -16,7 +15,7 @@ from cnvae_suite.bench.engine.methods import resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS
 from cnvae_suite.bench.experiments.benchmark import TABLE_METHODS
-from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import MethodTrialsOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import run_method_trials
 from cnvae_suite.bench.report.provenance import run_metadata
 from cnvae_suite.bench.report.summary import command_summary, positioning_lines
@@ -30,17 +29,6 @@ TABLE_FILES = tuple(f"{stem}.{ext}" for stem in ("table2_positioning", "table3_g
                     for ext in ("csv", "md", "json"))
 
 
-@dataclass(frozen=True, kw_only=True)
-class MethodTrialsOptions(RunOptions):
-    """One `cnvae-suite evaluate trials` run: the shared options plus the manifest and the method."""
-
-    manifest: str
-    method: str  # a method reference (engine.methods.resolve_method)
-    name: str | None = None  # store the rows under this name (default: the method's own)
-    checkpoint: str | None = None
-    trials_file: str | None = None  # default: trials.jsonl beside the manifest
-    max_steps: int | None = None  # default: the manifest's profile value, else 40
-    # results_dir default: results/ beside the manifest (options.results_folder, the run folder's rule)
 
 
 def evaluate_method(options: MethodTrialsOptions) -> dict[str, Path]:

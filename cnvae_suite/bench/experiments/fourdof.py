@@ -42,8 +42,8 @@ from typing import Any, Collection, Sequence
 import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
-from cnvae_suite.bench.engine.methods import registered_title
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
+from cnvae_suite.bench.engine.methods import builtin_spec, methods_where, registered_title
+from cnvae_suite.bench.experiments.options import FourDoFOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments import stages
 from cnvae_suite.bench.report.fourdof_tables import (
     ELONGATED,
@@ -66,20 +66,18 @@ from cnvae_suite.objects.specs import load_object_specs
 from cnvae_suite.world_model.checkpoint import load_world_model
 from cnvae_suite.world_model.metrics import matched_correlation, pearson, yaw_misses
 
-METHODS = ("cnvae.4dof", "cnvae.4dof.one_goal", "nvae.4dof", "nvae.4dof.one_goal", "cnvae.xy_only", "oracle.4dof",
-           "oracle.xy_only")  # run and tabled in this order
+METHODS = methods_where(fourdof=True)  # run and tabled in this order (the one table of methods: MethodSpec.fourdof)
 RESULT_FILES = tuple(f"{stem}.{ext}" for stem in ("table1_4dof", "table2_4dof", "table3_4dof", "table3_4dof_2f85")
                      for ext in ("csv", "md", "json"))
 # Grasped with the Robotiq 2F-85 too: the objects it holds whose grasp depends on yaw. robosuite's 2F-85
-# closes only to about 60 mm; at 5 start yaws the 4-DoF oracle held the cracker box at 4 and the pudding
-# box at 5, the mustard bottle and the power drill at none.
+# closes only to about 60 mm; over a few start yaws the 4-DoF oracle's 2F-85 grasps held these two and
+# not the mustard bottle or the power drill (docs/history.md).
 GRASPING_2F85_OBJECTS = ("cracker_box", "pudding_box")
 DATA_DOF = {"data_4dof.hdf5": 4, "data_xy.hdf5": 2}  # data set -> its walks' degrees of freedom
 # model -> (its data set, architecture)
 MODEL_DATA = {"cnvae_4dof": ("data_4dof.hdf5", "cnvae"), "nvae_4dof": ("data_4dof.hdf5", "nvae"),
               "cnvae_xy": ("data_xy.hdf5", "cnvae")}
-METHOD_MODEL = {"cnvae.4dof": "cnvae_4dof", "cnvae.4dof.one_goal": "cnvae_4dof", "nvae.4dof": "nvae_4dof",
-                "nvae.4dof.one_goal": "nvae_4dof", "cnvae.xy_only": "cnvae_xy"}
+METHOD_MODEL = {name: builtin_spec(name).model for name in METHODS if builtin_spec(name).model}  # method -> its model
 AXES = ("x", "y", "z", "yaw")
 LATENT_MODELS = ("cnvae_4dof", "nvae_4dof")  # the models whose 4-D latent's |r| is read
 TEST_DATA = "data_4dof_test.hdf5"  # walks no model trains on: the latents' test |r|
@@ -132,14 +130,14 @@ PROFILES = {
     # at the grasp yaw, so yaws beyond 45 degrees are thin in 30, and the yaw reading rose with 60 and again
     # with 120), each starting up to 30 mm above or below the working height (the z reading rose with it;
     # a start yaw spread lowered the yaw reading), 50 pose trials per object and method; grasps of the
-    # elongated objects (the only ones whose grasp depends on yaw). 45 epochs for the 4-D models (a one-off at seed 0:
-    # test yaw |r| 0.951 -> 0.968, z 0.956 -> 0.979), 30 for the xy-only one (docs/fourdof.md).
+    # elongated objects (the only ones whose grasp depends on yaw). 45 epochs for the 4-D models (a one-off at
+    # seed 0 read yaw and z better on the test walks than at 30), 30 for the xy-only one (docs/fourdof.md).
     "paper": FourDoFProfile("paper", ("mustard_bottle", "tomato_soup_can", "cracker_box", "master_chef_can", "gelatin_box",
                                       "pudding_box", "sugar_box", "tuna_fish_can", "potted_meat_can", "power_drill"),
                             120, 15, 45, 50, 50, grasp_objects=ELONGATED, xy_epochs=30,
                             grasp_2f85_objects=GRASPING_2F85_OBJECTS, test_episodes_per_object=10,
                             start_spread=(0.0, 0.03)),
-    # About 38 minutes with one worker (2,271 s at 7c4f97f, on one core beside another run): three elongated objects and two others.
+    # Tens of minutes with one worker (docs/history.md): three elongated objects and two others.
     "small": FourDoFProfile("small", ("power_drill", "cracker_box", "mustard_bottle", "tomato_soup_can", "sugar_box"),
                             30, 15, 20, 10, 10),
     # Every stage wired end to end in well under a minute (tests; numbers mean nothing).
@@ -149,13 +147,6 @@ PROFILES = {
 }
 
 
-@dataclass(frozen=True, kw_only=True)
-class FourDoFOptions(RunOptions):
-    """One `cnvae-suite fourdof` run: the shared options plus the profile."""
-
-    profile: str = "small"
-    epochs: int | None = None
-    train_seeds: tuple[int, ...] = ()  # training seeds of the three models (empty: `seed` alone, the single-seed run)
 
 
 def get_profile(name: str, epochs: int | None = None) -> FourDoFProfile:
@@ -203,7 +194,7 @@ def run_fourdof(options: FourDoFOptions) -> dict:
     rows = seed_trials(run_dir, checkpoints_by_seed, manifest, options, env_meta, profile.max_steps)
     timings["trials_s"] = time.perf_counter() - t0
     timings["total_s"] = time.perf_counter() - started
-    sidecar = run_metadata(list(options.command), {**compute_fields(options), 
+    sidecar = run_metadata(list(options.command), {**compute_fields(options),
         "profile": asdict(profile),
         "seed": options.seed,
         "workers": options.workers,

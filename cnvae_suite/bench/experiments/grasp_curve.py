@@ -20,11 +20,11 @@ from typing import Any
 import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec, stable_words
-from cnvae_suite.bench.engine.runner import run_trials
+from cnvae_suite.bench.engine.runner import WorkerRecipe, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
 from cnvae_suite.bench.engine.trial import task_gripper_kwargs
 from cnvae_suite.bench.experiments.benchmark import GRASPING_2F85_OBJECTS
-from cnvae_suite.bench.experiments.options import RunOptions, choose_profile, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import GraspCurveOptions, choose_profile, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import workers_of
 from cnvae_suite.bench.report.grasp_curve_report import RESULT_FILES, grasp_curve_table, write_grasp_curve
 from cnvae_suite.bench.report.provenance import fresh_run, run_metadata, wall_time_record
@@ -54,11 +54,6 @@ SIZES = {
 PUBLISHED_SIZE = "default"
 
 
-@dataclass(frozen=True, kw_only=True)
-class GraspCurveOptions(RunOptions):
-    """One `cnvae-suite grasp-curve` run: the shared options plus its size."""
-
-    size: str = "default"
 
 
 def curve_specs(size: CurveSize, objects_140: tuple[str, ...], seed: int) -> list[TrialSpec]:
@@ -77,27 +72,43 @@ def curve_specs(size: CurveSize, objects_140: tuple[str, ...], seed: int) -> lis
     return specs
 
 
-_ENVS: dict[tuple[str, str], Any] = {}
-_SETTINGS: dict[str, Any] = {}
+class CurveWorker:
+    """One worker's grasps (runner.WorkerRecipe): where objects come from, and an env per (gripper task, object)
+    built on first use."""
+
+    def __init__(self) -> None:
+        self.objects_file: tuple[str, ...] = ()
+        self.ycb_root: str | None = None
+        self._envs: dict[tuple[str, str], Any] = {}
+
+    def configure(self, objects_file: tuple[str, ...], ycb_root: str | None) -> None:
+        """Remember where objects come from; the envs built before are closed."""
+        self.close()
+        self.objects_file, self.ycb_root = tuple(objects_file), ycb_root
+
+    def env(self, task: str, object_name: str):
+        """The grasping env of `task`'s gripper and this object (built on first use)."""
+        key = (task, object_name)
+        if key not in self._envs:
+            meta = default_env_meta("PreGraspGrasping")
+            self._envs[key] = make_env(meta, object=object_name, objects_file=list(self.objects_file) or None,
+                                       ycb_root=self.ycb_root, use_camera_obs=False, has_offscreen_renderer=False,
+                                       ignore_done=True, **task_gripper_kwargs(meta, task))
+        return self._envs[key]
+
+    def run(self, spec: TrialSpec) -> dict:
+        """One grasp: run_curve_trial in this worker's env."""
+        return run_curve_trial(self.env(spec.task, spec.object_name), spec)
+
+    def close(self) -> None:
+        """Close every env it keeps."""
+        envs, self._envs = self._envs, {}
+        for env in envs.values():
+            env.close()
 
 
-def init_curve_worker(objects_file: tuple[str, ...], ycb_root: str | None) -> None:
-    """Remember where objects come from; envs are built per (gripper task, object) on first use."""
-    for env in _ENVS.values():
-        env.close()
-    _ENVS.clear()
-    _SETTINGS.update(objects_file=objects_file, ycb_root=ycb_root)
-
-
-def run_curve_trial(spec: TrialSpec) -> dict:
+def run_curve_trial(env, spec: TrialSpec) -> dict:
     """One grasp with the object `spec.start_offset_xy_m` off the grip site (the gripper at its home pose)."""
-    key = (spec.task, spec.object_name)
-    if key not in _ENVS:
-        meta = default_env_meta("PreGraspGrasping")
-        _ENVS[key] = make_env(meta, object=spec.object_name, objects_file=list(_SETTINGS["objects_file"]) or None,
-                              ycb_root=_SETTINGS["ycb_root"], use_camera_obs=False, has_offscreen_renderer=False,
-                              ignore_done=True, **task_gripper_kwargs(meta, spec.task))
-    env = _ENVS[key]
     env.rng = np.random.default_rng(spec.seed)
     env.reset(start_offset_xy_m=spec.start_offset_xy_m)
     grasp = env.grasp()
@@ -107,7 +118,7 @@ def run_curve_trial(spec: TrialSpec) -> dict:
 
 def run_grasp_curve(options: GraspCurveOptions) -> dict:
     """Run (or resume) the curve and write grasp_curve.{csv,md,json,png}; returns the sidecar."""
-    size = choose_profile(SIZES, options.size, "size")
+    size = choose_profile(SIZES, options.profile, "profile")
     catalog = load_object_specs(options.objects_file)
     objects_140 = tuple(size.objects_140 or (*catalog.known, *catalog.unseen))
     for name in (*objects_140, *size.objects_2f85):
@@ -119,13 +130,13 @@ def run_grasp_curve(options: GraspCurveOptions) -> dict:
     run_dir.mkdir(parents=True, exist_ok=True)
     started = time.perf_counter()
     specs = curve_specs(size, objects_140, options.seed)
-    rows = run_trials(METHOD, specs, run_curve_trial, TrialStore(run_dir / "trials.jsonl"), workers=workers_of(options),
-                      worker_init=init_curve_worker, init_args=(tuple(options.objects_file), options.ycb_root),
+    recipe = WorkerRecipe(CurveWorker, (tuple(options.objects_file), options.ycb_root))
+    rows = run_trials(METHOD, specs, recipe, TrialStore(run_dir / "trials.jsonl"), workers=workers_of(options),
                       progress=options.progress, executor=options.executor, ray_address=options.ray_address)
     if not rows:
         raise CnvaeError("the grasp curve has no trials; check the size's objects")
     table = grasp_curve_table(rows)
-    sidecar = run_metadata(list(options.command), {**compute_fields(options), 
+    sidecar = run_metadata(list(options.command), {**compute_fields(options),
         "seed": options.seed, "size": size.name, "offsets_mm": list(size.offsets_mm), "trials": size.trials,
         "objects": {"grasping": list(objects_140), "grasping_2f85": list(size.objects_2f85)},
         **wall_time_record({"total_s": time.perf_counter() - started}, fresh)})

@@ -1,68 +1,172 @@
 """The one options object every experiment command shares, and the one rule for default output folders.
 
 Each command's options (BenchmarkOptions, StressOptions, ...) extend :class:`RunOptions` with what is
-its own. The help text of every shared flag lives here, beside its field: ``cli/options.py`` builds
-the flags from these fields, so ``--workers`` means the same in every command.
+its own. Every field names its flag in ``flags.FLAGS`` (:func:`flags.opt`), and ``cli/options.py``
+builds each command's parser from its options class, so ``--workers`` means the same in every command.
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping, Sequence, TypeVar
+from typing import Any, ClassVar, Mapping, Sequence, TypeVar
 
+from cnvae_suite.bench.experiments.flags import opt
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.world_model.compute import DEVICES, PRECISIONS, compute_record, resolve_device, resolve_precision
 
 PUBLISHED_RESULTS = Path("results")
 P = TypeVar("P")  # where the published profile of each command writes by default
-
-
-def _help(text: str, **extra: Any) -> dict[str, Any]:
-    return {"help": text, **extra}
+SUITES = ("dev", "test")  # the development suite (envs/perturbations.py) and the held-out test suite (envs/heldout_suite.py)
+STRESS_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects
 
 
 @dataclass(frozen=True, kw_only=True)
 class RunOptions:
-    """Where and how an experiment runs: seeds, workers, executor, folders, objects, progress."""
+    """Where and how an experiment runs: seeds, workers, executor, folders, objects, progress.
 
-    seed: int = field(default=0, metadata=_help("seed of collection, training and the trial manifest (default 0)"))
-    workers: int | None = field(default=None, metadata=_help(
-        "processes for collection, training and trials (default: the usable cores); the results do not depend on it"))
-    executor: str = field(default="process", metadata=_help(
-        "what runs the workers: spawned processes (default) or Ray; the results do not depend on it",
-        choices=("process", "ray")))
-    ray_address: str | None = field(default=None, metadata=_help(
-        "Ray cluster to join with --executor ray (else $RAY_ADDRESS, else a local Ray on --workers cores)"))
-    runs_dir: str = field(default="runs", metadata=_help("data sets, checkpoints and trial files (default runs/)"))
-    results_dir: str | None = field(default=None, metadata=_help(
-        "tables and pictures (default: results/ for the published profile, the run folder's results/ otherwise)"))
-    objects_file: tuple[str, ...] = field(default=(), metadata=_help("extra object spec TOML (repeatable)"))
-    ycb_root: str | None = field(default=None, metadata=_help("YCB_sim folder (else $CNVAE_YCB_ROOT, else the cache)"))
-    device: str = field(default="auto", metadata=_help(
-        "where torch trains and runs the methods' models: auto (CUDA where torch sees one, else the CPU), cpu or cuda",
-        choices=DEVICES))
-    precision: str = field(default="auto", metadata=_help(
-        "training precision: auto (bf16 autocast where torch's CPU kernels do bf16 natively, else fp32; fp32 on CUDA), "
-        "fp32 or bf16", choices=PRECISIONS))
-    progress: bool = field(default=True, metadata=_help("no progress bars", flag="--no-progress"))
-    overwrite: bool = field(default=False, metadata=_help("replace output files that cnvae-suite did not write"))
-    command: Sequence[str] = field(default=(), metadata=_help("", flag=None))  # the command line, for the sidecars
+    Each field names its flag (``flags.FLAGS``); a command's options class re-declares ``seed`` with its
+    own default or flag where it seeds something else, and lists in ``NO_FLAGS`` the fields it has no
+    use for.
+    """
 
-    @classmethod
-    def fields_from_args(cls, args: argparse.Namespace) -> dict[str, Any]:
-        """This class's shared fields, read from parsed arguments (those a command does not declare are left out)."""
-        values: dict[str, Any] = {}
-        for item in dataclasses.fields(RunOptions):
-            if item.name == "command":
-                values["command"] = tuple(getattr(args, "command_line", ()))
-            elif item.name == "progress" and hasattr(args, "no_progress"):
-                values["progress"] = not args.no_progress
-            elif hasattr(args, item.name):
-                value = getattr(args, item.name)
-                values[item.name] = tuple(value) if item.name == "objects_file" else value
-        return values
+    NO_FLAGS: ClassVar[tuple[str, ...]] = ()
+    seed: int = opt("seed", 0)
+    workers: int | None = opt("workers", None, shown="the usable cores")
+    executor: str = opt("executor", "process", choices=("process", "ray"))
+    ray_address: str | None = opt("ray_address", None, shown="none")
+    runs_dir: str = opt("runs_dir", "runs")
+    results_dir: str | None = opt("results_dir", None, shown="results/ for the published profile, the run folder's "
+                                  "results/ otherwise")
+    objects_file: tuple[str, ...] = opt("objects_file", ())
+    ycb_root: str | None = opt("ycb_root", None, shown="none")
+    device: str = opt("device", "auto", choices=DEVICES)
+    precision: str = opt("precision", "auto", choices=PRECISIONS)
+    progress: bool = opt("no_progress", True)
+    overwrite: bool = opt("overwrite", False)
+    command: Sequence[str] = ()  # the command line, for the sidecars
+
+
+@dataclass(frozen=True, kw_only=True)
+class CollectOptions(RunOptions):
+    """One `cnvae-suite collect` run: random walks over the objects into one HDF5 file."""
+
+    NO_FLAGS = ("runs_dir", "results_dir", "device", "precision")
+    seed: int = opt("data_seed", 0)
+    data_out: str = opt("data_out")
+    objects: tuple[str, ...] = opt("objects", ("known",))  # names, or one set name of the catalog
+    episodes: int = opt("episodes", 30)  # per object, as the paper
+    steps: int = opt("steps", 15)  # images per episode, as the paper
+    image_size: int = opt("image_size", 64)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BenchmarkOptions(RunOptions):
+    """One `cnvae-suite benchmark` run: the shared options plus the profile and its overrides."""
+
+    profile: str = opt("profile", "quick")
+    train_seeds: tuple[int, ...] = opt("train_seeds", (), shown="--seed alone")  # empty: the single-seed run
+    data_seeds: tuple[int, ...] = opt("data_seeds", (), shown="--seed alone")  # each its own data set and manifest
+    object_set: str | None = opt("object_set", None, shown="none")  # its own runs/ and results/ folders
+    epochs: int | None = opt("epochs", None, shown="the profile's")
+    results_dir: str | None = opt("results_dir", None, shown="results/ for paper, results/<set> with --object-set; "
+                                  "runs/<profile>/results otherwise")
+
+
+@dataclass(frozen=True, kw_only=True)
+class AblationOptions(RunOptions):
+    """One `cnvae-suite ablation` run: the shared options, the benchmark profile whose data set it uses, the trial count."""
+
+    profile: str = opt("profile", "paper")  # the benchmark profile whose data set it uses
+    epochs: int | None = opt("epochs", None, shown="40")  # every rung's epoch cap (default MAX_EPOCHS)
+    trials_per_object: int = opt("trials_per_object", 10)
+    early_stop_patience: int = opt("early_stop_patience", 5)  # every rung's stopping rule (0: every epoch up to the cap)
+    results_dir: str | None = opt("results_dir", None, shown="results/ for paper, runs/<profile>/results otherwise")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScoreOptions(RunOptions):
+    """One `cnvae-suite score` run: the shared options, the benchmark run, the method and the board."""
+
+    NO_FLAGS = ("seed", "runs_dir", "precision")
+    run: str = opt("run", "runs/paper")  # the benchmark run whose manifest the board's tables were made on
+    method: str = opt("method")  # a method reference (engine.methods.resolve_method)
+    name: str | None = opt("name", None, shown="the method's own")  # the method's rows and row take this name
+    checkpoint: str | None = None  # from --checkpoint (cli: named_checkpoints)
+    board: str | None = opt("board", None, shown="results/")
+    results_dir: str | None = opt("results_dir", None, shown="RUN/results/score/NAME")
+
+
+@dataclass(frozen=True, kw_only=True)
+class MethodTrialsOptions(RunOptions):
+    """One `cnvae-suite evaluate trials` run: the shared options plus the manifest and the method."""
+
+    NO_FLAGS = ("seed", "runs_dir", "precision")
+    manifest: str = opt("manifest")
+    method: str = opt("method")  # a method reference (engine.methods.resolve_method)
+    name: str | None = opt("name", None, shown="the method's own")  # store the rows under this name
+    checkpoint: str | None = None  # from --checkpoint (cli: named_checkpoints)
+    trials_file: str | None = opt("trials_file", None, shown="trials.jsonl beside the manifest")
+    max_steps: int | None = opt("max_steps", None, shown="the manifest's")  # else 40
+    results_dir: str | None = opt("results_dir", None, shown="results/ beside the manifest")
+
+
+@dataclass(frozen=True, kw_only=True)
+class StressOptions(RunOptions):
+    """One ``cnvae-suite stress`` run: the shared options, the benchmark run it reads, the cells and methods."""
+
+    NO_FLAGS = ("runs_dir", "precision")
+    seed: int = opt("stress_seed", 0)  # seeds the base manifest and the perturbations' draws
+    run: str | None = opt("run", None, shown="none; needed unless --list-factors")  # e.g. runs/paper
+    methods: tuple[str, ...] | None = opt("methods", None, shown="the stress suite's default methods")  # None: those
+    suite: str = opt("suite", "dev", choices=SUITES)  # the factors run when `factors` is None, and the results folder
+    factors: tuple[str, ...] | None = opt("factors", None, shown="all of --suite")  # None: every factor of the suite
+    levels: tuple[int, ...] = opt("levels", (0, 1, 2, 3, 4))
+    trials_per_object: int = opt("trials_per_object", STRESS_TRIALS_PER_OBJECT)  # per object and task
+    objects: tuple[str, ...] | None = opt("objects", None, shown="the run's positioning objects")
+    checkpoints: Mapping[str, str] = field(default_factory=dict)  # method name -> artifact (else the run's)
+    names: Mapping[str, str] = field(default_factory=dict)  # method reference -> the name its rows take (else its own)
+    max_steps: int | None = opt("max_steps", None, shown="the run's")
+    results_dir: str | None = opt("results_dir", None, shown="results/stress (results/stress_test with --suite test) "
+                                  "for runs/paper, RUN/results/stress otherwise")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ScalingOptions(RunOptions):
+    """One `cnvae-suite scaling` run: the shared options plus a size, with any of its axes or counts replaced."""
+
+    NO_FLAGS = ("objects_file",)  # the catalog's YCB objects and the run's own procedural family
+    profile: str = opt("profile", "default")
+    object_counts: tuple[int, ...] | None = opt("object_counts", None, shown="2,5,10,20,40")  # None: the profile's
+    episodes: tuple[int, ...] | None = opt("episode_counts", None, shown="5,10,30")
+    count_axis_episodes: int | None = opt("count_axis_episodes", None, shown="10")
+    size_axis_objects: int | None = opt("size_axis_objects", None, shown="10")
+    trials_per_object: int | None = opt("trials_per_object", None, shown="10")
+    update_budget: int | None = opt("update_budget", None, shown="1000")
+    results_dir: str | None = opt("results_dir", None, shown="results/ for the default profile, the run folder's "
+                                  "results/ otherwise")
+
+
+@dataclass(frozen=True, kw_only=True)
+class GraspCurveOptions(RunOptions):
+    """One `cnvae-suite grasp-curve` run: the shared options plus its size."""
+
+    NO_FLAGS = ("device", "precision")
+    seed: int = opt("error_seed", 0)
+    profile: str = opt("profile", "default")
+    results_dir: str | None = opt("results_dir", None, shown="results/grasp_curve/ for the default profile, the run "
+                                  "folder's results/grasp_curve/ otherwise")
+
+
+@dataclass(frozen=True, kw_only=True)
+class FourDoFOptions(RunOptions):
+    """One `cnvae-suite fourdof` run: the shared options plus the profile."""
+
+    profile: str = opt("profile", "small")
+    epochs: int | None = opt("epochs", None, shown="the profile's; the paper profile's xy-only model keeps its 30")
+    train_seeds: tuple[int, ...] = opt("train_seeds", (), shown="--seed alone")  # of the three models; empty: the single-seed run
+    results_dir: str | None = opt("results_dir", None, shown="results/ for paper, runs/fourdof_<profile>/results "
+                                  "otherwise")
 
 
 def compute_fields(options: RunOptions) -> dict[str, Any]:

@@ -24,7 +24,7 @@ updates); the epochs and updates each model got are columns of the table. The pa
 epochs; with a patience, a model may stop earlier on a plateau, and `epochs_trained` says so).
 
 Table I: each model's held-out |r| per axis (matched latent axis, bootstrap CI over episodes) on
-the held-out episodes of its own n objects (bench/table1.py). Table II: positioning trials with
+the held-out episodes of its own n objects (bench/report/table1.py). Table II: positioning trials with
 per-object goals ("nvae", "cnvae"), `trials_per_object` (10) per object on a frozen seeded
 manifest (runs/<run>/manifest.json; trial k of an object is the same at every point); a point of
 more than `max_trial_objects` (10) objects runs its trials on a fixed seeded sample of 10 of its
@@ -32,8 +32,7 @@ objects (the sample of each count is listed in the sidecar). Success < 70 mm wit
 successes below 5, 10 and 20 mm, error over successes and median error.
 
 Everything resumes: the data set (shards), each model (per-epoch checkpoints), each trial (one
-JSONL row per trial, one file per point). Cost of the default size on the 2-core CPU: see
-docs/scaling.md.
+JSONL row per trial, one file per point). What the default size costs: docs/scaling.md.
 """
 from __future__ import annotations
 
@@ -47,7 +46,7 @@ import numpy as np
 
 from cnvae_suite.bench.engine.manifest import TrialSpec
 from cnvae_suite.bench.experiments.benchmark import get_profile
-from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import RunOptions, ScalingOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     collect_dataset,
     frozen_manifest,
@@ -92,7 +91,7 @@ class ScalingSize:
 
 
 SIZES = {
-    # About 25 minutes on 2 cores (docs/scaling.md).
+    # The study itself, the largest size: minutes, not seconds (its cost: docs/scaling.md).
     "default": ScalingSize("default", (2, 5, 10, 20, 40), (5, 10, 30), count_axis_episodes=10, size_axis_objects=10,
                            ycb_objects=10, steps_per_episode=15, update_budget=1000, max_epochs=300,
                            trials_per_object=10, max_trial_objects=10, max_steps=40),
@@ -104,17 +103,6 @@ SIZES = {
 }
 
 
-@dataclass(frozen=True, kw_only=True)
-class ScalingOptions(RunOptions):
-    """One `cnvae-suite scaling` run: the shared options plus a size, with any of its axes or counts replaced."""
-
-    size: str = "default"
-    object_counts: tuple[int, ...] | None = None  # None: the size's
-    episodes: tuple[int, ...] | None = None
-    count_axis_episodes: int | None = None
-    size_axis_objects: int | None = None
-    trials_per_object: int | None = None
-    update_budget: int | None = None
 
 
 @dataclass(frozen=True)
@@ -132,16 +120,16 @@ class Point:
 
 def resolve_size(options: ScalingOptions) -> ScalingSize:
     """The options' size with its overrides, validated (CnvaeError naming the option)."""
-    if options.size not in SIZES:
-        raise CnvaeError(f"--size {options.size!r} is unknown; allowed: {', '.join(SIZES)}")
-    size = SIZES[options.size]
+    if options.profile not in SIZES:
+        raise CnvaeError(f"--profile {options.profile!r} is unknown; allowed: {', '.join(SIZES)}")
+    size = SIZES[options.profile]
     overrides = {name: getattr(options, name) for name in
                  ("object_counts", "episodes", "count_axis_episodes", "size_axis_objects", "trials_per_object",
                   "update_budget") if getattr(options, name) is not None}
     size = replace(size, **overrides)
     for name in ("object_counts", "episodes"):
         values = getattr(size, name)
-        flag = f"--{name.replace('_', '-')}"
+        flag = {"object_counts": "--object-counts", "episodes": "--episode-counts"}[name]
         if not values:
             raise CnvaeError(f"{flag} is empty; give at least one whole number")
         if any(isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1 for v in values):
@@ -205,7 +193,7 @@ def _train_key(point: Point, size: ScalingSize) -> str:
 
 def run_dir_for(options: ScalingOptions) -> Path:
     """runs/scaling (default size, seed 0), runs/scaling_<size>, with _seed<k> for other seeds."""
-    name = "scaling" if options.size == "default" else f"scaling_{options.size}"
+    name = "scaling" if options.profile == "default" else f"scaling_{options.profile}"
     return Path(options.runs_dir) / (name if options.seed == 0 else f"{name}_seed{options.seed}")
 
 
@@ -214,7 +202,7 @@ def run_scaling(options: ScalingOptions) -> dict:
     size = resolve_size(options)
     points = scaling_points(size)
     run_dir = run_dir_for(options)
-    results_dir = results_folder(options, run_dir, options.size == PUBLISHED_SIZE)
+    results_dir = results_folder(options, run_dir, options.profile == PUBLISHED_SIZE)
     fresh = fresh_run(run_dir)  # before guard_results claims files in a results folder inside it
     guard_results(results_dir, SCALING_FILES, options.overwrite)
     timings: dict[str, float] = {}
@@ -315,7 +303,7 @@ def _sidecar(options: ScalingOptions, size: ScalingSize, patience: int, points: 
              objects_file: tuple[str, ...], data_path: Path, checkpoints: dict, per_point_objects: dict, timings: dict,
              fresh: bool) -> dict:
 
-    return run_metadata(list(options.command), {**compute_fields(options), 
+    return run_metadata(list(options.command), {**compute_fields(options),
         "size": asdict(size),
         "seed": options.seed,
         "early_stop_patience": patience,

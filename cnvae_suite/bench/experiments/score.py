@@ -17,8 +17,8 @@ same; a score refuses another.
 """
 from __future__ import annotations
 
+import dataclasses
 import json
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +27,7 @@ import pandas as pd
 from cnvae_suite.bench.engine.manifest import load_manifest_meta
 from cnvae_suite.bench.engine.methods import Method, resolve_method
 from cnvae_suite.bench.experiments.evaluate import MethodTrialsOptions, evaluate_method
-from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, compute_fields, results_folder
+from cnvae_suite.bench.experiments.options import PUBLISHED_RESULTS, RunOptions, ScoreOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stress import StressOptions, run_stress
 from cnvae_suite.bench.report.leaderboard import (
     BOARD_FILES,
@@ -49,15 +49,6 @@ from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results
 
 
-@dataclass(frozen=True, kw_only=True)
-class ScoreOptions(RunOptions):
-    """One `cnvae-suite score` run: the shared options, the benchmark run, the method and the board."""
-
-    run: str  # the benchmark run folder whose manifest the board's tables were made on, e.g. runs/paper
-    method: str  # a method reference (engine.methods.resolve_method)
-    name: str | None = None  # the method's rows and row take this name (default: the method's own)
-    checkpoint: str | None = None
-    board: str | None = None  # the results folder of the shipped leaderboard (default results/)
 
 
 def run_score(options: ScoreOptions) -> dict[str, Path]:
@@ -168,4 +159,5 @@ def score_lines(board: pd.DataFrame, name: str) -> list[str]:
 def _shared(options: ScoreOptions) -> dict[str, Any]:
     """The shared RunOptions fields of `options`, but the results folder and the seed: each stage gets its own
     (the stress run the board's seed; the clean trials are fixed by the run's manifest)."""
-    return {name: getattr(options, name) for name in RunOptions.__dataclass_fields__ if name not in ("results_dir", "seed")}
+    return {item.name: getattr(options, item.name) for item in dataclasses.fields(RunOptions)
+            if item.name not in ("results_dir", "seed")}

@@ -9,7 +9,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 from pathlib import Path
-from typing import Any, Callable, ContextManager, Mapping, Sequence
+from typing import Any, ContextManager, Mapping, Sequence
 
 from cnvae_suite.bench.engine.manifest import (
     TrialGroup,
@@ -23,9 +23,10 @@ from cnvae_suite.bench.engine.manifest import (
 )
 from cnvae_suite.bench.engine.methods import BLOB_METHODS, REGRESSOR_METHODS
 from cnvae_suite.bench.engine.model_identity import check_rows_match_model
-from cnvae_suite.bench.engine.runner import TrialPool, default_workers, run_trials
+from cnvae_suite.bench.engine.runner import TrialPool, WorkerRecipe, default_workers, run_trials
 from cnvae_suite.bench.engine.store import TrialStore
-from cnvae_suite.bench.engine.trial import TrialSettings, init_worker, manifest_sampler, run_trial, settings_dict
+from cnvae_suite.bench.engine.trial import TrialSettings, manifest_sampler, settings_dict
+from cnvae_suite.bench.engine.worker import PerturbationHook, RowFieldsHook, TrialWorker
 from cnvae_suite.bench.experiments.options import RunOptions
 from cnvae_suite.data.collection import CollectionConfig, collect, existing_collection
 from cnvae_suite.data.dataset import load_dataset
@@ -222,14 +223,14 @@ def trial_pool(options: RunOptions) -> ContextManager[TrialPool | None]:
 def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequence[TrialSpec], store_path: Path,
                       options: RunOptions, env_meta: dict, max_steps: int, label: str = "", pool: TrialPool | None = None,
                       reuse_results: dict | None = None, method_ref: str | None = None,
-                      trial_fn: Callable[[TrialSpec], dict] = run_trial, worker_init: Callable[..., None] = init_worker,
-                      init_extra: tuple = ()) -> list[dict]:
+                      perturbation_for: PerturbationHook | None = None, row_fields: RowFieldsHook | None = None) -> list[dict]:
     """One method's trials of `manifest` (resuming from the rows in `store_path`, if they were made with
     this `checkpoint`: engine/model_identity.py); its rows in manifest order.
 
     `method_ref` finds the method (default: `method`, a registered name); `reuse_results`: trial_id ->
-    result of the method's same_rollout_as on `checkpoint` (TrialSettings). `trial_fn`, `worker_init`
-    and `init_extra` replace the engine's trial function for experiments that wrap it (the stress cells).
+    result of the method's same_rollout_as on `checkpoint` (TrialSettings). The TrialWorker hooks
+    `perturbation_for` and `row_fields` serve experiments that choose each trial's perturbation and
+    add fields to its row (the stress cells).
     """
     settings = TrialSettings(method=method, method_ref=method_ref or method, env_meta=env_meta,
                              checkpoint=None if checkpoint is None else str(checkpoint), max_steps=max_steps,
@@ -239,9 +240,9 @@ def run_method_trials(method: str, checkpoint: Path | str | None, manifest: Sequ
     check_rows_match_model(method, checkpoint, store)  # rows of a model retrained in place are not resumed onto
     if reuse_results:
         print(f"[trials] {method} reuses the rows it would repeat where its condition is the trial's")
-    return run_trials(method, manifest, trial_fn, store, workers=options.workers,
-                      executor=options.executor, ray_address=options.ray_address, worker_init=worker_init,
-                      init_args=(settings_dict(settings), *init_extra), progress=options.progress, pool=pool,
+    recipe = WorkerRecipe(TrialWorker, (settings_dict(settings), perturbation_for, row_fields))
+    return run_trials(method, manifest, recipe, store, workers=options.workers,
+                      executor=options.executor, ray_address=options.ray_address, progress=options.progress, pool=pool,
                       announce=f"[trials] {method}{label}")
 
 

@@ -19,25 +19,22 @@ Default size, for the paper run (10 objects, 20 factors, levels 0-4, 5 trials pe
 per method 73 positioning cells and 9 grasping cells of 50 trials, 4,100 trials. In one cell of 50
 a 20-point gap lies outside both Wilson intervals near the ends of the scale (100% [93-100] against
 80% [67-89]) and not in the middle (60% [46-72] against 80%); the leaderboard's means pool 1,400
-trials a method (+/- 2.6 points at 50%). Measured on the 2-core machine (CPU
-seconds per trial): oracle 0.04 positioning and 0.17 grasping; a learned method 0.47 positioning
-and 0.55 grasping when it runs all 40 steps (the worst case), plus about 1 s per env built. At 2
-trials per object the six methods of 18d61db took 127-235 s each with 2 workers (the oracle 39 s).
+trials a method (+/- 2.6 points at 50%). A learned method's trial costs more than the oracle's,
+most when it runs all its steps (the worst case), and building an env costs more than a trial;
+the timings are in docs/history.md.
 """
 from __future__ import annotations
 
 import dataclasses
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 from cnvae_suite.bench.engine.manifest import TrialSpec, load_manifest, load_manifest_meta
-from cnvae_suite.bench.engine.methods import Method, method_model, resolve_method
+from cnvae_suite.bench.engine.methods import Method, method_model, methods_where, resolve_method
 from cnvae_suite.bench.engine.store import TrialStore
-from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS, init_worker, run_trial
-from cnvae_suite.bench.experiments.options import RunOptions, compute_fields, results_folder
+from cnvae_suite.bench.engine.trial import DEFAULT_MAX_STEPS
+from cnvae_suite.bench.experiments.options import STRESS_TRIALS_PER_OBJECT, SUITES, StressOptions, compute_fields, results_folder
 from cnvae_suite.bench.experiments.stages import (
     artifact_dir,
     baseline_artifact,
@@ -64,15 +61,14 @@ from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.world_model.checkpoint import CHECKPOINT_NAME
 
 
-DEFAULT_METHODS = ("oracle", "pixel_oracle", "blob", "regressor", "regressor.aug", "nvae", "cnvae", "nvae.robust", "cnvae.robust")
-DEFAULT_TRIALS_PER_OBJECT = 5  # 50 trials a cell at 10 objects (see the module docstring)
+DEFAULT_METHODS = methods_where(stress=True)  # every suite's, from the one table of methods (MethodSpec.stress)
+DEFAULT_TRIALS_PER_OBJECT = STRESS_TRIALS_PER_OBJECT  # 50 trials a cell at 10 objects (see the module docstring)
 # A saved base manifest with other values of these is refused; one with another trial count is remade
 # from the seed, and the trials both share keep their rows (stages.frozen_manifest), as in the benchmark.
 MANIFEST_KEYS = ("seed", "objects", "env_meta")
 
 
 PUBLISHED_RUN = "paper"  # a stress run of runs/paper writes to results/stress (results/stress_test for the test suite)
-SUITES = ("dev", "test")  # the development suite (envs/perturbations.py) and the held-out test suite (envs/heldout_suite.py)
 SUITE_FOLDERS = {"dev": "stress", "test": "stress_test"}
 
 
@@ -87,21 +83,6 @@ def suite_factors(suite: str) -> tuple[str, ...]:
     raise CnvaeError(f"suite {suite!r} is unknown; allowed: {', '.join(SUITES)}")
 
 
-@dataclass(frozen=True, kw_only=True)
-class StressOptions(RunOptions):
-    """One ``cnvae-suite stress`` run: the shared options, the benchmark run it reads, the cells and methods."""
-
-    run: str  # the benchmark run folder, e.g. runs/paper
-    methods: tuple[str, ...] = DEFAULT_METHODS  # method references (bench.methods.resolve_method)
-    suite: str = "dev"  # which suite's factors run when `factors` is None, and its default results folder
-    factors: tuple[str, ...] | None = None  # None: every factor of the suite
-    levels: tuple[int, ...] = (0, 1, 2, 3, 4)
-    trials_per_object: int = DEFAULT_TRIALS_PER_OBJECT  # per object and task
-    objects: tuple[str, ...] | None = None  # None: the run's positioning objects
-    checkpoints: Mapping[str, str] = field(default_factory=dict)  # method name -> artifact (else the run's)
-    names: Mapping[str, str] = field(default_factory=dict)  # method reference -> the name its rows take (else its own)
-    max_steps: int | None = None  # default: the run manifest's
-    # `seed` seeds the base manifest and the perturbations' draws
 
 # ---- cells and the manifest --------------------------------------------------------------------------
 def cells(factors: Sequence[str], levels: Sequence[int]) -> list[tuple[str, int]]:
@@ -159,22 +140,22 @@ def read_run(run_dir: Path) -> tuple[dict, int, list[str]]:
     return meta["env_meta"], int(meta.get("max_steps", DEFAULT_MAX_STEPS)), objects
 
 # ---- the worker side -----------------------------------------------------------------------------------
-_STATE: dict[str, Any] = {}
+@dataclasses.dataclass(frozen=True)
+class CellPerturbation:
+    """The stress workers' perturbation hook (TrialWorker.perturbation_for): a trial's cell, read from its
+    id, under the run's seed; none at level 0."""
+
+    seed: int
+
+    def __call__(self, spec: TrialSpec) -> dict | None:
+        factor, level = parse_cell(spec.trial_id)
+        return None if level == 0 else {"factor": factor, "level": level, "seed": int(self.seed)}
 
 
-def init_stress_worker(settings: dict, seed: int) -> None:
-    """bench.trial.init_worker, plus the perturbations' seed."""
-    init_worker(settings)
-    _STATE["seed"] = int(seed)
-
-
-def run_stress_trial(spec) -> dict:
-    """One trial of one cell: its base trial under the cell's perturbation (none at level 0)."""
+def cell_fields(spec: TrialSpec) -> dict:
+    """The stress workers' row_fields hook (TrialWorker.row_fields): the factor and level of a trial's cell."""
     factor, level = parse_cell(spec.trial_id)
-    perturbation = None if level == 0 else {"factor": factor, "level": level, "seed": _STATE["seed"]}
-    result = run_trial(spec, perturbation)
-    result.update(factor=factor, level=level)
-    return result
+    return {"factor": factor, "level": level}
 
 # ---- the run -------------------------------------------------------------------------------------------
 def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, ...]]:
@@ -190,7 +171,7 @@ def check_options(options: StressOptions) -> tuple[tuple[str, ...], tuple[int, .
     levels = tuple(sorted(set(options.levels) | {0}))  # every drop is measured against level 0
     if options.trials_per_object < 1:
         raise CnvaeError(f"trials per object is {options.trials_per_object}; need at least 1")
-    if not options.methods:
+    if options.methods is not None and not options.methods:  # None: the suite's default methods
         raise CnvaeError("no methods given; e.g. --methods oracle,nvae,cnvae")
     return factors, levels
 
@@ -202,6 +183,8 @@ def output_names(factors: Sequence[str]) -> list[str]:
 
 def run_stress(options: StressOptions) -> dict[str, Path]:
     """Run every missing trial of every method and cell (resumable), then write the outputs; returns their paths."""
+    if options.methods is None:  # the suite's default methods
+        options = dataclasses.replace(options, methods=DEFAULT_METHODS)
     factors, levels = check_options(options)
     run_dir = Path(options.run)
     results_dir = results_folder(options, run_dir, run_dir.name == PUBLISHED_RUN, SUITE_FOLDERS[options.suite])
@@ -226,8 +209,8 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
             started = time.perf_counter()
             run_method_trials(method.name, artifacts[method.name], specs, results_dir / "trials.jsonl", options, env_meta,
                               max_steps, label=f" ({len(specs) - n_grasp} positioning, {n_grasp} grasping)", pool=pool,
-                              method_ref=method.ref, trial_fn=run_stress_trial, worker_init=init_stress_worker,
-                              init_extra=(options.seed,))
+                              method_ref=method.ref, perturbation_for=CellPerturbation(options.seed),
+                              row_fields=cell_fields)
             wall[method.name] = round(time.perf_counter() - started, 1)
     ids = {s.trial_id for s in specs}
     rows = [r for r in TrialStore(results_dir / "trials.jsonl").rows() if r["trial_id"] in ids and r["method"] in artifacts]

@@ -11,18 +11,10 @@ offset band, and the step flip rate: the share of consecutive frames of one walk
 differs, i.e. how often re-picking every step would change the condition (and move the goal).
 With an unseen-object data set, each unseen object's picks are counted against its ``similar_to``.
 
-Measured (held-out frames, 1 thread; likelihood vs feature classifier):
-- 10 YCB objects (`collect` defaults: 30 x 15 per object, seed 0; CNVAE 40 epochs): 97.8 % vs
-  98.0 % of 450 frames; 93.3 % vs 83.3 % of the 30 frames >= 70 mm out, where trials start
-  (71-119 mm in the quick manifest); step flips 0.7 % vs 1.4 %; the majority pick of an unseen
-  object (10 walks each) is its similar_to for 2 of 5 objects vs 1 of 5. The likelihood's one
-  weak pair: tomato soup can read as tuna fish can (10 of 45 frames).
-- quick profile (3 objects, 20 epochs): 94.4 % vs 86.7 % of 90 frames (>= 70 mm: 83.3 % vs 63.3 %).
-- the synthetic test model (2 objects): 100 % vs 96.7 %.
-- adding KL(q || N(0, s^2)) to the likelihood did not help (10 objects, 15 epochs: 83.6 / 90.0 /
-  89.8 % for s = 0.3 / 1 / 3 against 90.2 % without), so the default scores reconstruction only.
-So the likelihood is the default: as good overall, better where trials start, steadier, and it
-needs nothing beyond the checkpoint.
+The likelihood is the default: on the frames measured (docs/history.md) it is as good overall,
+better far from the target view where trials start, steadier from step to step, and it needs
+nothing beyond the checkpoint. Adding the KL term to its score did not help, so the default scores
+reconstruction only.
 """
 from __future__ import annotations
 
@@ -33,6 +25,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
+from cnvae_suite.bench.report.provenance import path_from
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import write_json_atomic, write_text_atomic
 from cnvae_suite.objects.specs import load_object_specs
@@ -178,11 +171,14 @@ def _markdown_table(frame: pd.DataFrame) -> str:
     return "\n".join([header, rule, *lines])
 
 
-def auto_condition_markdown(report: dict[str, Any], world_model: "WorldModel") -> str:
-    """The report as Markdown: summary, a confusion matrix per scorer, unseen objects."""
+def auto_condition_markdown(report: dict[str, Any], world_model: "WorldModel", out_dir: str | Path | None = None) -> str:
+    """The report as Markdown: summary, a confusion matrix per scorer, unseen objects.
+
+    The checkpoint is named by its path from `out_dir` (the results folder the file goes to), never its
+    absolute path: the same run in another folder writes the same file (provenance.path_from)."""
     names = world_model.object_names
     parts = [
-        f"# Automatic condition: {world_model.path} (epoch {world_model.epoch}, {len(names)} objects)",
+        f"# Automatic condition: {path_from(world_model.path, out_dir)} (epoch {world_model.epoch}, {len(names)} objects)",
         f"Default scorer: `{DEFAULT_SCORER}` (what `\"condition\": \"auto\"` runs). Every frame of the "
         "held-out episodes; step flip rate: share of consecutive frames whose pick differs.",
         "## Held-out known-object images", _markdown_table(report["summary"]),
@@ -208,7 +204,7 @@ def write_auto_condition(report: dict[str, Any], world_model: "WorldModel", out_
     out_dir = Path(out_dir)
     csv_path, md_path = out_dir / f"{RESULT_STEM}.csv", out_dir / f"{RESULT_STEM}.md"
     write_text_atomic(csv_path, report["objects"].to_csv(index=False))
-    write_text_atomic(md_path, auto_condition_markdown(report, world_model))
+    write_text_atomic(md_path, auto_condition_markdown(report, world_model, out_dir))
     return csv_path, md_path
 
 
@@ -248,7 +244,7 @@ def write_benchmark_auto_condition(world_model: "WorldModel", dataset: "Sequence
     out_dir = Path(out_dir)
     paths = [out_dir / f"{RESULT_STEM}.{ext}" for ext in ("csv", "md", "json")]
     write_text_atomic(paths[0], pd.concat([report["objects"], trials], ignore_index=True).to_csv(index=False))
-    markdown = auto_condition_markdown(report, world_model)
+    markdown = auto_condition_markdown(report, world_model, out_dir)
     if len(trials):
         markdown += ("\n## Trials with the automatic condition (`cnvae.auto`, picked once from the first image of each trial)\n\n"
                      + _markdown_table(trials) + "\n")

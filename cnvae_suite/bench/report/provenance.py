@@ -3,13 +3,14 @@ from __future__ import annotations
 
 import datetime as dt
 import importlib.metadata
+import os
 import platform
 import shlex
 import subprocess
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from cnvae_suite.runtime import numpy_blas, torch_cpu_capability
+from cnvae_suite.runtime import mujoco_warning_record, numpy_blas, torch_cpu_capability
 
 VERSIONED_PACKAGES = ("cnvae-suite", "numpy", "pandas", "torch", "mujoco", "robosuite")
 # The checkout this package lives in: cnvae_suite/bench/report/provenance.py -> four levels up.
@@ -20,7 +21,8 @@ def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None)
     """What produced a result: command line, git commit (+ dirty flag), package versions, UTC time.
 
     The commit is "unknown" (and dirty None) when the package is not inside its git checkout.
-    Versions are None for packages that are not installed. `extra` entries are added last.
+    Versions are None for packages that are not installed. `extra` entries are added last. Where trials of
+    this command raised MuJoCo warnings, ``mujoco_warnings`` names them: method -> trial id -> count.
     """
     commit, dirty = _git_state(REPO_ROOT)
     versions = {"python": platform.python_version()}
@@ -39,8 +41,21 @@ def run_metadata(command: Sequence[str], extra: Mapping[str, Any] | None = None)
         "torch_cpu_capability": torch_cpu_capability(),
         "numpy_blas": numpy_blas(),
         "utc_time": utc_now(),
+        **({"mujoco_warnings": warned} if (warned := mujoco_warning_record()) else {}),
         **dict(extra or {}),
     }
+
+
+def path_from(path: str | Path, folder: str | Path | None) -> str:
+    """`path` as a table names it: relative to `folder` (the results folder it is written to), with forward
+    slashes, so the same run in another folder writes the same table. Where the two share no folder but
+    the root (or no folder is given), the file's own folder and name (e.g. ``cnvae/checkpoint.pt``)."""
+    target = Path(path).resolve()
+    if folder is not None:
+        start = Path(folder).resolve()
+        if os.path.commonpath([target, start]) != target.anchor:
+            return Path(os.path.relpath(target, start)).as_posix()
+    return f"{target.parent.name}/{target.name}" if target.parent.name else target.name
 
 
 def fresh_run(run_dir: str | Path) -> bool:

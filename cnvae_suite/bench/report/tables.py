@@ -8,7 +8,7 @@ their names and places: success at tighter thresholds (`thresholds_mm`; Table II
 before the grasp), the mean and spread over training seeds (rows with a `train_seed` field, when a
 method has several; counts and CIs then pool every seed's trials), the same over data seeds (rows
 with a `data_seed` field: each data seed's own data set and manifest), and the paper's own numbers
-(`paper=True`, from bench/paper_numbers.py). With both, the training-seed spread is that of the
+(`paper=True`, from bench/report/paper_numbers.py). With both, the training-seed spread is that of the
 first data seed alone and the data-seed spread takes each data seed's first training seed, so
 neither mixes in the other.
 """
@@ -41,7 +41,8 @@ SEED_SPREAD = "Success over seeds"
 SEED_ERROR = "Error over seeds (x10^-3 m)"
 DATA_SEED_SPREAD = "Success over data seeds"
 DATA_SEED_ERROR = "Error over data seeds (x10^-3 m)"
-# Tighter success thresholds beside the paper's 70 mm: the methods differ at 3-48 mm (docs/findings.md).
+# Tighter success thresholds beside the paper's 70 mm: the methods' errors differ far inside it
+# (shared/docs/findings.md).
 TIGHT_THRESHOLDS_MM = (5.0, 10.0, 20.0)
 Rows = Iterable[Mapping[str, Any]]
 Cell = list[Mapping[str, Any]]

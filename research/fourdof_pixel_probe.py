@@ -1,8 +1,8 @@
 """What a supervised CNN reads of x, y, z and yaw from the 4-DoF frames: a yardstick for the latent's |r|.
 
-Usage: python benchmarks/fourdof_pixel_probe.py [--run-dir runs/fourdof_paper] [--epochs 40] [--seed 0]
+Usage: python research/fourdof_pixel_probe.py [--run-dir runs/fourdof_paper] [--epochs 40] [--seed 0]
            [--condition head|planes] [--yaw angle|doubled] [--out FILE.json]
-e.g.   python benchmarks/fourdof_pixel_probe.py --out /tmp/probe.json   (after `cnvae-suite fourdof --profile paper`)
+e.g.   python research/fourdof_pixel_probe.py --out /tmp/probe.json   (after `cnvae-suite fourdof --profile paper`)
 
 The probe is the world model's encoder (the same four strided convolutions) with the object's one-hot
 beside its features (the condition the CNVAE gets) and a two-layer head (``--condition planes``: the

@@ -1,8 +1,8 @@
 """How an object hangs in the 4-DoF oracle's grasp: its tilt and centre offset, and where its centre of mass is.
 
-Usage: python benchmarks/grasp_hang.py --object NAME [--objects-file SPEC.toml ...] [--yaws 0,40,-60,80,-85]
+Usage: python research/grasp_hang.py --object NAME [--objects-file SPEC.toml ...] [--yaws 0,40,-60,80,-85]
            [--gripper Robotiq140Gripper] [--out FILE.json]
-e.g.   python benchmarks/grasp_hang.py --object power_drill
+e.g.   python research/grasp_hang.py --object power_drill
 
 For each start yaw the 4-DoF oracle (the true pose error) positions the gripper over the object's
 origin, the task's pre-grasp point, then runs the scripted grasp (lower, close, lift, hold, shake). It

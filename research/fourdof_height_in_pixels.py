@@ -1,8 +1,8 @@
 """How much of each object's height its 4-DoF frames show: its pixel area against the height error.
 
-Usage: python benchmarks/fourdof_height_in_pixels.py [--run-dir runs/fourdof_paper] [--data data_4dof_test.hdf5]
+Usage: python research/fourdof_height_in_pixels.py [--run-dir runs/fourdof_paper] [--data data_4dof_test.hdf5]
            [--out FILE.json]
-e.g.   python benchmarks/fourdof_height_in_pixels.py --out /tmp/height.json   (after `cnvae-suite fourdof --profile paper`)
+e.g.   python research/fourdof_height_in_pixels.py --out /tmp/height.json   (after `cnvae-suite fourdof --profile paper`)
 
 The eye-in-hand camera looks down, so a lower gripper sees the object larger. For every frame of a
 run's walks (by default its test walks) in which the object does not touch the image border, the
