@@ -339,12 +339,21 @@ def test_score_ranks_a_method_from_a_file_outside_the_repo_among_the_boards(smok
     stress = [*cli, "stress", "--run", str(run), "--methods", "oracle,cnvae", "--levels", "0,1", "--trials-per-object", "1",
               "--factors", "light_intensity,object_yaw,my_method:grey_table", "--workers", "2",
               "--results-dir", str(board / "stress"), "--no-progress"]
-    test_suite = [*cli, "stress", "--run", str(run), "--suite", "test", "--methods", "oracle,cnvae", "--levels", "0,1",
+    test_suite = [*cli, "stress", "--run", str(run), "--suite", "test", "--methods", "oracle,cnvae,nvae", "--levels", "0,1",
                   "--trials-per-object", "1", "--factors", "table_grey,camouflage", "--workers", "2",
                   "--results-dir", str(board / "stress_test"), "--no-progress"]
-    for command in (stress, test_suite, [*cli, "leaderboard", "--results", str(board)]):
+    rollouts = [*cli, "rollouts", "--stress", str(board / "stress_test"), "--no-progress"]
+    for command in (stress, test_suite, rollouts, [*cli, "leaderboard", "--results", str(board)]):
         done = subprocess.run(command, capture_output=True, text=True, timeout=900, env=env)
         assert done.returncode == 0, done.stderr[-3000:]
+    # a rollout per factor where the image methods part: the failing one missed, the succeeding one made it
+    picks = json.loads((board / "stress_test" / "rollouts.json").read_text())["rollouts"]
+    assert [pick["factor"] for pick in picks] == ["table_grey", "camouflage"]
+    for pick in picks:
+        outcomes = [m["success"] for m in pick.get("methods", {}).values()]
+        assert (pick["trial_id"] is None and pick["why"]) or outcomes[0] is False, pick
+        assert all(m in ("cnvae", "nvae") for m in pick.get("methods", {}))
+    assert (board / "stress_test" / "rollouts.jpg").stat().st_size > 1000
     score = [*cli, "score", "--run", str(run), "--method", "my_method:factory", "--name", "halfway", "--board", str(board),
              "--workers", "2", "--no-progress"]
     done = subprocess.run(score, capture_output=True, text=True, timeout=900, env=env)

@@ -21,6 +21,7 @@ SUBCOMMAND_MODULES = (
     "cnvae_suite.cli.benchmark_cmd",
     "cnvae_suite.cli.ablation_cmd",
     "cnvae_suite.cli.stress_cmd",
+    "cnvae_suite.cli.rollouts_cmd",
     "cnvae_suite.cli.scaling_cmd",
     "cnvae_suite.cli.grasp_curve_cmd",
     "cnvae_suite.cli.fourdof_cmd",

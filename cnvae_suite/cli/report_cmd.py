@@ -20,5 +20,5 @@ def run(args: argparse.Namespace) -> int:
     from cnvae_suite.io_utils import guard_results
 
     guard_results(Path(args.results), [PAGE], args.overwrite)
-    print(f"wrote {write_report(Path(args.results))}")
+    print(f"wrote {write_report(Path(args.results), args.overwrite)}")
     return 0

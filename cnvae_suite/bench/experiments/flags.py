@@ -60,6 +60,8 @@ FLAGS: dict[str, Flag] = {
     "model_out": Flag("folder to write the checkpoint, log and config into"),
     "doc_out": Flag("markdown file to write"),
     "run": Flag("benchmark run folder to read, e.g. runs/paper (its manifest.json and models/)"),
+    "stress": Flag("a stress run's results folder to read (stress.json, manifest.json, stress_long.csv); its "
+                   "rollouts are written into it"),
     "manifest": Flag("frozen trial manifest to read, e.g. runs/paper/manifest.json"),
     "trials_file": Flag("trials file (JSON lines, one row per trial) to read and extend"),
     "board": Flag("results folder of the shipped leaderboard to rank against (Tables II/III, stress/, "

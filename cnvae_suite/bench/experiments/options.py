@@ -132,6 +132,15 @@ class StressOptions(RunOptions):
 
 
 @dataclass(frozen=True, kw_only=True)
+class RolloutOptions(RunOptions):
+    """One `cnvae-suite rollouts` run: the stress folder whose factors it shows, the run whose models it runs."""
+
+    NO_FLAGS = ("seed", "workers", "executor", "ray_address", "runs_dir", "results_dir", "precision")
+    stress: str = opt("stress", "results/stress_test")
+    run: str | None = opt("run", None, shown="the stress run's own")
+
+
+@dataclass(frozen=True, kw_only=True)
 class ScalingOptions(RunOptions):
     """One `cnvae-suite scaling` run: the shared options plus a size, with any of its axes or counts replaced."""
 

@@ -192,7 +192,7 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
     objects = list(options.objects or run_objects)
     max_steps = options.max_steps or run_max_steps
     methods = [resolve_method(ref, options.names.get(ref)) for ref in options.methods]
-    artifacts = {m.name: _artifact(m, run_dir, options.checkpoints) for m in methods}
+    artifacts = {m.name: method_artifact(m, run_dir, options.checkpoints) for m in methods}
     guard_results(results_dir, output_names(factors), options.overwrite)
     sidecar_extra = {"run": str(run_dir), "suite": options.suite, "seed": options.seed, "methods": [m.name for m in methods],
                      "checkpoints": artifacts, "factors": list(factors), "levels": list(levels), "objects": objects,
@@ -227,7 +227,7 @@ def run_stress(options: StressOptions) -> dict[str, Path]:
     return paths
 
 
-def _artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> str | None:
+def method_artifact(method: Method, run_dir: Path, checkpoints: Mapping[str, str]) -> str | None:
     """The method's checkpoint: --checkpoint NAME=PATH, else the run's baseline artifact (stages.baseline_artifact),
     else the run's models/<model>/checkpoint.pt."""
     # built-ins by their registered name (method.ref), also when renamed
