@@ -147,3 +147,37 @@ def test_collection_on_ray_writes_the_same_data_set_as_the_process_pool(tmp_path
     pool = load_dataset(collect(tmp_path / "pool.hdf5", config, progress=False, workers=2))
     assert on_ray.fingerprint == pool.fingerprint
     assert on_ray.attrs["env_args"] == pool.attrs["env_args"]
+
+
+STALE_CLUSTER_PROBE = """
+import ray
+from cnvae_suite.parallel import ensure_ray
+try:
+    ray.init(num_cpus=1, include_dashboard=False)
+    print("plain init joined")
+except ValueError:
+    print("plain init refused")
+ray.shutdown()
+print("ensure_ray", ensure_ray(1).cluster_resources().get("CPU"))
+"""
+
+
+def test_without_an_address_a_stale_cluster_file_is_not_joined():
+    """`ray start` leaves ray_current_cluster behind; without an address the project starts its own local Ray."""
+    import shutil
+    import subprocess
+    import tempfile
+
+    temp = Path(tempfile.mkdtemp(prefix="rs", dir="/tmp"))  # short: Ray's socket paths must fit AF_UNIX's 107 bytes
+    try:
+        (temp / "ray").mkdir()
+        (temp / "ray" / "ray_current_cluster").write_text("127.0.0.1:59999\n")  # a cluster long gone
+        env = {**os.environ, "RAY_TMPDIR": str(temp)}
+        env.pop("RAY_ADDRESS", None)
+        done = subprocess.run([sys.executable, "-c", STALE_CLUSTER_PROBE], capture_output=True, text=True,
+                              timeout=300, env=env)
+    finally:
+        shutil.rmtree(temp, ignore_errors=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "plain init refused" in done.stdout  # what a plain ray.init does with that file
+    assert "ensure_ray 1.0" in done.stdout

@@ -15,16 +15,24 @@ from cnvae_suite.world_model.checkpoint import load_world_model
 TILE_PX = 128
 
 
+PLOT_COLUMNS = 5  # panels per row of the error-over-steps plot: small multiples, each readable
+
+
 def error_plot(rows: Sequence[dict], path: str | Path, max_trials_per_method: int = 30) -> Path:
-    """Planar error over control steps for a sample of positioning trials, one panel per method."""
+    """Planar error over control steps for a sample of positioning trials, one panel per method, PLOT_COLUMNS a row."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     methods = sorted({r["method"] for r in rows if r["task"] == "positioning"})
-    fig, axes = plt.subplots(1, len(methods), figsize=(4 * len(methods), 3.2), sharey=True, squeeze=False)
-    for ax, method in zip(axes[0], methods):
+    columns = min(len(methods), PLOT_COLUMNS)
+    rows_of_panels = -(-len(methods) // columns)
+    fig, axes = plt.subplots(rows_of_panels, columns, figsize=(3.2 * columns, 2.6 * rows_of_panels), sharey=True,
+                             squeeze=False)
+    for ax in axes.flat[len(methods):]:
+        ax.set_visible(False)
+    for ax, method in zip(axes.flat, methods):
         sample = [r for r in rows if r["method"] == method and r["task"] == "positioning"][:max_trials_per_method]
         for row in sample:
             ax.plot(np.asarray(row["error_trace_m"]) * 1000, lw=0.8, alpha=0.7)
@@ -32,7 +40,8 @@ def error_plot(rows: Sequence[dict], path: str | Path, max_trials_per_method: in
         ax.set_title(method)
         ax.set_xlabel("control step")
         ax.set_yscale("symlog", linthresh=1)
-    axes[0][0].set_ylabel("pre-grasp error (mm)")
+    for row_axes in axes:
+        row_axes[0].set_ylabel("pre-grasp error (mm)")
     fig.tight_layout()
     write_png_atomic(fig, path, dpi=100)
     return Path(path)
