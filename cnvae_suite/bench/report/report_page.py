@@ -35,7 +35,9 @@ LEAD = ("The task: move a UR5e's eye-in-hand camera over a YCB object on a table
         "held-out test suite: 14 perturbations (table colours and textures, camouflage, shadows, lens effects, "
         "occlusion, compression) no training recipe saw, at levels set by image distance; the development suite's "
         "20 factors are shown beside it. Privileged methods, which read the object's true state (the oracles), rank "
-        "in their own tier. Read the ranking with its intervals: a gap inside them is no gap.")
+        "in their own tier. Read the ranking with its intervals: a gap inside them is no gap. Under each suite's heat "
+        "map: what the camera sees at each level of each factor, and per factor a method that fails beside one that "
+        "succeeds on the same trial.")
 COMMAND = "cnvae-suite report"
 MAX_INLINE_ROWS = 30  # a longer table is linked (csv, md), not written into the page
 DISPLAY_MAX_BYTES = 90_000  # a larger picture is shown through a smaller copy (PageMedia)
