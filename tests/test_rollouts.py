@@ -9,17 +9,21 @@ from cnvae_suite.bench.experiments.rollouts import differing_cells, succeeded
 from cnvae_suite.bench.report.rollout_sheet import LABEL_WIDTH, TILE, Rollout, key_frames, rollout_sheet
 
 
-def long_table(rates: dict[tuple[str, int, str], float]) -> pd.DataFrame:
-    return pd.DataFrame([{"factor": f, "level": lv, "method": m, "rate_10mm": r} for (f, lv, m), r in rates.items()])
+def long_table(rates: dict[tuple[str, int, str], float], task: str = "positioning") -> pd.DataFrame:
+    return pd.DataFrame([{"factor": f, "level": lv, "method": m, "task": task, "rate_10mm": r, "rate_grasp": r}
+                         for (f, lv, m), r in rates.items()])
 
 
 def test_the_cell_is_the_first_level_where_image_methods_differ_its_weakest_failing_its_strongest_succeeding():
     long = long_table({("fog", 2, "a"): 1.0, ("fog", 2, "b"): 1.0, ("fog", 3, "a"): 0.4, ("fog", 3, "b"): 0.9,
                        ("fog", 3, "oracle"): 0.0, ("fog", 1, "a"): 0.5, ("fog", 1, "b"): 0.5,
                        ("fog", 4, "a"): 0.2, ("fog", 4, "b"): 0.2})
-    assert differing_cells(long, "fog", ["a", "b"]) == [(3, "a", "b")]  # level 2 ties; the oracle is no image method
-    tied = long_table({("fog", 2, "a"): 0.5, ("fog", 2, "b"): 0.5})
-    assert differing_cells(tied, "fog", ["a", "b"]) == []
+    assert differing_cells(long, "fog", ["a", "b"]) == [(3, "a", "b"), (4, "a", None), (1, "a", None)]  # 2 ties at 100%
+    alike = long_table({("ice", 2, "a"): 0.5, ("ice", 2, "b"): 0.5, ("ice", 3, "a"): 1.0, ("ice", 3, "b"): 1.0},
+                       task="grasping")
+    assert differing_cells(alike, "ice", ["a", "b"]) == [(2, "a", None)]  # all fail alike: a failing one alone
+    clean = long_table({("fog", 2, "a"): 1.0, ("fog", 2, "b"): 1.0})
+    assert differing_cells(clean, "fog", ["a", "b"]) == []
 
 
 def test_success_is_ten_millimetres_for_positioning_and_the_grasp_for_grasping():

@@ -2,8 +2,9 @@
 
 `cnvae-suite rollouts --stress results/stress_test` reads a stress run's folder (stress.json, its
 manifest.json and stress_long.csv), and for every factor picks a level (2 first, then 3, 4, 1)
-where some image method succeeds within 10 mm less often than another: the weakest image method
-there fails, the strongest succeeds. It runs the weakest on the cell's trials in manifest order
+where some image method succeeds (within 10 mm; in a grasping cell, the grasp) less often than
+another: the weakest image method there fails, the strongest succeeds. Where they all fail alike,
+the first one's failing rollout is shown alone. It runs the weakest on the cell's trials in manifest order
 until one fails, then the strongest on that same trial, recording what the camera saw at every
 step; it writes rollouts.jpg (one row per factor: the failing rollout's start, middle and end,
 then the succeeding one's, each frame with the gripper's error in mm) and rollouts.json (which
@@ -40,17 +41,22 @@ SUCCESS_M = 0.01  # the board's precision: within 10 mm
 OUTPUTS = ("rollouts.jpg", "rollouts.json")
 
 
-def differing_cells(long: pd.DataFrame, factor: str, image_methods: Sequence[str]) -> list[tuple[int, str, str]]:
-    """(level, failing method, succeeding method) for `factor` at each level of LEVEL_ORDER where the image methods'
-    success within 10 mm differs: its weakest and strongest method there (ties go to the board's order)."""
-    found = []
+def differing_cells(long: pd.DataFrame, factor: str, image_methods: Sequence[str]) -> list[tuple[int, str, str | None]]:
+    """(level, failing method, succeeding method) for `factor`, in the order to try them: each level of LEVEL_ORDER
+    where the image methods' success differs (within 10 mm; a grasping cell: the grasp), its weakest and strongest
+    method there (ties go to the board's order); then each level where they all fail alike, its first method
+    and None."""
+    differ, alike = [], []
     for level in LEVEL_ORDER:
         cell = long[(long["factor"] == factor) & (long["level"] == level) & long["method"].isin(image_methods)]
-        rates = cell.set_index("method")["rate_10mm"].dropna()
+        column = "rate_grasp" if (cell["task"] == "grasping").all() and len(cell) else "rate_10mm"
+        rates = cell.set_index("method")[column].dropna()
         rates = rates.reindex([m for m in image_methods if m in rates.index])
         if len(rates) >= 2 and rates.min() < rates.max():
-            found.append((level, str(rates.idxmin()), str(rates.idxmax())))
-    return found
+            differ.append((level, str(rates.idxmin()), str(rates.idxmax())))
+        elif len(rates) and rates.max() < 1.0:
+            alike.append((level, str(rates.index[0]), None))
+    return differ + alike
 
 
 class RecordingMethod:
@@ -128,7 +134,7 @@ def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
     started = time.perf_counter()
     rollouts, picks = [], []
     for factor in tqdm([f for f in stress["factors"] if f != BASELINE], desc="rollouts", disable=not options.progress):
-        pick, shown, level = {"trial_id": None, "why": "every image method did equally at every level"}, [], None
+        pick, shown, level = {"trial_id": None, "why": "every image method succeeded at every level"}, [], None
         for level, failing, succeeding in differing_cells(long, factor, image_methods):
             pick, shown = _search(worker, settings, cell_specs(base, factor, level), failing, succeeding)
             if shown:
@@ -147,7 +153,7 @@ def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
 
 
 def _search(worker: TrialWorker, settings: dict[str, TrialSettings], specs: list[TrialSpec], failing: str,
-            succeeding: str) -> tuple[dict, list[tuple[str, dict, list[np.ndarray]]]]:
+            succeeding: str | None) -> tuple[dict, list[tuple[str, dict, list[np.ndarray]]]]:
     """The first trial (manifest order) `failing` misses that `succeeding` makes, with both rollouts; else the last one
     both miss, with `failing`'s alone; else no rollout."""
     last = None
@@ -156,6 +162,9 @@ def _search(worker: TrialWorker, settings: dict[str, TrialSettings], specs: list
         if succeeded(row):
             continue
         last = (spec, row, frames)
+        if succeeding is None:
+            return ({**_pick(spec, {failing: row}), "why": "every image method fails this cell alike"},
+                    [(failing, row, frames)])
         other, other_frames = record(worker, settings[succeeding], spec)
         if succeeded(other):
             return (_pick(spec, {failing: row, succeeding: other}),

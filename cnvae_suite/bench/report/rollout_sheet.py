@@ -64,16 +64,18 @@ def rollout_sheet(rollouts: list[Rollout], path: Path) -> Path:
                 if column == 0:
                     _label(draw, (x + 2, top + 1), method[:15])
                 if column == len(shots) - 1:
-                    _label(draw, (x + 2, top + 13), "reached" if _reached(result) else "missed")
+                    _label(draw, (x + 2, top + 13), _outcome(result))
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_path(path) as tmp:
         sheet.save(tmp, format="JPEG", quality=QUALITY)
     return Path(path)
 
 
-def _reached(result: dict) -> bool:
-    """Whether the rollout ended within 10 mm (a grasping trial: held the object)."""
-    return bool(result["success"]) if "grasp_success" in result else float(result["final_error_m"]) < 0.01
+def _outcome(result: dict) -> str:
+    """How the rollout ended: within 10 mm or not; a grasping trial, whether the grasp held the object."""
+    if "grasp_success" in result:
+        return "grasp held" if result["success"] else "grasp failed"
+    return "reached" if float(result["final_error_m"]) < 0.01 else "missed"
 
 
 def _label(draw, xy: tuple[int, int], text: str) -> None:
