@@ -52,7 +52,8 @@ CAPTIONS = {
     "rollouts.jpg": "Why methods fail: per factor, one trial that the weakest image method at that level misses and "
                     "the strongest makes (cnvae-suite rollouts): start, middle and last view of each, with the "
                     "gripper's distance to the pre-grasp pose.",
-    "leaderboard.png": "Clean success within 10 mm against the headline stress score, one dot per method.",
+    "leaderboard.png": "Per method, success within 10 mm: clean, on the test suite at levels 1-2, and on the "
+                       "development suite at levels 1-2 (all factors, the unseen ones) and 3-4.",
     "positioning_error_over_steps.png": "Pre-grasp error over control steps per method (a wide strip: open it full size).",
     "fig3_traversal_nvae_table1.png": "Fig. 3, NVAE: which object the decoder draws across the latent space.",
     "fig3_traversal_cnvae_table1.png": "Fig. 3, CNVAE: the same under each condition; one object per panel is the "
