@@ -3,7 +3,8 @@ from __future__ import annotations
 
 import argparse
 
-from cnvae_suite.cli.options import add_command, add_flags
+from cnvae_suite.bench.experiments.options import AssetsFetchOptions, YcbRootOptions
+from cnvae_suite.cli.options import add_command, add_options
 from cnvae_suite.objects import assets
 
 
@@ -20,14 +21,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     commands = parser.add_subparsers(dest="assets_command", metavar="SUBCOMMAND", required=True)
 
     fetch = add_command(commands, "fetch", _fetch)
-    add_flags(fetch, "dest", "url", "force", "timeout_s", url=assets.PINNED_URL, timeout_s=60.0,
-              shown={"dest": "the user cache, see `cnvae-suite assets where`", "url": "the pinned GitHub commit"})
+    add_options(fetch, AssetsFetchOptions)
 
     verify = add_command(commands, "verify", _verify)
-    add_flags(verify, "ycb_root")
+    add_options(verify, YcbRootOptions)
 
     where = add_command(commands, "where", _where)
-    add_flags(where, "ycb_root")
+    add_options(where, YcbRootOptions)
 
 
 def _fetch(args: argparse.Namespace) -> int:

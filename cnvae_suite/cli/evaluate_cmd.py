@@ -4,7 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.bench.experiments.options import MethodTrialsOptions
+from cnvae_suite.bench.experiments.options import (
+    AutoConditionOptions,
+    CorrelationOptions,
+    ForgetOptions,
+    MethodTrialsOptions,
+    TraversalOptions,
+)
 from cnvae_suite.cli.options import add_command, add_flags, add_options, named_checkpoints, options_from_args
 from cnvae_suite.errors import CnvaeError
 
@@ -14,21 +20,13 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser("evaluate", help="Table I and Fig. 3 of the paper from checkpoints")
     commands = parser.add_subparsers(dest="evaluation", metavar="EVALUATION", required=True)
 
-    correlation = add_command(commands, "correlation", correlation_handler)
-    add_flags(correlation, "data", "checkpoint", "results_dir", "stem", "bootstrap", "confidence", "bootstrap_seed",
-              "overwrite", required=("data", "checkpoint", "results_dir"), stem="table1_correlation", bootstrap=1000,
-              confidence=0.95, bootstrap_seed=0)
-    traversal = add_command(commands, "traversal", traversal_handler)
-    add_flags(traversal, "checkpoint", "results_dir", "grid", "overwrite", required=("checkpoint", "results_dir"),
-              grid=25)
-    auto = add_command(commands, "auto-condition", auto_condition_handler)
-    add_flags(auto, "checkpoint", "data", "unseen_data", "results_dir", "overwrite",
-              required=("checkpoint", "data", "results_dir"))
+    add_options(add_command(commands, "correlation", correlation_handler), CorrelationOptions)
+    add_options(add_command(commands, "traversal", traversal_handler), TraversalOptions)
+    add_options(add_command(commands, "auto-condition", auto_condition_handler), AutoConditionOptions)
     trials = add_command(commands, "trials", trials_handler)
     add_options(trials, MethodTrialsOptions)
     add_flags(trials, "checkpoint")
-    forget = add_command(commands, "forget", forget_handler)
-    add_flags(forget, "trials_file", "name", required=("trials_file", "name"))
+    add_options(add_command(commands, "forget", forget_handler), ForgetOptions)
 
 
 def _load_models(values: list[str], require_fit: bool) -> dict:
@@ -51,10 +49,10 @@ def correlation_handler(args: argparse.Namespace) -> int:
     out = Path(args.results_dir)
     guard_results(out, [f"{args.stem}.{ext}" for ext in ("csv", "md", "json")], args.overwrite)
     models = _load_models(args.checkpoint, require_fit=False)
-    table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.bootstrap_seed, confidence=args.confidence)
+    table = correlation_table(models, load_dataset(args.data), n_bootstrap=args.bootstrap, seed=args.seed, confidence=args.confidence)
     csv_path, md_path = write_correlation_table(table, out, args.stem)
     write_json_atomic(out / f"{args.stem}.json", run_metadata(
-        args.command_line, {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.bootstrap_seed}))
+        args.command_line, {"data": str(args.data), "checkpoints": list(args.checkpoint), "seed": args.seed}))
     for _, row in table.iterrows():
         print(f"{row['model']}: held-out |r| x {row['abs_corr_x']:.3f}, y {row['abs_corr_y']:.3f}")
     print(f"wrote {csv_path}, {md_path} and {args.stem}.json")

@@ -4,12 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.cli.options import add_command, add_flags
+from cnvae_suite.bench.experiments.options import ResultsFolderOptions
+from cnvae_suite.cli.options import add_command, add_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `report`."""
-    add_flags(add_command(subparsers, "report", run), "results", "overwrite", results="results")
+    add_options(add_command(subparsers, "report", run), ResultsFolderOptions)
 
 
 def run(args: argparse.Namespace) -> int:

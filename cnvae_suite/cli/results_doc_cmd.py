@@ -4,13 +4,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from cnvae_suite.cli.options import add_command, add_flags
+from cnvae_suite.bench.experiments.options import ResultsDocOptions
+from cnvae_suite.cli.options import add_command, add_options
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add `results-doc`."""
-    add_flags(add_command(subparsers, "results-doc", run), "results", "doc_out", results="results",
-              doc_out="docs/results.md")
+    add_options(add_command(subparsers, "results-doc", run), ResultsDocOptions)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -14,7 +14,8 @@ from cnvae_suite.world_model.config import (  # torch-free: --help stays fast
     VARIANTS,
     TrainConfig,
 )
-from cnvae_suite.cli.options import add_command, add_flag, add_flags, shown_default
+from cnvae_suite.bench.experiments.options import TrainFilesOptions
+from cnvae_suite.cli.options import add_command, add_flag, add_options, shown_default
 
 
 def _boolean(value: str) -> bool:
@@ -36,7 +37,7 @@ CHOICES = {"model": MODELS, "precision": PRECISIONS, "device": DEVICES, "transit
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `train` parser: its files, then one option per TrainConfig field."""
     parser = add_command(subparsers, "train", handler)
-    add_flags(parser, "data", "model_out", "resume", "quiet", required=("data", "model_out"))
+    add_options(parser, TrainFilesOptions)
     defaults = TrainConfig()
     for f in dataclasses.fields(TrainConfig):
         default = getattr(defaults, f.name)

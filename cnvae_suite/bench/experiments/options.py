@@ -13,6 +13,7 @@ from typing import Any, ClassVar, Mapping, Sequence, TypeVar
 
 from cnvae_suite.bench.experiments.flags import opt
 from cnvae_suite.errors import CnvaeError
+from cnvae_suite.objects.assets import PINNED_URL
 from cnvae_suite.world_model.compute import DEVICES, PRECISIONS, compute_record, resolve_device, resolve_precision
 
 PUBLISHED_RESULTS = Path("results")
@@ -176,6 +177,93 @@ class FourDoFOptions(RunOptions):
     train_seeds: tuple[int, ...] = opt("train_seeds", (), shown="--seed alone")  # of the three models; empty: the single-seed run
     results_dir: str | None = opt("results_dir", None, shown="results/ for paper, runs/fourdof_<profile>/results "
                                   "otherwise")
+
+
+# ---- the commands that run no experiment: their flags, one field each -------------------------------------
+@dataclass(frozen=True, kw_only=True)
+class CheckpointEvaluationOptions:
+    """What `evaluate correlation`, `traversal` and `auto-condition` share: the checkpoints and the tables' folder."""
+
+    checkpoint: tuple[str, ...] = opt("checkpoint")  # NAME=PATH, repeated
+    results_dir: str = opt("results_dir")
+    overwrite: bool = opt("overwrite", False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class CorrelationOptions(CheckpointEvaluationOptions):
+    """`cnvae-suite evaluate correlation`: Table I of checkpoints on a data set."""
+
+    data: str = opt("data")
+    stem: str = opt("stem", "table1_correlation")
+    bootstrap: int = opt("bootstrap", 1000)
+    confidence: float = opt("confidence", 0.95)
+    seed: int = opt("bootstrap_seed", 0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class TraversalOptions(CheckpointEvaluationOptions):
+    """`cnvae-suite evaluate traversal`: Fig. 3 of checkpoints."""
+
+    grid: int = opt("grid", 25)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AutoConditionOptions(CheckpointEvaluationOptions):
+    """`cnvae-suite evaluate auto-condition`: the condition a CNVAE infers from the image."""
+
+    data: str = opt("data")
+    unseen_data: str | None = opt("unseen_data", None, shown="none")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ForgetOptions:
+    """`cnvae-suite evaluate forget`: drop one method's rows from a trials file."""
+
+    trials_file: str = opt("trials_file")
+    name: str = opt("name")
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResultsFolderOptions:
+    """`cnvae-suite leaderboard` and `cnvae-suite report`: the results folder they read and add to."""
+
+    results: str = opt("results", "results")
+    overwrite: bool = opt("overwrite", False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ResultsDocOptions:
+    """`cnvae-suite results-doc`: the results folder it reads, the markdown file it writes."""
+
+    results: str = opt("results", "results")
+    doc_out: str = opt("doc_out", "docs/results.md")
+
+
+@dataclass(frozen=True, kw_only=True)
+class TrainFilesOptions:
+    """`cnvae-suite train`'s files and switches (every other flag is a field of world_model.config.TrainConfig)."""
+
+    data: str = opt("data")
+    model_out: str = opt("model_out")
+    resume: bool = opt("resume", False)
+    quiet: bool = opt("quiet", False)
+
+
+@dataclass(frozen=True, kw_only=True)
+class AssetsFetchOptions:
+    """`cnvae-suite assets fetch`: where the YCB_sim archive comes from and goes to."""
+
+    dest: str | None = opt("dest", None, shown="the user cache, see `cnvae-suite assets where`")
+    url: str = opt("url", PINNED_URL, shown="the pinned GitHub commit")
+    force: bool = opt("force", False)
+    timeout_s: float = opt("timeout_s", 60.0)
+
+
+@dataclass(frozen=True, kw_only=True)
+class YcbRootOptions:
+    """`cnvae-suite assets verify` and `assets where`: the YCB_sim folder to check."""
+
+    ycb_root: str | None = opt("ycb_root", None, shown="none")
 
 
 def compute_fields(options: RunOptions) -> dict[str, Any]:
