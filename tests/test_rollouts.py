@@ -5,8 +5,8 @@ import numpy as np
 import pandas as pd
 from PIL import Image
 
-from cnvae_suite.bench.experiments.rollouts import differing_cells, succeeded
-from cnvae_suite.bench.report.rollout_sheet import LABEL_WIDTH, TILE, Rollout, key_frames, rollout_sheet
+from cnvae_suite.bench.experiments.rollouts import differing_cells
+from cnvae_suite.bench.report.rollout_sheet import LABEL_WIDTH, TILE, Rollout, key_frames, rollout_sheet, succeeded
 
 
 def long_table(rates: dict[tuple[str, int, str], float], task: str = "positioning") -> pd.DataFrame:

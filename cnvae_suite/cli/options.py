@@ -109,13 +109,19 @@ def at_least_one(value: str) -> int:
     return number
 
 
+def comma_ints(value: str) -> tuple[int, ...] | None:
+    """"0,1,2" -> (0, 1, 2); None for anything that is not whole numbers separated by commas (or is empty)."""
+    try:
+        numbers = tuple(int(part) for part in names_list(value))
+    except ValueError:
+        return None
+    return numbers or None
+
+
 def seed_list(value: str) -> tuple[int, ...]:
     """argparse type: "0,1,2" -> (0, 1, 2), distinct whole numbers."""
-    try:
-        seeds = tuple(int(part) for part in value.split(",") if part.strip())
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected comma-separated whole numbers such as 0,1,2, got {value!r}") from None
-    if not seeds or len(set(seeds)) != len(seeds):
+    seeds = comma_ints(value)
+    if seeds is None or len(set(seeds)) != len(seeds):
         raise argparse.ArgumentTypeError(f"expected distinct comma-separated seeds such as 0,1,2, got {value!r}")
     return seeds
 
@@ -127,21 +133,18 @@ def names_list(value: str) -> tuple[str, ...]:
 
 def whole_numbers(value: str) -> tuple[int, ...]:
     """argparse type: "2,5,10" -> (2, 5, 10)."""
-    try:
-        numbers = tuple(int(part) for part in value.split(",") if part.strip())
-    except ValueError:
-        numbers = ()
-    if not numbers:
+    numbers = comma_ints(value)
+    if numbers is None:
         raise argparse.ArgumentTypeError(f"expected whole numbers separated by commas such as 2,5,10, got {value!r}")
     return numbers
 
 
 def level_list(value: str) -> tuple[int, ...]:
     """argparse type: "0,1,2" -> (0, 1, 2); the options object checks that each is a level."""
-    try:
-        return tuple(int(part) for part in names_list(value))
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"levels {value!r} must be whole numbers 0-4 separated by commas") from None
+    levels = comma_ints(value)
+    if levels is None:
+        raise argparse.ArgumentTypeError(f"levels {value!r} must be whole numbers 0-4 separated by commas")
+    return levels
 
 
 KIND_PARSERS: dict[str, Callable[[str], Any]] = {

@@ -30,14 +30,13 @@ from cnvae_suite.bench.engine.worker import TrialWorker
 from cnvae_suite.bench.experiments.options import RolloutOptions, compute_fields
 from cnvae_suite.bench.experiments.stress import BASELINE, CellPerturbation, cell_specs, method_artifact, read_run
 from cnvae_suite.bench.report.provenance import run_metadata
-from cnvae_suite.bench.report.rollout_sheet import Rollout, rollout_sheet
+from cnvae_suite.bench.report.rollout_sheet import SUCCESS_M, Rollout, rollout_sheet, succeeded
 from cnvae_suite.envs.pregrasp_positioning import EYE_IN_HAND_CAMERA, eye_in_hand_image
 from cnvae_suite.errors import CnvaeError
 from cnvae_suite.io_utils import guard_results, write_json_atomic
 from cnvae_suite.world_model.compute import resolve_device
 
 LEVEL_ORDER = (2, 3, 4, 1)  # the headline's harder level first
-SUCCESS_M = 0.01  # the board's precision: within 10 mm
 OUTPUTS = ("rollouts.jpg", "rollouts.json")
 
 
@@ -97,18 +96,23 @@ def camera_view(obs: dict) -> np.ndarray:
     return eye_in_hand_image(obs)
 
 
-def record(worker: TrialWorker, settings: TrialSettings, spec: TrialSpec) -> tuple[dict, list[np.ndarray]]:
-    """One trial of `settings`' method with the frames its policy saw; (row, frames)."""
-    worker.configure(settings, worker.perturbation_for)
-    recorder = RecordingMethod(worker.method)
-    worker.method = recorder.method
-    row = worker.run(spec)
-    return row, list(recorder.frames)
+class RecordingWorker:
+    """A TrialWorker that keeps the frames of every trial it runs; configured again only when the method changes."""
 
+    def __init__(self, worker: TrialWorker) -> None:
+        self.worker = worker
+        self._settings: TrialSettings | None = None
+        self._recorder: RecordingMethod | None = None
 
-def succeeded(row: dict) -> bool:
-    """Within 10 mm for a positioning trial; the grasp's own outcome for a grasping one."""
-    return bool(row["success"]) if "grasp_success" in row else float(row["final_error_m"]) < SUCCESS_M
+    def record(self, settings: TrialSettings, spec: TrialSpec) -> tuple[dict, list[np.ndarray]]:
+        """One trial of `settings`' method with the frames its policy saw; (row, frames)."""
+        if settings is not self._settings:
+            self.worker.configure(settings, self.worker.perturbation_for)
+            self._recorder = RecordingMethod(self.worker.method)
+            self.worker.method = self._recorder.method
+            self._settings = settings
+        row = self.worker.run(spec)
+        return row, list(self._recorder.frames)
 
 
 def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
@@ -125,7 +129,7 @@ def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
     long = pd.read_csv(long_path)
     base = load_manifest(folder / "manifest.json")
     image_methods = [m for m in stress["methods"] if not registered_privileged(m)]
-    worker = TrialWorker(perturbation_for=CellPerturbation(int(stress["seed"])))
+    worker = RecordingWorker(TrialWorker(perturbation_for=CellPerturbation(int(stress["seed"]))))
     device = resolve_device(options.device)
     settings = {name: TrialSettings(method=name, method_ref=name, env_meta=env_meta, max_steps=int(stress["max_steps"]),
                                     checkpoint=method_artifact(resolve_method(name), run_dir, {}), device=device,
@@ -141,7 +145,7 @@ def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
                 break
         picks.append({"factor": factor, "level": level, **pick})
         rollouts.append(Rollout(factor=factor, level=level, shown=shown, note=pick.get("why", "")))
-    worker.close()
+    worker.worker.close()
     sheet = rollout_sheet(rollouts, folder / OUTPUTS[0])
     sidecar = run_metadata(list(options.command), {**compute_fields(options), "stress": str(folder), "run": str(run_dir),
                                                    "seed": stress["seed"], "success_m": SUCCESS_M, "rollouts": picks,
@@ -152,20 +156,20 @@ def run_rollouts(options: RolloutOptions) -> dict[str, Path]:
     return {"sheet": sheet, "sidecar": folder / OUTPUTS[1]}
 
 
-def _search(worker: TrialWorker, settings: dict[str, TrialSettings], specs: list[TrialSpec], failing: str,
+def _search(worker: RecordingWorker, settings: dict[str, TrialSettings], specs: list[TrialSpec], failing: str,
             succeeding: str | None) -> tuple[dict, list[tuple[str, dict, list[np.ndarray]]]]:
     """The first trial (manifest order) `failing` misses that `succeeding` makes, with both rollouts; else the last one
     both miss, with `failing`'s alone; else no rollout."""
     last = None
     for spec in specs:
-        row, frames = record(worker, settings[failing], spec)
+        row, frames = worker.record(settings[failing], spec)
         if succeeded(row):
             continue
         last = (spec, row, frames)
         if succeeding is None:
             return ({**_pick(spec, {failing: row}), "why": "every image method fails this cell alike"},
                     [(failing, row, frames)])
-        other, other_frames = record(worker, settings[succeeding], spec)
+        other, other_frames = worker.record(settings[succeeding], spec)
         if succeeded(other):
             return (_pick(spec, {failing: row, succeeding: other}),
                     [(failing, row, frames), (succeeding, other, other_frames)])

@@ -71,11 +71,19 @@ def rollout_sheet(rollouts: list[Rollout], path: Path) -> Path:
     return Path(path)
 
 
+SUCCESS_M = 0.01  # the board's precision: within 10 mm
+
+
+def succeeded(result: dict) -> bool:
+    """Within 10 mm for a positioning trial; the grasp's own outcome for a grasping one."""
+    return bool(result["success"]) if "grasp_success" in result else float(result["final_error_m"]) < SUCCESS_M
+
+
 def _outcome(result: dict) -> str:
-    """How the rollout ended: within 10 mm or not; a grasping trial, whether the grasp held the object."""
+    """How the rollout ended, by :func:`succeeded`'s rule."""
     if "grasp_success" in result:
-        return "grasp held" if result["success"] else "grasp failed"
-    return "reached" if float(result["final_error_m"]) < 0.01 else "missed"
+        return "grasp held" if succeeded(result) else "grasp failed"
+    return "reached" if succeeded(result) else "missed"
 
 
 def _label(draw, xy: tuple[int, int], text: str) -> None:
